@@ -1,0 +1,35 @@
+# mospa: two commands a new user needs.
+#   make demo   create the venv, install, run the main job on the built-in synthetic data
+#   make test   create the venv if needed, run the test suite
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+DEMO_OUT ?= outputs/demo
+
+.PHONY: venv test test-fast bench demo clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet torch==2.13.0
+	$(BIN)/pip install --quiet -e '.[dev]'
+	touch $(STAMP)
+
+venv: $(STAMP)
+
+test: venv
+	$(BIN)/python -m pytest -q
+
+# The fast subset: everything but the end-to-end runs marked slow.
+test-fast: venv
+	$(BIN)/python -m pytest -q -m "not slow"
+
+bench: venv
+	$(BIN)/python benchmarks/features.py
+
+demo: venv
+	$(BIN)/mospa demo --out $(DEMO_OUT)
+
+clean:
+	rm -rf $(VENV) outputs .pytest_cache

@@ -1,0 +1,1 @@
+"""mospa: spatial-audio-driven human motion generation."""

@@ -1,0 +1,299 @@
+"""The 25-joint skeleton and its forward kinematics (FK).
+
+FK places joints exactly as the `smplx` package does for its first 25 joints (it ignores
+pose blend shapes, which move vertices but never joints):
+
+    p_0 = rest_0 + trans,                    G_0 = R_0
+    p_j = p_parent + G_parent @ (rest_j - rest_parent)
+    G_j = G_parent @ R_j
+
+with R_j the local rotation of joint j and G_j its global rotation.
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+from typing import Any, Sequence
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from mospa.body.joints import MIDLINE_JOINTS, MIRROR, NUM_JOINTS, PARENTS, REST_JOINTS_RAW
+from mospa.body.rotations import axis_angle_to_matrix, sixd_to_matrix
+
+# smplx's rule for how many of a model file's shapedirs columns are body shape: files with
+# at least 300 + 100 components (SMPL-X 2020) hold 300 shape then 100 expression
+# components; smaller files (SMPL-X v1.0/1.1) hold 10 shape then 10 expression components.
+_SMPLX_SHAPE_SPACE = 300
+_SMPLX_EXPRESSION_SPACE = 100
+
+_REQUIRED_KEYS = ("J_regressor", "v_template", "shapedirs")
+
+
+def _shape_str(x: Any) -> str:
+    return str(tuple(x.shape)) if hasattr(x, "shape") else type(x).__name__
+
+
+def _as_float_tensor(x: Any, name: str) -> Tensor:
+    if torch.is_tensor(x):
+        return x if x.is_floating_point() else x.to(torch.get_default_dtype())
+    try:
+        arr = np.asarray(x)
+    except Exception as exc:  # pragma: no cover - defensive
+        raise TypeError(f"{name}: cannot convert {type(x).__name__} to a tensor") from exc
+    t = torch.from_numpy(np.ascontiguousarray(arr))
+    return t if t.is_floating_point() else t.to(torch.get_default_dtype())
+
+
+def num_shape_components(num_shapedirs: int) -> int:
+    """How many leading columns of an SMPL-X file's `shapedirs` are body shape (smplx's rule)."""
+    if num_shapedirs >= _SMPLX_SHAPE_SPACE + _SMPLX_EXPRESSION_SPACE:
+        return _SMPLX_SHAPE_SPACE
+    return min(num_shapedirs, 10)
+
+
+def _load_model_file(path: str | os.PathLike) -> dict[str, Any]:
+    path = os.fspath(path)
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"SMPL-X model file not found: {path!r}")
+    ext = os.path.splitext(path)[1].lower()
+    try:
+        if ext == ".npz":
+            with np.load(path, allow_pickle=True) as data:
+                return {k: data[k] for k in data.files if k in _REQUIRED_KEYS}
+        if ext == ".pkl":
+            with open(path, "rb") as fh:
+                data = pickle.load(fh, encoding="latin1")
+            if not isinstance(data, dict):
+                raise ValueError(f"expected a dict, unpickled a {type(data).__name__}")
+            return {k: data[k] for k in _REQUIRED_KEYS if k in data}
+    except (OSError, ValueError, pickle.UnpicklingError, ImportError, ModuleNotFoundError) as exc:
+        raise ValueError(f"cannot read SMPL-X model file {path!r}: {exc}") from exc
+    raise ValueError(f"SMPL-X model file {path!r}: unknown extension {ext!r} (use .npz or .pkl)")
+
+
+def _dense(x: Any) -> np.ndarray:
+    if hasattr(x, "toarray"):  # scipy.sparse (SMPL-family .pkl files store J_regressor so)
+        x = x.toarray()
+    return np.asarray(x, dtype=np.float64)
+
+
+class Skeleton:
+    """Rest joint positions (25, 3) in metres plus the kinematic tree.
+
+    The rest joints live as a float64 CPU tensor; every method moves them to the input's
+    device and dtype (cached), so one Skeleton serves CPU and CUDA, float32 and float64.
+    """
+
+    def __init__(self, rest_joints: Any, parents: Sequence[int] = PARENTS) -> None:
+        rest = _as_float_tensor(rest_joints, "rest_joints").detach().to("cpu", torch.float64)
+        if rest.shape != (NUM_JOINTS, 3):
+            raise ValueError(
+                f"rest_joints: expected shape ({NUM_JOINTS}, 3), got {tuple(rest.shape)}"
+            )
+        parents = tuple(int(p) for p in parents)
+        if len(parents) != NUM_JOINTS or parents[0] != -1 or any(
+            not 0 <= p < i for i, p in enumerate(parents) if i > 0
+        ):
+            raise ValueError(
+                f"parents: expected {NUM_JOINTS} indices, -1 first, each parent before its "
+                f"child; got {parents}"
+            )
+        self._rest = rest.contiguous()
+        self.parents: tuple[int, ...] = parents
+        # Joints that are somebody's parent: only their global rotations are needed for
+        # positions (leaves such as the wrists, feet, jaw and eyes are skipped).
+        self._inner = frozenset(p for p in parents if p >= 0)
+        self._cache: dict[tuple[torch.device, torch.dtype], tuple[Tensor, Tensor]] = {}
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def default(cls) -> "Skeleton":
+        """The REFERENCE rest joints, mirror-averaged left/right, midline joints at x = 0.
+
+        For each left/right pair the left joint gets x = (x_l - x_r) / 2 (> 0, +x is the
+        body's left) and the right joint its negative; y and z are the pair's averages.
+        """
+        raw = np.asarray(REST_JOINTS_RAW, dtype=np.float64)
+        rest = raw.copy()
+        for i, j in enumerate(MIRROR):
+            if i == j:
+                continue
+            rest[i, 0] = 0.5 * (raw[i, 0] - raw[j, 0])
+            rest[i, 1:] = 0.5 * (raw[i, 1:] + raw[j, 1:])
+        rest[list(MIDLINE_JOINTS), 0] = 0.0
+        return cls(rest)
+
+    @classmethod
+    def from_smplx(cls, path: str | os.PathLike, betas: Any = None) -> "Skeleton":
+        """Rest joints of a real SMPL-X model file (.npz or .pkl) for the given shape.
+
+        rest = (J_regressor @ (v_template + shapedirs[..., :n] @ betas[:n]))[:25], where n is
+        min(len(betas), number of shape components of the file): 300 for SMPL-X 2020 files
+        (400 shapedirs columns, the last 100 are expressions), 10 for older files (20
+        columns). Extra betas are ignored, as smplx ignores them; missing ones count as 0.
+        """
+        data = _load_model_file(path)
+        missing = [k for k in _REQUIRED_KEYS if k not in data]
+        if missing:
+            raise KeyError(f"SMPL-X model file {os.fspath(path)!r} lacks keys {missing}")
+        v_template = _dense(data["v_template"])
+        shapedirs = _dense(data["shapedirs"])
+        regressor = _dense(data["J_regressor"])
+        if shapedirs.ndim == 2:
+            shapedirs = shapedirs[:, :, None]
+        n_verts = v_template.shape[0]
+        if (
+            v_template.shape != (n_verts, 3)
+            or shapedirs.ndim != 3
+            or shapedirs.shape[:2] != (n_verts, 3)
+            or regressor.ndim != 2
+            or regressor.shape[1] != n_verts
+            or regressor.shape[0] < NUM_JOINTS
+        ):
+            raise ValueError(
+                f"SMPL-X model file {os.fspath(path)!r}: inconsistent shapes v_template "
+                f"{v_template.shape} (expected (V, 3)), shapedirs {shapedirs.shape} (expected "
+                f"(V, 3, K)), J_regressor {regressor.shape} (expected (>= {NUM_JOINTS}, V))"
+            )
+        shaped = v_template
+        if betas is not None:
+            b = (betas.detach().cpu().double().numpy() if torch.is_tensor(betas)
+                 else np.asarray(betas, dtype=np.float64))
+            if b.ndim == 2 and b.shape[0] == 1:
+                b = b[0]
+            if b.ndim != 1:
+                raise ValueError(f"betas: expected shape (K,) or (1, K), got {b.shape}")
+            n = min(b.shape[0], num_shape_components(shapedirs.shape[2]))
+            if n > 0:
+                shaped = v_template + shapedirs[:, :, :n] @ b[:n]
+        rest = regressor[:NUM_JOINTS] @ shaped
+        return cls(rest)
+
+    # ------------------------------------------------------------------ tensors
+    @property
+    def rest_joints(self) -> Tensor:
+        """(25, 3) float64 CPU tensor (a copy)."""
+        return self._rest.clone()
+
+    def to(self, device: Any = None, dtype: torch.dtype | None = None) -> "Skeleton":
+        """Pre-warm the cache for `device`/`dtype`; returns self (methods move data anyway)."""
+        ref = torch.empty(0, device=device, dtype=dtype or torch.float32)
+        self._tensors_like(ref)
+        return self
+
+    def _tensors_like(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        """(rest (25, 3), offsets (25, 3)) on x's device and dtype; offsets[0] = rest[0]."""
+        dtype = x.dtype if x.is_floating_point() else torch.get_default_dtype()
+        key = (x.device, dtype)
+        hit = self._cache.get(key)
+        if hit is None:
+            offsets = self._rest.clone()
+            offsets[1:] -= self._rest[list(self.parents[1:])]
+            hit = (self._rest.to(x.device, dtype), offsets.to(x.device, dtype))
+            self._cache[key] = hit
+        return hit
+
+    def offsets_like(self, x: Tensor) -> Tensor:
+        """(25, 3) bone offsets rest_j - rest_parent (offsets[0] = rest pelvis) like x."""
+        return self._tensors_like(x)[1]
+
+    def rest_like(self, x: Tensor) -> Tensor:
+        """(25, 3) rest joints on x's device and dtype."""
+        return self._tensors_like(x)[0]
+
+    def __getstate__(self) -> dict[str, Any]:
+        # Device copies are a cache: never pickle them (DataLoader workers, checkpoints).
+        return {"_rest": self._rest, "parents": self.parents, "_inner": self._inner}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._cache = {}
+
+    # ------------------------------------------------------------------ kinematics
+    def fk_matrices(
+        self, rotmats: Tensor, trans: Tensor, return_global: bool = False
+    ) -> Tensor | tuple[Tensor, Tensor]:
+        """Local rotation matrices (..., 25, 3, 3) and trans (..., 3) -> joints (..., 25, 3).
+
+        `trans` broadcasts against the leading dims. With return_global=True also returns the
+        global rotations (..., 25, 3, 3).
+        """
+        if not torch.is_tensor(rotmats) or rotmats.dim() < 3 or tuple(rotmats.shape[-3:]) != (
+            NUM_JOINTS, 3, 3
+        ):
+            raise ValueError(
+                f"fk_matrices: expected rotmats of shape (..., {NUM_JOINTS}, 3, 3), "
+                f"got {_shape_str(rotmats)}"
+            )
+        trans = self._check_trans(trans, rotmats, rotmats.shape[:-3], "fk_matrices")
+        lead = torch.broadcast_shapes(rotmats.shape[:-3], trans.shape[:-1])
+        rotmats = rotmats.expand(*lead, NUM_JOINTS, 3, 3)
+        trans = trans.expand(*lead, 3)
+        _, offsets = self._tensors_like(rotmats)
+
+        glob: list[Tensor | None] = [rotmats[..., 0, :, :]] + [None] * (NUM_JOINTS - 1)
+        pos: list[Tensor] = [offsets[0] + trans]
+        for j in range(1, NUM_JOINTS):
+            p = self.parents[j]
+            gp = glob[p]
+            pos.append(pos[p] + (gp @ offsets[j].unsqueeze(-1)).squeeze(-1))
+            if return_global or j in self._inner:
+                glob[j] = gp @ rotmats[..., j, :, :]
+        joints = torch.stack(pos, dim=-2)
+        if return_global:
+            return joints, torch.stack(glob, dim=-3)
+        return joints
+
+    def fk(self, poses: Tensor, trans: Tensor, return_global: bool = False):
+        """Axis-angle poses (..., 25 or 55, 3) and trans (..., 3) -> joints (..., 25, 3).
+
+        Only the first 25 joints of the pose are used (hands and face do not move them).
+        """
+        if not torch.is_tensor(poses):
+            poses = _as_float_tensor(poses, "poses")
+        if poses.dim() < 2 or poses.shape[-1] != 3 or poses.shape[-2] not in (NUM_JOINTS, 55):
+            raise ValueError(
+                f"fk: expected axis-angle poses of shape (..., {NUM_JOINTS}, 3) or (..., 55, 3), "
+                f"got {_shape_str(poses)}"
+            )
+        rotmats = axis_angle_to_matrix(poses[..., :NUM_JOINTS, :])
+        return self.fk_matrices(rotmats, trans, return_global=return_global)
+
+    def fk_6d(self, rot6d: Tensor, trans: Tensor, return_global: bool = False):
+        """6D local rotations (..., 25, 6) and trans (..., 3) -> joints (..., 25, 3)."""
+        if not torch.is_tensor(rot6d) or rot6d.dim() < 2 or tuple(rot6d.shape[-2:]) != (
+            NUM_JOINTS, 6
+        ):
+            raise ValueError(
+                f"fk_6d: expected 6D rotations of shape (..., {NUM_JOINTS}, 6), "
+                f"got {_shape_str(rot6d)}"
+            )
+        return self.fk_matrices(sixd_to_matrix(rot6d), trans, return_global=return_global)
+
+    @staticmethod
+    def _check_trans(trans: Any, ref: Tensor, lead: torch.Size, fn: str) -> Tensor:
+        if not torch.is_tensor(trans):
+            trans = _as_float_tensor(trans, "trans")
+        if trans.dim() < 1 or trans.shape[-1] != 3:
+            raise ValueError(
+                f"{fn}: expected trans of shape (..., 3) with leading dims {tuple(lead)}, "
+                f"got {_shape_str(trans)}"
+            )
+        try:
+            torch.broadcast_shapes(lead, trans.shape[:-1])
+        except RuntimeError:
+            raise ValueError(
+                f"{fn}: trans of shape {tuple(trans.shape)} does not match the rotations' "
+                f"leading dims {tuple(lead)} (expected trans of shape {tuple(lead) + (3,)})"
+            ) from None
+        return trans.to(device=ref.device, dtype=ref.dtype)
+
+    def __repr__(self) -> str:
+        height = float(self._rest[:, 1].max() - self._rest[:, 1].min())
+        return f"Skeleton(joints={NUM_JOINTS}, rest height span {height:.3f} m)"
+
+
+__all__ = ["Skeleton", "num_shape_components"]
