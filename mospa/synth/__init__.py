@@ -1,0 +1,10 @@
+"""Built-in generator of a synthetic SAM-like dataset (no downloads needed).
+
+- :mod:`mospa.synth.sounds` -- procedural sound classes (``SOUND_CLASSES``), clip placement
+  (``make_clip``) and the loudness envelope (``envelope``).
+- :mod:`mospa.synth.binaural` -- renders a mono source at a (possibly moving) position in the
+  listener's local frame to the left and right ear (Woodworth ITD, Brown-Duda head shadow,
+  rear low-pass shelf, distance gain; optional KEMAR HRTF through ``mospa[hrtf]``).
+
+Local frame everywhere: Y up, +x toward the listener's left, the listener faces +z.
+"""
