@@ -1,0 +1,48 @@
+"""Gaussian diffusion core, independent of the network: schedules, forward and reverse maths,
+respacing, DDPM / DDIM sampling, classifier-free guidance and condition dropout.
+
+The denoiser protocol is `model_fn(x_t, t, cond, drop_mask=None) -> model_out` (see
+`mospa.diffusion.sampling`).
+"""
+
+from mospa.diffusion.gaussian import (
+    GaussianDiffusion,
+    MeanVariance,
+    TrainingTargets,
+    gaussian_nll,
+    normal_kl,
+)
+from mospa.diffusion.sampling import (
+    Inpaint,
+    condition_dropout_masks,
+    full_drop_mask,
+    guided,
+    sample,
+)
+from mospa.diffusion.schedule import (
+    cosine_alpha_bar,
+    cosine_betas,
+    linear_betas,
+    make_betas,
+    sample_timesteps,
+    space_timesteps,
+)
+
+__all__ = [
+    "GaussianDiffusion",
+    "Inpaint",
+    "MeanVariance",
+    "TrainingTargets",
+    "condition_dropout_masks",
+    "cosine_alpha_bar",
+    "cosine_betas",
+    "full_drop_mask",
+    "gaussian_nll",
+    "guided",
+    "linear_betas",
+    "make_betas",
+    "normal_kl",
+    "sample",
+    "sample_timesteps",
+    "space_timesteps",
+]
