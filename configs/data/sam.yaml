@@ -1,0 +1,6 @@
+# The real SAM dataset as released. Point data.root at the folder that holds
+# audio/, motion/, splits/, audio.txt, ssl.npy, subject_ids.txt.
+root: data/SAM
+# Which id digit means which genre is not stated by the release: check before trusting it.
+genre_map: {"0": dull, "1": neutral, "2": sensitive}
+batch_size: 128

@@ -1,0 +1,204 @@
+"""The ``mospa`` command line: ``mospa <command> [flags] [key=value ...]``.
+
+Every command takes OmegaConf dotlist overrides (``data.root=/data/SAM``) and group choices
+(``data=sam``, ``experiment=demo``) after its flags. Imports are done inside each command so
+``mospa --help`` stays instant.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Callable, Sequence
+
+COMMANDS: dict[str, Callable[[argparse.Namespace], int | None]] = {}
+
+
+class CLIError(Exception):
+    """An error to print without a traceback (the message says what to fix)."""
+
+
+def _config(args: argparse.Namespace, extra: Sequence[str] = ()):
+    from mospa.config import compose
+
+    return compose(list(extra) + list(args.overrides))
+
+
+# ---------------------------------------------------------------- config
+def cmd_config_show(args):
+    from mospa.config import to_yaml
+
+    print(to_yaml(_config(args)), end="")
+
+
+def cmd_config_groups(args):
+    from mospa.config import groups
+
+    for g, names in groups().items():
+        print(f"{g}: {', '.join(names)}")
+
+
+# ---------------------------------------------------------------- data
+def cmd_data_features(args):
+    from mospa.config import config_beside, save_config
+    from mospa.data.audio import features_command
+
+    cfg = _config(args)
+    if bool(args.stereo) == bool(args.left or args.right):
+        raise CLIError("give either --left L.wav --right R.wav, or --stereo S.wav")
+    if not args.stereo and not (args.left and args.right):
+        raise CLIError("--left and --right are both needed (one mono file per ear)")
+    parts = args.parts.split(",") if args.parts else list(cfg.data.feature_parts)
+    feats = features_command(left=args.left, right=args.right, stereo=args.stereo, out=args.out, parts=parts)
+    save_config(cfg, config_beside(args.out))
+    print(f"wrote {args.out}: {feats.shape[0]} frames x {feats.shape[1]} dims")
+
+
+def cmd_data_check(args):
+    from mospa.data.layout import check_command
+
+    cfg = _config(args, [f"data.root={args.root}"])
+    return check_command(cfg)
+
+
+def cmd_data_synth(args):
+    from mospa.synth.generate import synth_command
+
+    overrides = [f"data.synth.dir={args.out}"]
+    if args.sequences is not None:
+        overrides.append(f"data.synth.sequences={args.sequences}")
+    if args.seed is not None:
+        overrides.append(f"data.synth.seed={args.seed}")
+    if args.workers is not None:
+        overrides.append(f"data.synth.workers={args.workers}")
+    return synth_command(_config(args, overrides))
+
+
+def cmd_train(args):
+    from mospa.training.run import train
+
+    run_dir = train(_config(args))
+    print(f"run folder: {run_dir}")
+
+
+def cmd_sample(args):
+    from mospa.sampling import sample_command
+
+    return sample_command(args)
+
+
+def cmd_demo(args):
+    from mospa.demo import demo_command
+
+    return demo_command(args.out, overrides=list(args.overrides))
+
+
+# ---------------------------------------------------------------- parser
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="mospa",
+        description="Spatial-audio-driven human motion generation (after MOSPA, NeurIPS 2025).",
+        epilog="Every command takes key=value config overrides after its flags, e.g. data.root=/data/SAM.",
+    )
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+
+    def add(parent, name, fn, help_):
+        sp = parent.add_parser(name, help=help_, description=help_)
+        sp.set_defaults(func=fn)
+        return sp
+
+    cfg = sub.add_parser("config", help="show the resolved configuration").add_subparsers(dest="sub", metavar="SUB")
+    add(cfg, "show", cmd_config_show, "print the resolved config for the given overrides")
+    add(cfg, "groups", cmd_config_groups, "list config groups and their files")
+
+    data = sub.add_parser("data", help="datasets: check, features, synthetic data").add_subparsers(dest="sub", metavar="SUB")
+    sp = add(data, "features", cmd_data_features, "extract the binaural audio features of one clip to a .npy (frames, dims)")
+    sp.add_argument("--left", help="left-ear mono wav")
+    sp.add_argument("--right", help="right-ear mono wav")
+    sp.add_argument("--stereo", help="one stereo wav (channel 0 = left ear)")
+    sp.add_argument("--parts", help="comma-separated feature parts (default: data.feature_parts)")
+    sp.add_argument("--out", required=True, help="output .npy")
+    sp = add(data, "check", cmd_data_check, "validate a folder in the SAM layout and print a summary")
+    sp.add_argument("root", help="dataset folder (audio/, motion/, splits/ ...)")
+    sp = add(data, "synth", cmd_data_synth, "generate the built-in synthetic SAM-like dataset")
+    sp.add_argument("--out", required=True, help="output folder")
+    sp.add_argument("--sequences", type=int, help="number of sequences (default data.synth.sequences)")
+    sp.add_argument("--seed", type=int, help="random seed (default data.synth.seed)")
+    sp.add_argument("--workers", type=int, help="parallel worker processes")
+
+    add(sub, "train", cmd_train, "train a model (e.g. mospa train experiment=demo run.dir=runs/demo)")
+
+    sp = add(sub, "sample", cmd_sample, "generate motion for binaural audio from a trained checkpoint")
+    sp.add_argument("--ckpt", required=True, help="checkpoint written by mospa train")
+    sp.add_argument("--left", help="left-ear mono wav")
+    sp.add_argument("--right", help="right-ear mono wav")
+    sp.add_argument("--stereo", help="one stereo wav (channel 0 = left ear)")
+    sp.add_argument("--input-dir", help="folder of {clip}_l.wav/{clip}_r.wav pairs (optional {clip}_ssl.npy)")
+    sp.add_argument("--source", help="static source position x,y,z (metres, character's local frame)")
+    sp.add_argument("--source-file", help="per-frame source positions (N, 3) .npy, resampled to the clip")
+    sp.add_argument("--genre", default="neutral", help="dull | neutral | sensitive")
+    sp.add_argument("--steps", type=int, help="sampling steps (default: the checkpoint's diffusion.sample_steps)")
+    sp.add_argument("--guidance", type=float, help="classifier-free guidance scale (1.0 = off)")
+    sp.add_argument("--sampler", choices=["ddpm", "ddim"], help="sampler (default: the checkpoint's)")
+    sp.add_argument("--seed", type=int, default=0)
+    sp.add_argument("--device", default="cpu")
+    sp.add_argument("--out", required=True, help="output .npz (a folder with --input-dir)")
+
+    sp = add(sub, "demo", cmd_demo, "run the main job end to end on the built-in synthetic data")
+    sp.add_argument("--out", default="outputs/demo", help="output folder")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args, extra = parser.parse_known_args(argv)
+    bad = [t for t in extra if "=" not in t or t.startswith("-")]
+    if bad:
+        parser.error(f"unrecognised arguments: {' '.join(bad)} (config overrides look like key=value)")
+    args.overrides = extra
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    from mospa.config import ConfigError
+
+    try:
+        rc = args.func(args)
+    except (CLIError, ConfigError) as e:
+        print(f"mospa: error: {e}", file=sys.stderr)
+        return 2
+    except _user_errors() as e:
+        print(f"mospa: error: {e}", file=sys.stderr)
+        return 1
+    return int(rc or 0)
+
+
+def _user_errors() -> tuple[type[BaseException], ...]:
+    """Exceptions whose message is written for the user (file named, fix said)."""
+    errs: list[type[BaseException]] = [FileNotFoundError]
+    try:
+        from mospa.training.run import TrainingError
+
+        errs.append(TrainingError)
+        from mospa.sampling import SamplingError
+
+        errs.append(SamplingError)
+    except ImportError:  # pragma: no cover
+        pass
+    try:
+        from mospa.data.audio import AudioError
+
+        errs.append(AudioError)
+    except ImportError:  # pragma: no cover
+        pass
+    try:
+        from mospa.data.layout import DatasetError
+
+        errs.append(DatasetError)
+    except ImportError:  # pragma: no cover
+        pass
+    return tuple(errs)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,818 @@
+"""The audio feature recipe: binaural audio -> per-frame features (the single source of truth).
+
+Per ear, 1136 dims at 120 frames a second (sr 30720 Hz, n_fft 2048, hop 256, Hann window,
+librosa's defaults otherwise: ``center=True`` with zero padding). Parts, in this order:
+
+==============  ====  ==========================================================================
+part            dims  how
+==============  ====  ==========================================================================
+mfcc              20  mel power spectrogram -> ``power_to_db(ref=np.max)`` (per ear) -> MFCC
+mfcc_delta        20  ``librosa.feature.delta(mfcc, width=3)`` over time
+chroma_cqt        12  on the HPSS harmonic waveform, 7 octaves
+chroma_stft       12  on the HPSS harmonic waveform
+onset              1  ``onset_strength`` of the HPSS percussive waveform, median aggregate
+tempogram       1068  from that onset envelope, ``win_length = int(8.9 * sr / hop)``
+beats              1  one-hot of ``beat_track`` frames on that onset envelope
+rms                1  ``librosa.feature.rms`` of the STFT magnitude, frame length 2048
+active             1  ``rms > 0.01``
+==============  ====  ==========================================================================
+
+Both ears are concatenated, ``[left 1136 | right 1136]`` = 2272 dims; frames are trimmed to
+the shortest part; no normalisation. The dataset works at 30 fps: :func:`to_fps` keeps every
+4th 120-fps frame starting at frame 0.
+
+Two implementations of the same numbers live here:
+
+* :func:`reference_ear_features` is the plain per-call librosa recipe, as a user would write
+  it (every call computes its own STFT / HPSS). It is the baseline and the test oracle.
+* :func:`extract_features` is the fast path, about 4x faster on one thread. It computes one
+  STFT per ear and derives the mel spectrogram (``|S|^2``), the RMS (``|S|``) and HPSS
+  from it, inverts the harmonic / percussive STFTs only once each, and replaces the slow
+  steps by exact equivalents: HPSS's two 31-wide median filters run through scipy's 1-D rank
+  filter (10x faster than the n-d one librosa calls), both soft masks share one pass over
+  cache-sized blocks of frames, the tempograms autocorrelate contiguous blocks of windows,
+  the tuning estimates only visit the bins ``piptrack`` can keep, the chroma_cqt tuning
+  reuses every second frame of the harmonic STFT, and the CQT filter bank is built once per
+  tuning value and cached (``_cqt_filter_bank``). Every shortcut was checked against the
+  reference and kept only when the values are equal: on the test signals the two paths are
+  bit-for-bit identical (``tests/test_audio_features.py``).
+  Shortcuts tried and rejected because they change values:
+
+  - chroma_stft from the harmonic spectrogram ``|H|^2`` instead of ``|stft(istft(H))|^2``
+    (the masked STFT is not a consistent STFT; max abs diff about 0.08 on a 0..1 scale);
+  - onset strength from the mel spectrogram of ``|P|^2`` instead of ``stft(istft(P))``
+    (max abs diff about 1.3 on an envelope whose maximum is about 1.8);
+  - mel spectrogram / chroma projections / RMS computed on the two-ear stack in one call
+    (the batched matrix product sums in another order: relative diffs about 1e-7), so those
+    stay per ear;
+  - ``power_to_db(ref=np.max)`` and the onset's ``top_db`` clip over both ears together (they
+    would take the maximum over both ears); they stay per ear, as do the tuning estimates;
+  - not shortcuts but no faster: a numba sorted-window median (slower than scipy's 1-D rank
+    filter) and threads across ears (the rank filter holds the GIL; the FFT-bound steps
+    gained nothing on two cores).
+
+Beats are a one-hot at 120 fps; :func:`to_fps` keeps every 4th frame, so at 30 fps a beat
+survives only when its 120-fps frame index is a multiple of 4 (as in the release).
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+import tempfile
+import types
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+
+import librosa
+import numpy as np
+import scipy.fft
+import scipy.ndimage
+import scipy.sparse
+import scipy.signal
+import soundfile as sf
+
+try:  # piptrack's parabolic-shift helper, used by _estimate_tuning (private in librosa 0.11)
+    from librosa.core.pitch import _parabolic_interpolation
+except ImportError:  # pragma: no cover - a librosa without it falls back to estimate_tuning
+    _parabolic_interpolation = None
+
+__all__ = [
+    "ACTIVE_THRESHOLD",
+    "AudioError",
+    "EAR_DIMS",
+    "FEATURE_FPS",
+    "FEATURE_PARTS",
+    "HOP",
+    "MAX_EAR_MISMATCH_S",
+    "N_FFT",
+    "RECIPE_VERSION",
+    "SAMPLE_RATE",
+    "TEMPOGRAM_WIN",
+    "extract_features",
+    "feature_dims",
+    "features_command",
+    "features_from_files",
+    "load_ears",
+    "load_stereo",
+    "normalize_parts",
+    "part_slices",
+    "reference_ear_features",
+    "to_fps",
+]
+
+# --------------------------------------------------------------------------------------------
+# The recipe's constants
+# --------------------------------------------------------------------------------------------
+
+#: Bump whenever anything below changes the numbers (feature caches key on it).
+RECIPE_VERSION = "mospa-audio-1136-v1"
+
+SAMPLE_RATE = 30720
+N_FFT = 2048
+HOP = 256
+#: Frame rate of the features as computed (SAMPLE_RATE / HOP).
+FEATURE_FPS = SAMPLE_RATE // HOP
+N_MFCC = 20
+DELTA_WIDTH = 3
+CQT_OCTAVES = 7
+CQT_BINS_PER_OCTAVE = 36  # librosa's chroma_cqt default, written out because tuning uses it
+N_CHROMA = 12
+HPSS_KERNEL = 31  # librosa's default, both median filters
+TEMPOGRAM_WIN = int(8.9 * SAMPLE_RATE / HOP)  # 1068
+#: The beat tracker's own tempo estimate uses librosa's default 8-s autocorrelation window.
+BEAT_TEMPO_WIN = int(librosa.time_to_frames(8.0, sr=SAMPLE_RATE, hop_length=HOP))
+ACTIVE_THRESHOLD = 0.01
+#: Ears whose durations differ by more than this are rejected; smaller gaps are trimmed.
+MAX_EAR_MISMATCH_S = 0.010
+
+#: Part name -> dims per ear, in the canonical order.
+FEATURE_PARTS: Mapping[str, int] = types.MappingProxyType(
+    {
+        "mfcc": N_MFCC,
+        "mfcc_delta": N_MFCC,
+        "chroma_cqt": N_CHROMA,
+        "chroma_stft": N_CHROMA,
+        "onset": 1,
+        "tempogram": TEMPOGRAM_WIN,
+        "beats": 1,
+        "rms": 1,
+        "active": 1,
+    }
+)
+EAR_DIMS = sum(FEATURE_PARTS.values())  # 1136
+
+_HARMONIC_PARTS = frozenset({"chroma_cqt", "chroma_stft"})
+_ONSET_PARTS = frozenset({"onset", "tempogram", "beats"})
+_MEL_PARTS = frozenset({"mfcc", "mfcc_delta"})
+_RMS_PARTS = frozenset({"rms", "active"})
+
+
+class AudioError(ValueError):
+    """Audio that cannot be turned into features: unreadable, empty, wrong channels, ..."""
+
+
+# --------------------------------------------------------------------------------------------
+# Layout
+# --------------------------------------------------------------------------------------------
+
+
+def normalize_parts(parts: str | Iterable[str] | None = None) -> tuple[str, ...]:
+    """Validate a part selection and return it in canonical order, without duplicates.
+
+    ``None`` means every part. A string is one name or a comma-separated list
+    (``"mfcc,tempogram"``). Unknown names raise ``ValueError`` listing the valid ones.
+    """
+    if parts is None:
+        return tuple(FEATURE_PARTS)
+    if isinstance(parts, str):
+        parts = [p.strip() for p in parts.split(",") if p.strip()]
+    wanted = list(parts)
+    unknown = [p for p in wanted if p not in FEATURE_PARTS]
+    if unknown:
+        raise ValueError(
+            f"unknown audio feature part(s) {unknown}; valid parts are {list(FEATURE_PARTS)}"
+        )
+    if not wanted:
+        raise ValueError(
+            f"empty audio feature part selection; valid parts are {list(FEATURE_PARTS)}"
+        )
+    return tuple(p for p in FEATURE_PARTS if p in wanted)
+
+
+def feature_dims(parts: str | Iterable[str] | None = None, *, ears: int = 2) -> int:
+    """Width of the feature vector: ``ears=2`` (default) for both ears, ``ears=1`` per ear.
+
+    ``feature_dims() == 2272``, ``feature_dims(ears=1) == 1136``.
+    """
+    if ears not in (1, 2):
+        raise ValueError(f"ears must be 1 or 2, got {ears}")
+    return ears * sum(FEATURE_PARTS[p] for p in normalize_parts(parts))
+
+
+def part_slices(
+    parts: str | Iterable[str] | None = None, *, ears: int = 2
+) -> dict[str, tuple[slice, ...]]:
+    """Columns of each selected part in the feature vector: name -> one slice per ear.
+
+    With both ears the vector is ``[left parts | right parts]``, so for the full recipe
+    ``part_slices()["rms"] == (slice(1134, 1135), slice(2270, 2271))``.
+    """
+    names = normalize_parts(parts)
+    per_ear = feature_dims(names, ears=1)
+    out: dict[str, tuple[slice, ...]] = {}
+    start = 0
+    for name in names:
+        stop = start + FEATURE_PARTS[name]
+        out[name] = tuple(slice(e * per_ear + start, e * per_ear + stop) for e in range(ears))
+        start = stop
+    return out
+
+
+def to_fps(features: np.ndarray, fps: int = 30, parts: str | Iterable[str] | None = None) -> np.ndarray:
+    """Downsample 120-fps feature frames (axis 0) to ``fps``: keep every (120 // fps)-th frame
+    starting at frame 0. ``fps`` must divide 120; ``fps=120`` returns the input.
+
+    When ``parts`` (the parts the columns hold, as laid out by :func:`extract_features`) is
+    given, the ``beats`` columns are max-pooled over each group of frames instead: a beat on
+    any of the four 120-fps frames survives at 30 fps. Plain decimation (the release) keeps
+    only the beats that fall on a multiple of four, about a quarter of them.
+    """
+    step = _frame_step(fps)
+    out = features[::step]
+    if parts is None or step == 1 or "beats" not in normalize_parts(parts):
+        return out
+    out = np.array(out, copy=True)
+    n = features.shape[0]
+    pad = (-n) % step
+    for sl in part_slices(parts, ears=features.shape[1] // feature_dims(parts, ears=1))["beats"]:
+        col = features[:, sl]
+        if pad:
+            col = np.concatenate([col, np.zeros((pad, col.shape[1]), col.dtype)])
+        out[:, sl] = col.reshape(-1, step, col.shape[1]).max(axis=1)
+    return out
+
+
+def _frame_step(fps: int) -> int:
+    if not isinstance(fps, (int, np.integer)) or fps <= 0 or FEATURE_FPS % fps:
+        raise ValueError(f"fps must be a positive divisor of {FEATURE_FPS}, got {fps!r}")
+    return FEATURE_FPS // int(fps)
+
+
+# --------------------------------------------------------------------------------------------
+# The reference recipe (plain librosa; the baseline and the test oracle)
+# --------------------------------------------------------------------------------------------
+
+
+def _check_signal(y: np.ndarray, sr: int, what: str) -> np.ndarray:
+    if sr != SAMPLE_RATE:
+        raise ValueError(f"the recipe is defined at sr={SAMPLE_RATE}, got sr={sr}; resample first")
+    y = np.asarray(y, dtype=np.float32)
+    if y.ndim != 1:
+        raise AudioError(f"{what}: expected a 1-D signal, got shape {y.shape}")
+    if y.shape[0] < N_FFT:
+        raise AudioError(f"{what}: {y.shape[0]} samples is shorter than one frame ({N_FFT})")
+    if not np.isfinite(y).all():
+        raise AudioError(f"{what}: contains NaN or inf samples")
+    return y
+
+
+def reference_ear_features(y: np.ndarray, sr: int = SAMPLE_RATE) -> np.ndarray:
+    """One ear's full 1136-d features at 120 fps, (frames, 1136) float32, the plain way.
+
+    Every librosa call gets the waveform and computes what it needs itself. ``y`` is cast to
+    float32 first (as :func:`load_ears` returns it), so the STFTs are complex64.
+    """
+    y = _check_signal(y, sr, "reference_ear_features")
+    stft = dict(n_fft=N_FFT, hop_length=HOP)
+
+    mel = librosa.feature.melspectrogram(y=y, sr=sr, **stft)
+    mfcc = librosa.feature.mfcc(S=librosa.power_to_db(mel, ref=np.max), n_mfcc=N_MFCC)
+    mfcc_delta = librosa.feature.delta(mfcc, width=DELTA_WIDTH)
+
+    y_harm, y_perc = librosa.effects.hpss(y, **stft)
+    chroma_cqt = librosa.feature.chroma_cqt(
+        y=y_harm, sr=sr, hop_length=HOP, n_octaves=CQT_OCTAVES
+    )
+    chroma_stft = librosa.feature.chroma_stft(y=y_harm, sr=sr, **stft)
+
+    onset = librosa.onset.onset_strength(y=y_perc, sr=sr, aggregate=np.median, **stft)
+    tempogram = librosa.feature.tempogram(
+        onset_envelope=onset, sr=sr, hop_length=HOP, win_length=TEMPOGRAM_WIN
+    )
+    _, beat_frames = librosa.beat.beat_track(onset_envelope=onset, sr=sr, hop_length=HOP)
+    beats = np.zeros_like(onset)
+    beats[beat_frames] = 1.0
+
+    magnitude = np.abs(librosa.stft(y, **stft))
+    rms = librosa.feature.rms(S=magnitude, frame_length=N_FFT, hop_length=HOP)
+    active = (rms > ACTIVE_THRESHOLD).astype(np.float32)
+
+    rows = [mfcc, mfcc_delta, chroma_cqt, chroma_stft, onset[None], tempogram,
+            beats[None], rms, active]
+    n_frames = min(r.shape[-1] for r in rows)
+    return np.concatenate([r[:, :n_frames] for r in rows], axis=0).T.astype(np.float32)
+
+
+# --------------------------------------------------------------------------------------------
+# The fast path
+# --------------------------------------------------------------------------------------------
+
+
+def _median_filter_last_axis(x: np.ndarray, size: int) -> np.ndarray:
+    """Exact running median over the last axis with scipy's 'reflect' boundary.
+
+    Equals ``scipy.ndimage.median_filter(x, size=(1, ..., size), mode="reflect")`` (what
+    ``librosa.decompose.hpss`` calls) but runs scipy's fast 1-D rank filter once over all
+    rows laid end to end: each row is padded by ``size // 2`` mirrored samples (numpy's
+    'symmetric' is scipy's 'reflect'), so no window reaches into a neighbouring row. The
+    median of an odd-sized window is one of its samples, so the result is bit-for-bit the
+    same. The n-d filter visits the whole 31-sample footprint per output; the 1-D one keeps
+    a running order and is about 10x faster.
+    """
+    half = size // 2
+    rows = x.shape[-1]
+    if rows <= half:  # the mirror would have to repeat; leave that to scipy's n-d filter
+        footprint = (1,) * (x.ndim - 1) + (size,)
+        return scipy.ndimage.median_filter(x, size=footprint, mode="reflect")
+    padded = np.pad(x, [(0, 0)] * (x.ndim - 1) + [(half, half)], mode="symmetric")
+    flat = scipy.ndimage.median_filter(padded.reshape(-1), size=size, mode="reflect")
+    return flat.reshape(padded.shape)[..., half:-half]
+
+
+def _median_filter(x: np.ndarray, size: int, axis: int) -> np.ndarray:
+    moved = np.ascontiguousarray(np.moveaxis(x, axis, -1))
+    return np.moveaxis(_median_filter_last_axis(moved, size), -1, axis)
+
+
+def _hpss_masks(harm: np.ndarray, perc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Both of librosa's HPSS soft masks (power 2, margin 1) in one pass.
+
+    ``librosa.util.softmask(harm, perc)`` and ``softmask(perc, harm)`` share the scale
+    ``Z = max(harm, perc)`` and the sum ``a + b`` of the two squared ratios, so this computes
+    them once; every element goes through the same float32 operations as in librosa.
+    """
+    scale = np.maximum(harm, perc)
+    bad = scale < np.finfo(scale.dtype).tiny
+    scale[bad] = 1
+    a = harm / scale
+    a **= 2.0
+    b = perc / scale
+    b **= 2.0
+    total = a + b
+    np.divide(a, total, out=a, where=~bad)
+    np.divide(b, total, out=b, where=~bad)
+    a[bad] = 0.0
+    b[bad] = 0.0
+    return a, b
+
+
+def _hpss_spectra(
+    spec: np.ndarray,
+    harm_med: np.ndarray,
+    perc_med: np.ndarray,
+    harmonic: bool,
+    percussive: bool,
+    block: int = 64,
+) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """``librosa.decompose.hpss(spec)`` given its two median-filtered magnitudes.
+
+    Returns the harmonic and percussive complex spectra ``(|D| * mask) * phase`` (either can
+    be skipped), computed ``block`` frames at a time so the temporaries stay in cache; the
+    operations per element are librosa's (``magphase``, ``softmask``, the two products).
+    """
+    harm = np.empty_like(spec) if harmonic else None
+    perc = np.empty_like(spec) if percussive else None
+    for lead in np.ndindex(spec.shape[:-2]):
+        for start in range(0, spec.shape[-1], block):
+            cols = lead + (slice(None), slice(start, start + block))
+            magnitude, phase = librosa.magphase(spec[cols])
+            mask_harm, mask_perc = _hpss_masks(harm_med[cols], perc_med[cols])
+            if harm is not None:
+                harm[cols] = (magnitude * mask_harm) * phase
+            if perc is not None:
+                perc[cols] = (magnitude * mask_perc) * phase
+    return harm, perc
+
+
+def _tempogram(onset: np.ndarray, win_length: int, block: int = 64) -> np.ndarray:
+    """``librosa.feature.tempogram(onset_envelope=onset, win_length=...)``, same values.
+
+    librosa runs its autocorrelation FFT down the frame axis of one big (win, frames) array;
+    here the windows are rows, taken ``block`` frames at a time so the working arrays stay in
+    cache (about 1.5x faster), with the same 1-D transforms and float64 arithmetic per
+    window. Works on (..., frames) envelopes; returns (..., win_length, frames).
+    """
+    n_frames = onset.shape[-1]
+    half = win_length // 2
+    padded = np.pad(
+        onset, [(0, 0)] * (onset.ndim - 1) + [(half, half)], mode="linear_ramp", end_values=[0, 0]
+    )
+    frames = np.lib.stride_tricks.sliding_window_view(padded, win_length, axis=-1)
+    window = scipy.signal.get_window("hann", win_length, fftbins=True)
+    n_pad = scipy.fft.next_fast_len(2 * win_length - 1, real=True)
+    out = np.empty(onset.shape[:-1] + (n_frames, win_length))
+    for lead in np.ndindex(onset.shape[:-1]):
+        for start in range(0, n_frames, block):
+            rows = lead + (slice(start, min(start + block, n_frames)),)
+            power = librosa.util.abs2(scipy.fft.rfft(frames[rows] * window, n=n_pad, axis=-1))
+            autocorr = scipy.fft.irfft(power, n=n_pad, axis=-1)[..., :win_length]
+            # librosa.util.normalize(norm=np.inf) per window: the maximum is exact whatever
+            # the order, and the division is the same elementwise operation.
+            length = np.max(np.abs(autocorr), axis=-1, keepdims=True)
+            length[length < librosa.util.tiny(autocorr)] = 1.0
+            np.divide(autocorr, length, out=out[rows])
+    return np.swapaxes(out, -1, -2)
+
+
+def _estimate_tuning(S: np.ndarray, sr: float, bins_per_octave: int) -> float:
+    """``librosa.estimate_tuning(S=S, sr=sr, bins_per_octave=...)``, same value, less work.
+
+    ``piptrack`` (fmin 150 Hz, fmax 4000 Hz, threshold 0.1) computes gradients, parabolic
+    shifts and local maxima over all 1025 bins and then keeps only the bins in
+    [fmin, fmax): about a quarter of them. Every kept bin depends on itself and its two
+    neighbours only, so this runs the same librosa steps on those rows plus one on each
+    side; the per-frame reference level still uses the maximum over all bins.
+    """
+    S = np.abs(S)
+    n_fft = 2 * (S.shape[-2] - 1)
+    freqs = librosa.fft_frequencies(sr=sr, n_fft=n_fft)
+    band = np.flatnonzero((150.0 <= freqs) & (freqs < min(4000.0, float(sr) / 2)))
+    lo, hi = int(band[0]), int(band[-1]) + 1
+    if lo < 1 or hi >= S.shape[-2] or _parabolic_interpolation is None:
+        return float(librosa.estimate_tuning(S=S, sr=sr, bins_per_octave=bins_per_octave))
+    sub = S[lo - 1 : hi + 1]
+    avg = np.gradient(sub, axis=-2)[1:-1]
+    shift = _parabolic_interpolation(sub, axis=-2)[1:-1]
+    dskew = 0.5 * avg * shift
+    ref_value = 0.1 * np.max(S, axis=-2)[np.newaxis]
+    peaks = librosa.util.localmax(sub * (sub > ref_value), axis=-2)[1:-1]
+    rows, cols = np.nonzero(peaks)
+    pitch = ((rows + lo + shift[rows, cols]) * float(sr) / n_fft).astype(S.dtype)
+    mag = sub[1:-1][rows, cols] + dskew[rows, cols]
+    voiced = pitch > 0
+    threshold = np.median(mag[voiced]) if voiced.any() else 0.0
+    return float(
+        librosa.pitch_tuning(
+            pitch[(mag >= threshold) & voiced], resolution=0.01, bins_per_octave=bins_per_octave
+        )
+    )
+
+
+def _stft(y: np.ndarray) -> np.ndarray:
+    """``librosa.stft`` of a (n,) or (ears, n) signal; one call per ear into a shared output
+    (librosa's multichannel path gives the same values but is slower).
+
+    Each ear's (freq, time) block is Fortran-ordered, exactly as ``librosa.stft`` returns
+    it for one ear: sums over frequency (RMS, the mel and chroma products) then add in the
+    same order as in the reference and give the same bits.
+    """
+    if y.ndim == 1:
+        return librosa.stft(y, n_fft=N_FFT, hop_length=HOP)
+    n_frames = 1 + y.shape[-1] // HOP
+    out = np.empty((len(y), n_frames, 1 + N_FFT // 2), dtype=np.complex64).transpose(0, 2, 1)
+    for e in range(len(y)):
+        librosa.stft(y[e], n_fft=N_FFT, hop_length=HOP, out=out[e])
+    return out
+
+
+def _istft(spec: np.ndarray, length: int) -> np.ndarray:
+    """``librosa.istft`` (float32, trimmed to ``length``), one call per ear like :func:`_stft`."""
+    out = np.empty(spec.shape[:-2] + (length,), dtype=np.float32)
+    for e in np.ndindex(spec.shape[:-2]):
+        librosa.istft(
+            spec[e], n_fft=N_FFT, hop_length=HOP, length=length, dtype=np.float32, out=out[e]
+        )
+    return out
+
+
+def _ears_features(
+    ears: np.ndarray, sr: int, names: tuple[str, ...]
+) -> list[dict[str, np.ndarray]]:
+    """The selected parts for a (2, n) float32 stack: one dict name -> (dims, frames) per ear."""
+    n_ears, n_samples = ears.shape
+    want = set(names)
+    out: list[dict[str, np.ndarray]] = [{} for _ in range(n_ears)]
+    spec = _stft(ears)  # the one STFT of each ear everything below derives from
+    magnitude = np.abs(spec)
+
+    if want & _MEL_PARTS:
+        for e in range(n_ears):
+            mel = librosa.feature.melspectrogram(S=magnitude[e] ** 2, sr=sr)
+            mfcc = librosa.feature.mfcc(S=librosa.power_to_db(mel, ref=np.max), n_mfcc=N_MFCC)
+            out[e]["mfcc"] = mfcc
+            if "mfcc_delta" in want:
+                out[e]["mfcc_delta"] = librosa.feature.delta(mfcc, width=DELTA_WIDTH)
+
+    if want & _RMS_PARTS:
+        for e in range(n_ears):
+            rms = librosa.feature.rms(S=magnitude[e], frame_length=N_FFT, hop_length=HOP)
+            out[e]["rms"] = rms
+            out[e]["active"] = (rms > ACTIVE_THRESHOLD).astype(np.float32)
+
+    harmonic, percussive = bool(want & _HARMONIC_PARTS), bool(want & _ONSET_PARTS)
+    if not (harmonic or percussive):
+        return out
+
+    # HPSS on the shared STFT, as librosa.decompose.hpss does it, with the fast median filter.
+    harm_med = _median_filter(magnitude, HPSS_KERNEL, axis=-1)  # across time
+    perc_med = _median_filter(magnitude, HPSS_KERNEL, axis=-2)  # across frequency
+    spec_harm, spec_perc = _hpss_spectra(spec, harm_med, perc_med, harmonic, percussive)
+    del spec, magnitude, harm_med, perc_med
+
+    if harmonic:
+        y_harm = _istft(spec_harm, n_samples)
+        del spec_harm
+        magnitude_harm = np.abs(_stft(y_harm))
+        if "chroma_cqt" in want:
+            _chroma_cqt(y_harm, magnitude_harm, sr, out)
+        if "chroma_stft" in want:
+            power_harm = magnitude_harm**2
+            for e in range(n_ears):
+                tuning = _estimate_tuning(power_harm[e], sr, N_CHROMA)
+                out[e]["chroma_stft"] = librosa.feature.chroma_stft(
+                    S=power_harm[e], sr=sr, tuning=tuning
+                )
+            del power_harm
+        del magnitude_harm, y_harm
+
+    if percussive:
+        y_perc = _istft(spec_perc, n_samples)
+        del spec_perc
+        power_perc = np.abs(_stft(y_perc)) ** 2
+        onsets = []
+        for e in range(n_ears):
+            mel_db = librosa.power_to_db(
+                np.abs(librosa.feature.melspectrogram(S=power_perc[e], sr=sr))
+            )
+            onsets.append(
+                librosa.onset.onset_strength(
+                    S=mel_db, sr=sr, n_fft=N_FFT, hop_length=HOP, aggregate=np.median
+                )
+            )
+        onset = np.stack(onsets)
+        if "onset" in want:
+            for e in range(n_ears):
+                out[e]["onset"] = onset[e][None]
+        if "tempogram" in want:
+            tempogram = _tempogram(onset, TEMPOGRAM_WIN)
+            for e in range(n_ears):
+                out[e]["tempogram"] = tempogram[e]
+        if "beats" in want:
+            tempo_grams = _tempogram(onset, BEAT_TEMPO_WIN) if onset.any() else None
+            for e in range(n_ears):
+                beats = np.zeros_like(onset[e])
+                if onset[e].any():  # beat_track returns no beats for a flat envelope
+                    # contiguous like librosa's own tempogram, so the mean over time sums
+                    # in the same (pairwise) order
+                    tg = np.ascontiguousarray(tempo_grams[e])
+                    bpm = librosa.feature.tempo(tg=tg, sr=sr, hop_length=HOP)
+                    _, frames = librosa.beat.beat_track(
+                        onset_envelope=onset[e], sr=sr, hop_length=HOP, bpm=bpm
+                    )
+                    beats[frames] = 1.0
+                out[e]["beats"] = beats[None]
+    return out
+
+
+# chroma_cqt: librosa's CQT with the filter bank built once per tuning ----------------------
+#
+# ``librosa.cqt`` rebuilds its 252 wavelet filters (about 0.1 s) on every call, although they
+# depend only on the tuning estimate, which takes values on a 0.01-bin grid: both ears of a
+# recording, and every recording of the same source, usually share it. The functions below
+# are librosa 0.11's ``vqt`` loop for the recipe's settings (``intervals="equal"``,
+# ``gamma=0``, ``filter_scale=1``, ``norm=1``, ``sparsity=0.01``, Hann, ``scale=True``,
+# zero padding, soxr_hq), statement for statement, with the per-octave filter FFTs cached.
+# The tests check the result against ``librosa.feature.chroma_cqt`` for equality.
+
+_CQT_BINS = CQT_OCTAVES * CQT_BINS_PER_OCTAVE
+
+
+def _relative_bandwidth(freqs: np.ndarray) -> np.ndarray:
+    """``librosa.filters._relative_bandwidth``: bandwidth of each filter relative to its centre."""
+    bpo = np.empty_like(freqs)
+    logf = np.log2(freqs)
+    bpo[0] = 1 / (logf[1] - logf[0])
+    bpo[-1] = 1 / (logf[-1] - logf[-2])
+    bpo[1:-1] = 2 / (logf[2:] - logf[:-2])
+    return (2.0 ** (2 / bpo) - 1) / (2.0 ** (2 / bpo) + 1)
+
+
+def _sparsify_rows(x: np.ndarray, quantile: float, dtype: type) -> scipy.sparse.csr_matrix:
+    """``librosa.util.sparsify_rows``, building the CSR matrix directly instead of filling a
+    LIL matrix row by row: the same kept entries (each row's smallest magnitudes summing to
+    less than ``quantile`` of the row are dropped), the same values and order."""
+    mags = np.abs(x)
+    norms = np.sum(mags, axis=1, keepdims=True)
+    mag_sort = np.sort(mags, axis=1)
+    cumulative_mag = np.cumsum(mag_sort / norms, axis=1)
+    threshold_idx = np.argmin(cumulative_mag < quantile, axis=1)
+    keep = mags >= mag_sort[np.arange(len(x)), threshold_idx][:, np.newaxis]
+    rows, cols = np.nonzero(keep)
+    indptr = np.concatenate([[0], np.cumsum(np.bincount(rows, minlength=x.shape[0]))])
+    return scipy.sparse.csr_matrix((x[rows, cols].astype(dtype), cols, indptr), shape=x.shape)
+
+
+@functools.lru_cache(maxsize=128)
+def _cqt_filter_bank(tuning: float, sr: float) -> tuple[tuple, np.ndarray]:
+    """Per octave (top first): (sparse filter FFTs, n_fft, hop); and the filter lengths."""
+    fmin = librosa.note_to_hz("C1") * 2.0 ** (tuning / CQT_BINS_PER_OCTAVE)
+    freqs = librosa.interval_frequencies(
+        n_bins=_CQT_BINS,
+        fmin=fmin,
+        intervals="equal",
+        bins_per_octave=CQT_BINS_PER_OCTAVE,
+        sort=True,
+    )
+    alpha = _relative_bandwidth(freqs)
+    lengths, cutoff = librosa.filters.wavelet_lengths(
+        freqs=freqs, sr=sr, window="hann", filter_scale=1, gamma=0, alpha=alpha
+    )
+    # librosa would first downsample the signal if the top filter sat far below Nyquist; with
+    # 7 octaves from C1 at 30720 Hz it does not (this replica does not implement that branch).
+    if int(np.ceil(np.log2(sr / 2.0 / cutoff)) - 1) - 1 > 0:
+        raise NotImplementedError("CQT early downsampling is not part of the recipe")
+    octaves = []
+    my_sr, my_hop = sr, HOP
+    n = CQT_BINS_PER_OCTAVE
+    for i in range(CQT_OCTAVES):
+        sl = slice(-n, None) if i == 0 else slice(-n * (i + 1), -n * i)
+        basis, oct_lengths = librosa.filters.wavelet(
+            freqs=freqs[sl], sr=my_sr, filter_scale=1, norm=1, pad_fft=True,
+            window="hann", gamma=0, alpha=alpha[sl],
+        )
+        n_fft = basis.shape[1]
+        basis *= oct_lengths[:, np.newaxis] / float(n_fft)
+        fft_basis = librosa.get_fftlib().fft(basis, n=n_fft, axis=1)[:, : (n_fft // 2) + 1]
+        fft_basis = _sparsify_rows(fft_basis, quantile=0.01, dtype=np.complex64)
+        fft_basis[:] *= np.sqrt(sr / my_sr)
+        octaves.append((fft_basis, n_fft, my_hop))
+        if my_hop % 2 == 0:
+            my_hop //= 2
+            my_sr /= 2.0
+    return tuple(octaves), lengths
+
+
+def _cqt_magnitude(y: np.ndarray, sr: float, tuning: float) -> np.ndarray:
+    """``np.abs(librosa.cqt(y, sr=sr, hop_length=HOP, n_bins=252, bins_per_octave=36,
+    tuning=tuning))`` for a 1-D float32 signal."""
+    octaves, lengths = _cqt_filter_bank(float(tuning), float(sr))
+    responses = []
+    for fft_basis, n_fft, hop in octaves:
+        spec = librosa.stft(
+            y, n_fft=n_fft, hop_length=hop, window="ones", pad_mode="constant",
+            dtype=np.complex64,
+        )
+        responses.append(fft_basis.dot(spec))
+        if hop % 2 == 0:
+            y = librosa.resample(y, orig_sr=2, target_sr=1, res_type="soxr_hq", scale=True)
+    n_frames = min(r.shape[-1] for r in responses)
+    cqt = np.empty((_CQT_BINS, n_frames), dtype=np.complex64, order="F")
+    end = _CQT_BINS
+    for r in responses:
+        cqt[end - r.shape[-2] : end, :] = r[:, :n_frames]
+        end -= r.shape[-2]
+    cqt /= np.sqrt(lengths)[:, np.newaxis]
+    return np.abs(cqt)
+
+
+def _chroma_cqt(
+    y_harm: np.ndarray, magnitude_harm: np.ndarray, sr: int, out: list[dict[str, np.ndarray]]
+) -> None:
+    """chroma_cqt of each ear's harmonic waveform.
+
+    ``chroma_cqt(y=...)`` estimates the tuning from ``|stft(y)|`` at librosa's default hop of
+    512 (``n_fft // 4``). With ``center=True`` those frames are every second frame of the
+    hop-256 STFT we already have, so the estimate is taken from that, with the same values.
+    """
+    for e in range(y_harm.shape[0]):
+        tuning = _estimate_tuning(magnitude_harm[e][:, ::2], sr, CQT_BINS_PER_OCTAVE)
+        out[e]["chroma_cqt"] = librosa.feature.chroma_cqt(
+            C=_cqt_magnitude(y_harm[e], sr, tuning),
+            sr=sr,
+            hop_length=HOP,
+            bins_per_octave=CQT_BINS_PER_OCTAVE,
+        )
+
+
+def extract_features(
+    left: np.ndarray,
+    right: np.ndarray,
+    sr: int = SAMPLE_RATE,
+    parts: str | Iterable[str] | None = None,
+    fps: int = 30,
+) -> np.ndarray:
+    """Features of both ears, (frames, feature_dims(parts)) float32, ``[left | right]``.
+
+    Same values as :func:`reference_ear_features` on each ear, concatenated, trimmed to the
+    shorter part and passed through :func:`to_fps`; only the selected ``parts`` (canonical
+    order whatever order they are given in) are computed. ``left`` and ``right`` are mono
+    signals of equal length at ``sr`` (which must be :data:`SAMPLE_RATE`), cast to float32.
+    """
+    names = normalize_parts(parts)
+    left = _check_signal(left, sr, "left ear")
+    right = _check_signal(right, sr, "right ear")
+    if left.shape != right.shape:
+        raise AudioError(
+            f"ears differ in length ({left.shape[0]} vs {right.shape[0]} samples); "
+            "load them with load_ears, which trims small differences"
+        )
+    _frame_step(fps)  # validate fps before the work
+    per_ear = _ears_features(np.stack([left, right]), sr, names)
+    n_frames = min(p.shape[-1] for ear in per_ear for p in ear.values())
+    columns = [ear[name][:, :n_frames] for ear in per_ear for name in names]
+    features = np.concatenate(columns, axis=0).T  # (frames at 120 fps, dims)
+    return np.ascontiguousarray(to_fps(features, fps, names), dtype=np.float32)
+
+
+# --------------------------------------------------------------------------------------------
+# Loading
+# --------------------------------------------------------------------------------------------
+
+
+def _read(path: str | os.PathLike, channels: int, target_sr: int) -> np.ndarray:
+    """Read ``path`` as float32 (channels, n) at ``target_sr``, with errors naming the file."""
+    path = Path(path)
+    if not path.is_file():
+        raise AudioError(f"{path}: audio file not found")
+    try:
+        data, sr = sf.read(str(path), dtype="float32", always_2d=True)
+    except Exception as exc:  # soundfile raises its own LibsndfileError / RuntimeError
+        raise AudioError(f"{path}: cannot read audio ({exc})") from exc
+    n, found = data.shape
+    if found != channels:
+        expected = "a mono ear file (1 channel)" if channels == 1 else "a stereo file (2 channels)"
+        raise AudioError(f"{path}: expected {expected}, found {found} channel(s)")
+    if n == 0:
+        raise AudioError(f"{path}: audio file is empty (0 samples)")
+    if not np.isfinite(data).all():
+        bad = int(np.count_nonzero(~np.isfinite(data)))
+        raise AudioError(f"{path}: contains {bad} NaN or inf sample(s)")
+    data = np.ascontiguousarray(data.T)
+    if sr != target_sr:
+        data = librosa.resample(data, orig_sr=sr, target_sr=target_sr).astype(np.float32)
+    return data
+
+
+def _match_lengths(left: np.ndarray, right: np.ndarray, sr: int, what: str) -> np.ndarray:
+    gap = abs(left.shape[-1] - right.shape[-1])
+    if gap > MAX_EAR_MISMATCH_S * sr:
+        raise AudioError(
+            f"{what}: ear lengths differ by {gap / sr * 1000:.1f} ms "
+            f"({left.shape[-1] / sr:.3f} s vs {right.shape[-1] / sr:.3f} s; "
+            f"at most {MAX_EAR_MISMATCH_S * 1000:.0f} ms is trimmed)"
+        )
+    n = min(left.shape[-1], right.shape[-1])
+    return np.stack([left[..., :n], right[..., :n]])
+
+
+def load_ears(
+    left_path: str | os.PathLike,
+    right_path: str | os.PathLike,
+    target_sr: int = SAMPLE_RATE,
+) -> np.ndarray:
+    """Load one mono file per ear as float32 (2, n) at ``target_sr``.
+
+    Other sample rates are resampled (``librosa.resample``, soxr). Ears whose durations
+    differ by more than :data:`MAX_EAR_MISMATCH_S` raise :class:`AudioError`; smaller gaps are
+    trimmed to the shorter ear. Missing, unreadable, empty, multichannel or non-finite files
+    raise :class:`AudioError` naming the file.
+    """
+    left = _read(left_path, 1, target_sr)[0]
+    right = _read(right_path, 1, target_sr)[0]
+    return _match_lengths(left, right, target_sr, f"{left_path} / {right_path}")
+
+
+def load_stereo(path: str | os.PathLike, target_sr: int = SAMPLE_RATE) -> np.ndarray:
+    """Load a 2-channel file (channel 0 = left ear) as float32 (2, n) at ``target_sr``."""
+    return _read(path, 2, target_sr)
+
+
+def features_from_files(
+    left: str | os.PathLike,
+    right: str | os.PathLike,
+    parts: str | Iterable[str] | None = None,
+    fps: int = 30,
+) -> np.ndarray:
+    """:func:`load_ears` then :func:`extract_features`."""
+    ears = load_ears(left, right)
+    return extract_features(ears[0], ears[1], SAMPLE_RATE, parts=parts, fps=fps)
+
+
+def features_command(
+    left: str | os.PathLike | None,
+    right: str | os.PathLike | None,
+    stereo: str | os.PathLike | None,
+    out: str | os.PathLike,
+    parts: str | Iterable[str] | None = None,
+    fps: int = 30,
+) -> np.ndarray:
+    """What ``mospa features`` does: features of one recording written to ``out`` (.npy).
+
+    Give either ``left`` and ``right`` (one mono file per ear) or ``stereo``. The
+    (frames, dims) float32 array is written atomically (a temporary file in the same folder,
+    then ``os.replace``) to exactly ``out``, and returned.
+    """
+    if stereo is not None:
+        if left is not None or right is not None:
+            raise ValueError("give either stereo or left and right, not both")
+        ears = load_stereo(stereo)
+    elif left is not None and right is not None:
+        ears = load_ears(left, right)
+    else:
+        raise ValueError("give both left and right ear files, or one stereo file")
+    features = extract_features(ears[0], ears[1], SAMPLE_RATE, parts=parts, fps=fps)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            np.save(fh, features)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, out)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return features

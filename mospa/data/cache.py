@@ -1,0 +1,108 @@
+"""The feature cache: one ``.npy`` per sequence, keyed by audio content, recipe version and parts.
+
+A file is written under a temporary name and renamed, so a killed extraction never leaves a
+half-written entry under the real name. An entry that cannot be read, has the wrong width or
+holds non-finite values is treated as missing and rebuilt.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from mospa.data.layout import SequenceFiles
+from mospa.utils.io import save_npy_atomic
+
+
+def _file_digest(path: Path, h) -> None:
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+
+
+def cache_key(seq: SequenceFiles, parts: Sequence[str], fps: int) -> str:
+    from mospa.data.audio import RECIPE_VERSION, normalize_parts
+
+    parts = normalize_parts(parts)
+    h = hashlib.blake2b(digest_size=12)
+    _file_digest(seq.left, h)
+    _file_digest(seq.right, h)
+    h.update(f"|{RECIPE_VERSION}|{','.join(parts)}|{fps}".encode())
+    return h.hexdigest()
+
+
+def cache_path(cache_dir: str | Path, seq: SequenceFiles, key: str) -> Path:
+    return Path(cache_dir) / "features" / f"{seq.id}-{key}.npy"
+
+
+def load_entry(path: Path, dims: int, mmap: bool = True) -> np.ndarray | None:
+    """The cached array, or None if it is missing, truncated, corrupt or of the wrong width."""
+    if not path.is_file():
+        return None
+    try:
+        arr = np.load(path, mmap_mode="r" if mmap else None, allow_pickle=False)
+    except Exception:
+        return None
+    if arr.ndim != 2 or arr.shape[1] != dims or arr.shape[0] == 0 or arr.dtype != np.float32:
+        return None
+    if not np.isfinite(arr[:: max(1, arr.shape[0] // 16)]).all():
+        return None
+    return arr
+
+
+def _one_blas_thread() -> None:
+    """Worker initializer: one BLAS thread per process (N workers on N cores; the small matrix
+    products of the recipe get much slower with oversubscribed OpenBLAS threads)."""
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(1)
+
+
+def _extract(job: tuple[str, str, str, tuple[str, ...], int]) -> str:
+    left, right, out, parts, fps = job
+    from mospa.data.audio import features_from_files
+
+    feats = features_from_files(left, right, parts=list(parts), fps=fps)
+    save_npy_atomic(out, np.ascontiguousarray(feats, dtype=np.float32))
+    return out
+
+
+def build_feature_cache(
+    sequences: Sequence[SequenceFiles],
+    cache_dir: str | Path,
+    parts: Sequence[str],
+    fps: int,
+    workers: int = 1,
+    progress: bool = True,
+) -> dict[str, Path]:
+    """Make sure every sequence has a valid cache entry; returns id -> path."""
+    from mospa.data.audio import feature_dims
+
+    dims = feature_dims(list(parts))
+    paths: dict[str, Path] = {}
+    jobs = []
+    for seq in sequences:
+        path = cache_path(cache_dir, seq, cache_key(seq, parts, fps))
+        paths[seq.id] = path
+        if load_entry(path, dims) is None:
+            jobs.append((str(seq.left), str(seq.right), str(path), tuple(parts), int(fps)))
+    if not jobs:
+        return paths
+    Path(cache_dir, "features").mkdir(parents=True, exist_ok=True)
+    if progress:
+        from mospa.utils.progress import track
+    else:
+        def track(it, description="", total=None):  # noqa: E306
+            return it
+    if workers <= 1 or len(jobs) == 1:
+        for job in track(jobs, description="audio features"):
+            _extract(job)
+    else:
+        with ProcessPoolExecutor(max_workers=workers, initializer=_one_blas_thread) as pool:
+            for _ in track(pool.map(_extract, jobs), description="audio features", total=len(jobs)):
+                pass
+    return paths

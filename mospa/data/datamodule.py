@@ -1,0 +1,286 @@
+"""``SAMDataModule``: the SAM layout (real or built-in synthetic) as Lightning batches.
+
+- ``prepare_data`` (one process): generates the built-in synthetic set if it is the data and is
+  missing, validates the folder, and fills the feature cache in parallel worker processes.
+- ``setup`` (every process): indexes the splits, reads the cached features (memory-mapped),
+  converts the motion to 300-d vectors at 30 fps and cuts windows: 240 frames with stride 120
+  for training (full windows only), the first 240 frames of each sequence for val and test.
+
+A batch is a dict: ``audio`` (B, 240, D), ``ssl`` (B, 240, 3) source position in the
+character's local frame (metres), ``genre`` (B,) long, ``motion`` (B, 240, 300), ``id`` (list
+of str) and ``start`` (B,) the window's first frame at 30 fps.
+"""
+
+from __future__ import annotations
+
+import json
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import lightning as L
+import numpy as np
+import torch
+from torch.utils.data import DataLoader, Dataset
+
+from mospa.data.cache import build_feature_cache, cache_key, cache_path, load_entry
+from mospa.data.layout import SPLITS, DatasetError, SequenceFiles, check_dataset, fingerprint, index_dataset, load_motion
+
+
+def dataset_root(data_cfg) -> Path:
+    """``data.root``, or the built-in synthetic set's folder when it is not set."""
+    return Path(data_cfg.root) if data_cfg.root else Path(data_cfg.synth.dir)
+
+
+def cache_dir(data_cfg) -> Path:
+    return Path(data_cfg.cache_dir) if data_cfg.cache_dir else dataset_root(data_cfg) / "cache"
+
+
+def build_skeleton(body_cfg, betas: np.ndarray | None = None):
+    """The body for FK: a real SMPL-X model file if configured, else the built-in default."""
+    from mospa.body.skeleton import Skeleton
+
+    if body_cfg.smplx_model:
+        path = Path(body_cfg.smplx_model)
+        if not path.is_file():
+            raise DatasetError(
+                f"body.smplx_model={path} does not exist. Download the SMPL-X model (licensed, "
+                f"https://smpl-x.is.tue.mpg.de) and point body.smplx_model at SMPLX_NEUTRAL.npz, "
+                f"or unset it to use the built-in skeleton"
+            )
+        return Skeleton.from_smplx(path, betas=betas if body_cfg.per_sequence_betas else None)
+    return Skeleton.default()
+
+
+def ensure_synthetic(data_cfg) -> Path:
+    """Generate the built-in synthetic set if ``data.root`` is unset and it is not there yet."""
+    root = dataset_root(data_cfg)
+    if data_cfg.root or (root / "splits" / "crossmodal_test.txt").is_file():
+        return root
+    from mospa.synth.generate import generate_dataset
+
+    generate_dataset(root, sequences=data_cfg.synth.sequences, seed=data_cfg.synth.seed, workers=data_cfg.synth.workers)
+    return root
+
+
+@dataclass
+class Sequence:
+    id: str
+    genre: int
+    audio: np.ndarray  # (T, D) 30 fps, possibly memory-mapped
+    ssl: np.ndarray  # (T, 3)
+    motion: np.ndarray  # (T, 300)
+
+
+class WindowDataset(Dataset):
+    """Fixed-length windows over whole sequences."""
+
+    def __init__(self, sequences: list[Sequence], windows: list[tuple[int, int]], length: int, stats=None):
+        self.sequences = sequences
+        self.windows = windows  # (sequence index, start frame)
+        self.length = length
+        self.stats = stats
+
+    def __len__(self) -> int:
+        return len(self.windows)
+
+    def __getitem__(self, i: int) -> dict[str, Any]:
+        si, start = self.windows[i]
+        s = self.sequences[si]
+        sl = slice(start, start + self.length)
+        motion = np.asarray(s.motion[sl], dtype=np.float32)
+        if self.stats is not None:
+            motion = self.stats.normalize(motion)
+        return {
+            "audio": torch.from_numpy(np.array(s.audio[sl], dtype=np.float32)),
+            "ssl": torch.from_numpy(np.asarray(s.ssl[sl], dtype=np.float32)),
+            "genre": torch.tensor(s.genre, dtype=torch.long),
+            "motion": torch.as_tensor(motion, dtype=torch.float32),
+            "id": s.id,
+            "start": torch.tensor(start, dtype=torch.long),
+        }
+
+
+def train_windows(lengths: list[int], window: int, stride: int) -> list[tuple[int, int]]:
+    return [(i, st) for i, n in enumerate(lengths) for st in range(0, n - window + 1, stride)]
+
+
+def first_windows(lengths: list[int], window: int) -> list[tuple[int, int]]:
+    return [(i, 0) for i, n in enumerate(lengths) if n >= window]
+
+
+def load_sequence(seq: SequenceFiles, features: np.ndarray, data_cfg, body_cfg) -> Sequence:
+    """One sequence at 30 fps: cached features, 300-d motion and local SSL, cut to the shorter."""
+    from mospa.data.motion import sam_to_vector
+
+    m = load_motion(seq.motion)
+    skeleton = build_skeleton(body_cfg, m["betas"]) if body_cfg.smplx_model else _default_skeleton()
+    ssl = m.get("sound_source")
+    if ssl is None:
+        raise DatasetError(f"{seq.motion}: no 'sound_source' key")
+    vec, ssl30 = sam_to_vector(
+        m["poses"], m["trans"], skeleton, src_fps=data_cfg.src_fps, fps=data_cfg.fps,
+        canonicalize=data_cfg.canonicalize, sound_source=ssl,
+    )
+    vec = np.asarray(vec, dtype=np.float32)
+    ssl30 = np.asarray(ssl30, dtype=np.float32)
+    n = min(len(vec), len(features))
+    return Sequence(id=seq.id, genre=seq.genre, audio=features[:n], ssl=ssl30[:n], motion=vec[:n])
+
+
+_SKELETON = None
+
+
+def _default_skeleton():
+    global _SKELETON
+    if _SKELETON is None:
+        from mospa.body.skeleton import Skeleton
+
+        _SKELETON = Skeleton.default()
+    return _SKELETON
+
+
+class SAMDataModule(L.LightningDataModule):
+    def __init__(self, data_cfg, body_cfg, validate: bool = True, progress: bool = True):
+        super().__init__()
+        self.data_cfg = data_cfg
+        self.body_cfg = body_cfg
+        self.validate = validate
+        self.progress = progress
+        self.splits: dict[str, list[Sequence]] = {}
+        self.datasets: dict[str, WindowDataset] = {}
+        self.stats = None
+        self._fingerprint: str | None = None
+
+    # ------------------------------------------------------------ properties
+    @property
+    def root(self) -> Path:
+        return dataset_root(self.data_cfg)
+
+    @property
+    def audio_dim(self) -> int:
+        from mospa.data.audio import feature_dims
+
+        return feature_dims(list(self.data_cfg.feature_parts))
+
+    @property
+    def fingerprint(self) -> str:
+        if self._fingerprint is None:
+            self._fingerprint = fingerprint(self._index())
+        return self._fingerprint
+
+    def _index(self) -> dict[str, list[SequenceFiles]]:
+        return index_dataset(self.root, self.data_cfg.genre_map, self.data_cfg.ignore_list)
+
+    # ------------------------------------------------------------ Lightning hooks
+    def prepare_data(self) -> None:
+        ensure_synthetic(self.data_cfg)
+        if self.validate:
+            check_dataset(self.root, self.data_cfg, deep=True, progress=self.progress).raise_if_bad()
+        index = self._index()
+        seqs = [s for split in SPLITS for s in index[split]]
+        build_feature_cache(
+            seqs, cache_dir(self.data_cfg), list(self.data_cfg.feature_parts), self.data_cfg.fps,
+            workers=self.data_cfg.extract_workers, progress=self.progress,
+        )
+
+    def setup(self, stage: str | None = None) -> None:
+        if self.splits:
+            return
+        self._check_batch_size()
+        index = self._index()
+        parts = list(self.data_cfg.feature_parts)
+        dims = self.audio_dim
+        for split in SPLITS:
+            loaded = []
+            for s in index[split]:
+                path = cache_path(cache_dir(self.data_cfg), s, cache_key(s, parts, self.data_cfg.fps))
+                feats = load_entry(path, dims)
+                if feats is None:
+                    raise DatasetError(
+                        f"{path}: feature cache entry for {s.id} is missing or invalid; run prepare_data "
+                        f"(mospa train does) or 'mospa data check {self.root}' first"
+                    )
+                loaded.append(load_sequence(s, feats, self.data_cfg, self.body_cfg))
+            self.splits[split] = loaded
+        if not self.splits["train"]:
+            raise DatasetError(f"{self.root}: the train split is empty")
+        if self.data_cfg.normalize_motion:
+            self.stats = self._motion_stats()
+        w, st = self.data_cfg.window, self.data_cfg.stride
+        for split in SPLITS:
+            lengths = [len(s.motion) for s in self.splits[split]]
+            windows = train_windows(lengths, w, st) if split == "train" else first_windows(lengths, w)
+            short = sum(1 for n in lengths if n < w)
+            if short:
+                warnings.warn(f"{split}: {short} sequence(s) shorter than {w} frames are left out", stacklevel=2)
+            self.datasets[split] = WindowDataset(self.splits[split], windows, w, self.stats)
+
+    def _motion_stats(self):
+        from mospa.data.motion import MotionStats
+
+        path = cache_dir(self.data_cfg) / f"motion_stats-{self.fingerprint}-{int(self.data_cfg.canonicalize)}.npz"
+        if path.is_file():
+            try:
+                return MotionStats.load(path)
+            except Exception:
+                pass
+        stats = MotionStats.from_vectors(s.motion for s in self.splits["train"])
+        stats.save(path)
+        return stats
+
+    def _world_size(self) -> int:
+        trainer = getattr(self, "trainer", None)
+        return int(trainer.world_size) if trainer is not None else 1
+
+    def _check_batch_size(self) -> None:
+        ws = self._world_size()
+        if self.data_cfg.batch_size % ws:
+            raise DatasetError(
+                f"data.batch_size={self.data_cfg.batch_size} (the global batch) is not divisible by the "
+                f"world size {ws}; choose a multiple of {ws}"
+            )
+
+    @property
+    def per_device_batch_size(self) -> int:
+        return self.data_cfg.batch_size // self._world_size()
+
+    def _loader(self, split: str, shuffle: bool) -> DataLoader:
+        if split not in self.datasets:
+            self.setup()
+        ds = self.datasets[split]
+        if len(ds) == 0:
+            raise DatasetError(f"{self.root}: split '{split}' has no window of {self.data_cfg.window} frames")
+        return DataLoader(
+            ds,
+            batch_size=min(self.per_device_batch_size, len(ds)) if not shuffle else self.per_device_batch_size,
+            shuffle=shuffle,
+            num_workers=self.data_cfg.num_workers,
+            drop_last=shuffle and len(ds) >= self.per_device_batch_size,
+            persistent_workers=self.data_cfg.num_workers > 0,
+        )
+
+    def train_dataloader(self) -> DataLoader:
+        return self._loader("train", shuffle=True)
+
+    def val_dataloader(self) -> DataLoader:
+        return self._loader("val", shuffle=False)
+
+    def test_dataloader(self) -> DataLoader:
+        return self._loader("test", shuffle=False)
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "root": str(self.root),
+            "fingerprint": self.fingerprint,
+            "audio_dim": self.audio_dim,
+            "feature_parts": list(self.data_cfg.feature_parts),
+            "windows": {k: len(v) for k, v in self.datasets.items()},
+            "sequences": {k: len(v) for k, v in self.splits.items()},
+        }
+
+    def save_summary(self, path: Path) -> None:
+        from mospa.utils.io import write_text_atomic
+
+        write_text_atomic(path, json.dumps(self.summary(), indent=2))
