@@ -12,6 +12,7 @@ with R_j the local rotation of joint j and G_j its global rotation.
 
 from __future__ import annotations
 
+import functools
 import os
 import pickle
 from typing import Any, Sequence
@@ -58,6 +59,13 @@ def _load_model_file(path: str | os.PathLike) -> dict[str, Any]:
     path = os.fspath(path)
     if not os.path.isfile(path):
         raise FileNotFoundError(f"SMPL-X model file not found: {path!r}")
+    # One read per file (and version of it): per-sequence skeletons reuse the arrays.
+    st = os.stat(path)
+    return _load_model_file_cached(os.path.abspath(path), st.st_mtime_ns, st.st_size)
+
+
+@functools.lru_cache(maxsize=2)
+def _load_model_file_cached(path: str, _mtime_ns: int, _size: int) -> dict[str, Any]:
     ext = os.path.splitext(path)[1].lower()
     try:
         if ext == ".npz":

@@ -1,0 +1,24 @@
+# Small enough to train on the built-in synthetic data on 2 CPU cores in a few minutes.
+data:
+  batch_size: 16
+  feature_parts: [mfcc, mfcc_delta, chroma_stft, onset, beats, rms, active]
+model:
+  latent_dim: 128
+  num_layers: 2
+  num_heads: 4
+  ff_dim: 256
+  audio_hidden: 256
+  dropout: 0.1
+diffusion:
+  steps: 1000
+  sample_steps: 4
+optim:
+  lr: 5.0e-4
+  lr_min: 5.0e-5
+  ema_decay: 0.99
+trainer:
+  max_epochs: 40
+  log_every_n_steps: 5
+train:
+  sample_every_n_epochs: 10
+  sample_clips: 4

@@ -1,0 +1,5 @@
+# metrics.csv only.
+wandb:
+  enabled: false
+csv:
+  enabled: true

@@ -1,0 +1,13 @@
+# The MOSPA denoiser (release sizes). Tokens: [audio x T, SSL x T, genre, timestep, motion x T].
+name: mospa
+latent_dim: 512
+num_layers: 4
+num_heads: 8
+ff_dim: 1024
+dropout: 0.2
+activation: gelu
+norm_first: false
+audio_hidden: 1024
+use_genre: true
+use_ssl: true
+ssl_norm: per_frame

@@ -1,0 +1,283 @@
+"""The MOSPA denoiser: a Transformer encoder over condition and motion tokens (REFERENCE 5).
+
+Token sequence, for T frames (the release: T = 240, every part on):
+
+    [audio x T] [SSL x T] [genre x 1] [timestep x 1] [noisy motion x T]
+
+    num_tokens(T) = T * (2 + use_ssl) + use_genre + 1      (3T + 2 = 722 for T = 240)
+
+use_ssl=False drops the T SSL tokens, use_genre=False drops the genre token; the order of
+what is left stays the same. A sinusoidal positional encoding runs over the whole sequence;
+the prediction (x0 in the release) is read from the last T tokens through
+Linear(latent -> motion_dim).
+
+Embedders: audio Linear(audio_dim -> audio_hidden), ReLU, Linear(audio_hidden -> latent);
+SSL Linear(3 -> latent) per frame; motion Linear(motion_dim -> latent); genre a learned table
+of num_genres + 1 rows (the last one is the "null genre"); timestep
+sinusoid -> Linear, SiLU, Linear (`mospa.models.embeddings`).
+
+Condition dropout (`drop`, for training-time masking and classifier-free guidance), per
+sample b where drop[name][b] is True:
+- "audio": the audio features of b are replaced by zeros before the audio embedder (the
+  release zeroes the audio, p = 0.1 per sample in training);
+- "ssl": the (normalised) SSL of b is replaced by zeros before the SSL embedder;
+- "genre": b gets the learned null-genre row (index num_genres) instead of its genre.
+A drop for a condition the model does not use is accepted and changes nothing.
+
+SSL normalisation (`ssl_norm`), applied to the raw local SSL in metres before embedding:
+- "per_frame": unit vector per frame (the paper's intent; a direction, scale-free);
+- "none": raw metres;
+- "release_time": L2-normalise each coordinate over the time axis (the release's known
+  defect, kept only as a named compatibility option).
+
+The encoder is `nn.TransformerEncoder` with batch_first=True: attention goes through
+`scaled_dot_product_attention` in training, and eval-mode inference without grad can take
+PyTorch's fused encoder-layer fast path. With norm_first=True (pre-norm) a final LayerNorm
+follows the last layer; post-norm (the release) has none.
+"""
+
+from __future__ import annotations
+
+from typing import Mapping
+
+import torch
+from torch import Tensor, nn
+
+from mospa.data.motion import MOTION_DIM
+from mospa.models.embeddings import SinusoidalPositionalEncoding, TimestepEmbedding
+
+CONDITIONS: tuple[str, ...] = ("audio", "ssl", "genre")
+SSL_NORMS: tuple[str, ...] = ("per_frame", "none", "release_time")
+ACTIVATIONS: tuple[str, ...] = ("gelu", "relu")
+SSL_EPS = 1e-8
+
+
+def normalize_ssl(ssl: Tensor, mode: str, eps: float = SSL_EPS) -> Tensor:
+    """(B, T, 3) local SSL -> the network's SSL input, for mode in `SSL_NORMS`.
+
+    per_frame: s / max(|s|, eps) over the 3 coordinates of each frame;
+    none: unchanged;
+    release_time: s / max(||s[:, :, c]||_2 over T, eps) for each coordinate c.
+    """
+    if mode == "per_frame":
+        return ssl / ssl.norm(dim=-1, keepdim=True).clamp_min(eps)
+    if mode == "none":
+        return ssl
+    if mode == "release_time":
+        return ssl / ssl.norm(dim=-2, keepdim=True).clamp_min(eps)
+    raise ValueError(f"ssl_norm: expected one of {SSL_NORMS}, got {mode!r}")
+
+
+def _shape(x: object) -> str:
+    return str(tuple(x.shape)) if torch.is_tensor(x) else type(x).__name__
+
+
+class MOSPADenoiser(nn.Module):
+    """The MOSPA Transformer denoiser (see the module docstring for tokens and masking).
+
+    forward(x_t (B, T, motion_dim), t (B,), audio (B, T, audio_dim), ssl (B, T, 3),
+    genre (B,) long, drop=None) -> (B, T, motion_dim).
+    """
+
+    def __init__(
+        self,
+        audio_dim: int,
+        motion_dim: int = MOTION_DIM,
+        seq_len: int = 240,
+        latent_dim: int = 512,
+        num_layers: int = 4,
+        num_heads: int = 8,
+        ff_dim: int = 1024,
+        dropout: float = 0.2,
+        activation: str = "gelu",
+        norm_first: bool = False,
+        audio_hidden: int = 1024,
+        num_genres: int = 3,
+        use_genre: bool = True,
+        use_ssl: bool = True,
+        ssl_norm: str = "per_frame",
+        max_len: int | None = None,
+    ) -> None:
+        """max_len: the most frames a forward accepts (None: seq_len); sizes the PE table."""
+        super().__init__()
+        for name, value in (
+            ("audio_dim", audio_dim), ("motion_dim", motion_dim), ("seq_len", seq_len),
+            ("latent_dim", latent_dim), ("num_layers", num_layers), ("num_heads", num_heads),
+            ("ff_dim", ff_dim), ("audio_hidden", audio_hidden), ("num_genres", num_genres),
+        ):
+            if isinstance(value, bool) or int(value) != value or value < 1:
+                raise ValueError(f"MOSPADenoiser: {name} must be a positive integer, got {value!r}")
+        if latent_dim % num_heads:
+            raise ValueError(
+                f"MOSPADenoiser: latent_dim ({latent_dim}) must be divisible by num_heads "
+                f"({num_heads})"
+            )
+        if activation not in ACTIVATIONS:
+            raise ValueError(
+                f"MOSPADenoiser: activation must be one of {ACTIVATIONS}, got {activation!r}"
+            )
+        if ssl_norm not in SSL_NORMS:
+            raise ValueError(
+                f"MOSPADenoiser: ssl_norm must be one of {SSL_NORMS}, got {ssl_norm!r}"
+            )
+        if not 0.0 <= dropout < 1.0:
+            raise ValueError(f"MOSPADenoiser: dropout must be in [0, 1), got {dropout}")
+        max_len = seq_len if max_len is None else int(max_len)
+        if max_len < seq_len:
+            raise ValueError(f"MOSPADenoiser: max_len ({max_len}) < seq_len ({seq_len})")
+
+        self.audio_dim = int(audio_dim)
+        self.motion_dim = int(motion_dim)
+        self.seq_len = int(seq_len)
+        self.max_len = max_len
+        self.latent_dim = int(latent_dim)
+        self.num_layers = int(num_layers)
+        self.num_heads = int(num_heads)
+        self.ff_dim = int(ff_dim)
+        self.num_genres = int(num_genres)
+        self.use_genre = bool(use_genre)
+        self.use_ssl = bool(use_ssl)
+        self.ssl_norm = ssl_norm
+        self.norm_first = bool(norm_first)
+
+        d = self.latent_dim
+        self.audio_embed = nn.Sequential(
+            nn.Linear(self.audio_dim, audio_hidden), nn.ReLU(), nn.Linear(audio_hidden, d)
+        )
+        self.ssl_embed = nn.Linear(3, d) if self.use_ssl else None
+        # Row num_genres is the learned "null genre" used where drop["genre"] is True.
+        self.genre_embed = nn.Embedding(self.num_genres + 1, d) if self.use_genre else None
+        self.time_embed = TimestepEmbedding(d)
+        self.motion_embed = nn.Linear(self.motion_dim, d)
+        self.pos_encoding = SinusoidalPositionalEncoding(d, self.num_tokens(max_len), dropout)
+        layer = nn.TransformerEncoderLayer(
+            d_model=d,
+            nhead=self.num_heads,
+            dim_feedforward=self.ff_dim,
+            dropout=dropout,
+            activation=activation,
+            batch_first=True,
+            norm_first=self.norm_first,
+        )
+        self.encoder = nn.TransformerEncoder(
+            layer,
+            num_layers=self.num_layers,
+            norm=nn.LayerNorm(d) if self.norm_first else None,
+            enable_nested_tensor=False,
+        )
+        self.output = nn.Linear(d, self.motion_dim)
+
+    # ------------------------------------------------------------------ sizes
+    def num_tokens(self, num_frames: int) -> int:
+        """Sequence length for T frames: T * (2 + use_ssl) + use_genre + 1."""
+        return num_frames * (2 + int(self.use_ssl)) + int(self.use_genre) + 1
+
+    # ------------------------------------------------------------------ checks
+    def _check_inputs(self, x_t, t, audio, ssl, genre, drop) -> tuple[int, int]:
+        if not torch.is_tensor(x_t) or x_t.dim() != 3 or x_t.shape[-1] != self.motion_dim:
+            raise ValueError(
+                f"x_t: expected (B, T, {self.motion_dim}); got {_shape(x_t)}"
+            )
+        if not x_t.is_floating_point():
+            raise TypeError(f"x_t: expected a floating tensor, got {x_t.dtype}")
+        b, n = x_t.shape[:2]
+        if not 1 <= n <= self.max_len:
+            raise ValueError(
+                f"x_t: expected 1 <= T <= max_len={self.max_len} frames; got T={n}"
+            )
+        where = f"with B={b}, T={n}"
+        if not torch.is_tensor(t) or tuple(t.shape) != (b,):
+            raise ValueError(f"t: expected (B,) {where}; got {_shape(t)}")
+        if t.is_complex() or t.dtype == torch.bool:
+            raise TypeError(f"t: expected integer (or float) diffusion steps, got {t.dtype}")
+        if not torch.is_tensor(audio) or tuple(audio.shape) != (b, n, self.audio_dim):
+            raise ValueError(
+                f"audio: expected (B, T, {self.audio_dim}) {where}; got {_shape(audio)}"
+            )
+        if not audio.is_floating_point():
+            raise TypeError(f"audio: expected a floating tensor, got {audio.dtype}")
+        if self.use_ssl or ssl is not None:
+            if not torch.is_tensor(ssl) or tuple(ssl.shape) != (b, n, 3):
+                raise ValueError(f"ssl: expected (B, T, 3) {where}; got {_shape(ssl)}")
+            if not ssl.is_floating_point():
+                raise TypeError(f"ssl: expected a floating tensor, got {ssl.dtype}")
+        if self.use_genre or genre is not None:
+            if not torch.is_tensor(genre) or tuple(genre.shape) != (b,):
+                raise ValueError(f"genre: expected (B,) {where}; got {_shape(genre)}")
+            if genre.is_floating_point() or genre.is_complex() or genre.dtype == torch.bool:
+                raise TypeError(f"genre: expected integer genre indices, got {genre.dtype}")
+            # A value check costs a device sync on accelerators; do it on CPU only.
+            if genre.device.type == "cpu" and genre.numel() and (
+                int(genre.min()) < 0 or int(genre.max()) >= self.num_genres
+            ):
+                raise ValueError(
+                    f"genre: expected indices in [0, {self.num_genres}); got values "
+                    f"{sorted(set(genre.tolist()))} (use drop['genre'] for the null genre)"
+                )
+        if drop is not None:
+            if not isinstance(drop, Mapping):
+                raise TypeError(f"drop: expected a dict of BoolTensors, got {type(drop).__name__}")
+            for name, mask in drop.items():
+                if name not in CONDITIONS:
+                    raise ValueError(
+                        f"drop: unknown condition {name!r}; valid: {', '.join(CONDITIONS)}"
+                    )
+                if not torch.is_tensor(mask) or tuple(mask.shape) != (b,):
+                    raise ValueError(f"drop[{name!r}]: expected (B,) {where}; got {_shape(mask)}")
+                if mask.dtype != torch.bool:
+                    raise TypeError(f"drop[{name!r}]: expected a bool tensor, got {mask.dtype}")
+        return b, n
+
+    # ------------------------------------------------------------------ forward
+    def forward(
+        self,
+        x_t: Tensor,
+        t: Tensor,
+        audio: Tensor,
+        ssl: Tensor | None,
+        genre: Tensor | None,
+        drop: Mapping[str, Tensor] | None = None,
+    ) -> Tensor:
+        """(B, T, motion_dim) noisy motion + conditions -> (B, T, motion_dim) prediction.
+
+        ssl may be None when use_ssl=False, genre None when use_genre=False.
+        """
+        _, n = self._check_inputs(x_t, t, audio, ssl, genre, drop)
+        drop = drop or {}
+        dtype = x_t.dtype
+
+        audio = audio.to(dtype)
+        if "audio" in drop:
+            audio = audio.masked_fill(drop["audio"].to(audio.device)[:, None, None], 0.0)
+        tokens = [self.audio_embed(audio)]
+        if self.use_ssl:
+            s = normalize_ssl(ssl.to(dtype), self.ssl_norm)
+            if "ssl" in drop:
+                s = s.masked_fill(drop["ssl"].to(s.device)[:, None, None], 0.0)
+            tokens.append(self.ssl_embed(s))
+        if self.use_genre:
+            g = genre.long()
+            if "genre" in drop:
+                g = g.masked_fill(drop["genre"].to(g.device), self.num_genres)
+            tokens.append(self.genre_embed(g)[:, None, :])
+        tokens.append(self.time_embed(t)[:, None, :])
+        tokens.append(self.motion_embed(x_t))
+
+        h = self.pos_encoding(torch.cat(tokens, dim=1))
+        h = self.encoder(h)
+        return self.output(h[:, -n:, :])
+
+    def extra_repr(self) -> str:
+        return (
+            f"tokens=T*{2 + int(self.use_ssl)}+{int(self.use_genre) + 1}, "
+            f"use_ssl={self.use_ssl}, use_genre={self.use_genre}, ssl_norm={self.ssl_norm!r}"
+        )
+
+
+__all__ = [
+    "ACTIVATIONS",
+    "CONDITIONS",
+    "SSL_NORMS",
+    "MOSPADenoiser",
+    "normalize_ssl",
+]

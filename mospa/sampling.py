@@ -1,0 +1,221 @@
+"""``mospa sample``: motion for any binaural clip from a trained checkpoint.
+
+The checkpoint's own saved config rebuilds the model and the feature recipe. Window policy:
+
+- a clip of at most one window (240 frames, 8 s at 30 fps) is padded with silence to 8 s
+  before feature extraction, generated in one pass, and cut back to its own length;
+- a longer clip is generated window by window with half-window overlap: every window after
+  the first is inpainted, its first 120 frames pinned to the last 120 frames already made
+  (EDGE's long-form scheme), so the motion continues instead of restarting; the new frames
+  are appended. The SSL and audio conditions of each window are the clip's own frames.
+
+Outputs a SAM-style npz at 30 fps: ``poses`` (T, 55, 3), ``trans`` (T, 3), ``betas`` (300,),
+``sound_source`` (T, 3), plus ``motion`` (T, 300), ``joints`` (T, 25, 3), ``fps``, ``genre``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import torch
+
+from mospa.config.schema import GENRES
+
+
+class SamplingError(ValueError):
+    """A problem with sampling inputs, phrased for the user."""
+
+
+def load_checkpoint(path: str | Path, device: str | torch.device = "cpu"):
+    """A trained module rebuilt from the checkpoint's own config, in eval mode."""
+    from mospa.training.module import MotionDiffusionModule
+
+    path = Path(path)
+    if not path.is_file():
+        raise SamplingError(f"checkpoint {path} does not exist")
+    ck = torch.load(path, map_location="cpu", weights_only=False)
+    hp = ck.get("hyper_parameters") if isinstance(ck, dict) else None
+    if not hp or "cfg" not in hp or "audio_dim" not in hp:
+        raise SamplingError(
+            f"{path} has no saved mospa config (hyper_parameters.cfg); it was not written by "
+            f"'mospa train', so the model cannot be rebuilt"
+        )
+    module = MotionDiffusionModule(hp["cfg"], audio_dim=hp["audio_dim"])
+    missing, unexpected = module.load_state_dict(ck["state_dict"], strict=False)
+    if missing or unexpected:
+        raise SamplingError(
+            f"{path}: weights do not fit the model its config describes "
+            f"(missing {list(missing)[:5]}, unexpected {list(unexpected)[:5]})"
+        )
+    return module.to(device).eval()
+
+
+def parse_source(text: str) -> np.ndarray:
+    try:
+        vals = [float(v) for v in text.split(",")]
+    except ValueError:
+        vals = []
+    if len(vals) != 3:
+        raise SamplingError(f"--source must be x,y,z in metres in the character's local frame, got {text!r}")
+    return np.asarray(vals, np.float32)
+
+
+def resample_frames(x: np.ndarray, frames: int) -> np.ndarray:
+    """Linear resampling of an (N, C) per-frame array to ``frames`` rows."""
+    x = np.asarray(x, np.float32)
+    if len(x) == frames:
+        return x
+    if len(x) == 1:
+        return np.repeat(x, frames, axis=0)
+    src = np.linspace(0.0, 1.0, len(x))
+    dst = np.linspace(0.0, 1.0, frames)
+    return np.stack([np.interp(dst, src, x[:, c]) for c in range(x.shape[1])], axis=1).astype(np.float32)
+
+
+def load_source(source: str | None, source_file: str | None, frames: int) -> np.ndarray:
+    if bool(source) == bool(source_file):
+        raise SamplingError("give exactly one of --source x,y,z or --source-file ssl.npy")
+    if source:
+        return np.repeat(parse_source(source)[None], frames, axis=0)
+    path = Path(source_file)
+    if not path.is_file():
+        raise SamplingError(f"--source-file {path} does not exist")
+    arr = np.load(path)
+    if arr.ndim == 1 and arr.shape == (3,):
+        arr = arr[None]
+    if arr.ndim != 2 or arr.shape[1] != 3 or not np.isfinite(arr).all():
+        raise SamplingError(f"{path}: expected (frames, 3) finite source positions, got shape {arr.shape}")
+    return resample_frames(arr, frames)
+
+
+def genre_index(genre: str | int) -> int:
+    if isinstance(genre, int) or str(genre).isdigit():
+        g = int(genre)
+        if 0 <= g < len(GENRES):
+            return g
+    elif genre in GENRES:
+        return GENRES.index(genre)
+    raise SamplingError(f"unknown genre {genre!r}; choose one of {', '.join(GENRES)}")
+
+
+def clip_features(ears: np.ndarray, parts: Sequence[str], window: int, fps: int = 30) -> tuple[np.ndarray, int]:
+    """Features of a (2, n) clip at 30720 Hz, padded with silence to at least one window."""
+    from mospa.data.audio import SAMPLE_RATE, extract_features
+
+    n = ears.shape[1]
+    frames = int(np.ceil(n * fps / SAMPLE_RATE))
+    need = int(np.ceil(window * SAMPLE_RATE / fps)) + 1
+    if n < need:
+        ears = np.pad(ears, ((0, 0), (0, need - n)))
+    feats = extract_features(ears[0], ears[1], SAMPLE_RATE, parts=list(parts), fps=fps)
+    return feats, min(frames, len(feats))
+
+
+@torch.no_grad()
+def generate_long(module, audio: np.ndarray, ssl: np.ndarray, genre: int, frames: int, *, steps=None,
+                  guidance=None, sampler=None, seed: int = 0) -> np.ndarray:
+    """(frames, 300) motion for one clip of any length (see the module docstring)."""
+    from mospa.diffusion.sampling import Inpaint
+
+    dev = module.device
+    window = module.seq_len
+    overlap = window // 2
+    gen = torch.Generator(device=dev).manual_seed(int(seed))
+
+    def cond(a0: int):
+        a = np.zeros((window, audio.shape[1]), np.float32)
+        s = np.repeat(ssl[-1:], window, axis=0).astype(np.float32)
+        seg_a, seg_s = audio[a0:a0 + window], ssl[a0:a0 + window]
+        a[: len(seg_a)], s[: len(seg_s)] = seg_a, seg_s
+        if len(seg_a) < window:  # past the clip: silence features, as padding gave them
+            a[len(seg_a):] = audio[-1]
+        return {
+            "audio": torch.from_numpy(a)[None].to(dev),
+            "ssl": torch.from_numpy(s)[None].to(dev),
+            "genre": torch.tensor([genre], device=dev),
+        }
+
+    out = module.generate(cond(0), generator=gen, steps=steps, guidance=guidance, sampler=sampler)[0]
+    motion = out.cpu()
+    start = window - overlap
+    while motion.shape[0] < frames:
+        known = torch.zeros(1, window, 300)
+        known[0, :overlap] = motion[-overlap:]
+        mask = torch.zeros(1, window, 1, dtype=torch.bool)
+        mask[0, :overlap] = True
+        cb = Inpaint(module.diffusion, mask.to(dev), module.normalize(known.to(dev)), generator=gen)
+        seg = module.generate(cond(start), generator=gen, steps=steps, guidance=guidance, sampler=sampler,
+                              step_callback=cb)[0].cpu()
+        motion = torch.cat([motion, seg[overlap:]], dim=0)
+        start += window - overlap
+    return motion[:frames].numpy()
+
+
+def write_motion_npz(path: str | Path, motion: np.ndarray, ssl: np.ndarray, genre: int, skeleton=None) -> Path:
+    from mospa.body.skeleton import Skeleton
+    from mospa.data.motion import vector_to_sam
+    from mospa.utils.io import atomic_path
+
+    skeleton = skeleton or Skeleton.default()
+    sam = vector_to_sam(motion.astype(np.float32), skeleton)
+    with atomic_path(path, suffix=".npz") as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez(
+                fh,
+                poses=np.asarray(sam["poses"], np.float32),
+                trans=np.asarray(sam["trans"], np.float32),
+                betas=np.zeros(300, np.float32),
+                sound_source=np.asarray(ssl, np.float32),
+                motion=motion.astype(np.float32),
+                joints=np.asarray(sam["joints"], np.float32),
+                fps=np.int64(30),
+                genre=np.int64(genre),
+            )
+    return Path(path)
+
+
+def sample_command(args) -> int:
+    from mospa.config import config_beside, save_config
+    from mospa.data.audio import load_ears, load_stereo
+
+    if not args.ckpt:
+        raise SamplingError("--ckpt is required")
+    module = load_checkpoint(args.ckpt, device=args.device)
+    cfg = module.cfg
+    g = genre_index(args.genre)
+    jobs: list[tuple[str, np.ndarray, Path, str | None]] = []
+    if args.input_dir:
+        folder = Path(args.input_dir)
+        if not folder.is_dir():
+            raise SamplingError(f"--input-dir {folder} is not a folder")
+        lefts = sorted(folder.glob("*_l.wav"))
+        if not lefts:
+            raise SamplingError(f"{folder}: no *_l.wav / *_r.wav ear pairs found")
+        out_dir = Path(args.out)
+        for left in lefts:
+            clip = left.name[: -len("_l.wav")]
+            right = left.with_name(f"{clip}_r.wav")
+            ssl_file = folder / f"{clip}_ssl.npy"
+            jobs.append((clip, load_ears(left, right), out_dir / f"{clip}.npz",
+                         str(ssl_file) if ssl_file.is_file() and not args.source else None))
+    else:
+        if args.stereo:
+            ears = load_stereo(args.stereo)
+        elif args.left and args.right:
+            ears = load_ears(args.left, args.right)
+        else:
+            raise SamplingError("give --left L.wav --right R.wav, --stereo S.wav, or --input-dir DIR")
+        jobs.append(("clip", ears, Path(args.out), args.source_file))
+    from mospa.utils.progress import track
+
+    for clip, ears, out, ssl_file in track(jobs, description="sampling clips"):
+        feats, frames = clip_features(ears, list(cfg.data.feature_parts), module.seq_len)
+        ssl = load_source(args.source if not ssl_file else None, ssl_file, len(feats))
+        motion = generate_long(module, feats, ssl, g, frames, steps=args.steps, guidance=args.guidance,
+                               sampler=args.sampler, seed=args.seed)
+        write_motion_npz(out, motion, ssl[:frames], g, module.skeleton)
+        save_config(cfg, config_beside(out) if not args.input_dir else Path(args.out) / "config.yaml")
+        print(f"wrote {out}: {frames} frames at 30 fps")
+    return 0

@@ -1,0 +1,1 @@
+"""Training: the LightningModule, its EMA, and the `mospa train` runner."""

@@ -1,0 +1,270 @@
+"""The LightningModule that trains a motion denoiser with the diffusion core.
+
+What changes the objective lives here, as pure functions of ``current_epoch`` (the loss
+weights), so a resumed run computes exactly what an uninterrupted one would. The EMA copy of
+the network is a registered submodule: it is saved in every checkpoint and restored with it,
+and it is what validation and sampling use when ``optim.use_ema`` is set.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import random
+import zlib
+from typing import Any, Mapping
+
+import lightning as L
+import numpy as np
+import torch
+from omegaconf import DictConfig, OmegaConf
+from torch import Tensor, nn
+
+from mospa.diffusion import GaussianDiffusion
+from mospa.diffusion.sampling import condition_dropout_masks
+from mospa.diffusion.schedule import sample_timesteps
+from mospa.losses import LOSS_TERMS, compute_losses, total_loss, weights_at_epoch
+
+CONDITIONS = ("audio", "ssl", "genre")
+
+
+def build_network(model_cfg, audio_dim: int, seq_len: int) -> nn.Module:
+    """The denoiser named by ``model.name``, sized from config; audio width from the data."""
+    name = model_cfg.name
+    if name == "mospa":
+        from mospa.models.mospa import MOSPADenoiser
+
+        return MOSPADenoiser(
+            audio_dim=audio_dim,
+            seq_len=seq_len,
+            latent_dim=model_cfg.latent_dim,
+            num_layers=model_cfg.num_layers,
+            num_heads=model_cfg.num_heads,
+            ff_dim=model_cfg.ff_dim,
+            dropout=model_cfg.dropout,
+            activation=model_cfg.activation,
+            norm_first=model_cfg.norm_first,
+            audio_hidden=model_cfg.audio_hidden,
+            use_genre=model_cfg.use_genre,
+            use_ssl=model_cfg.use_ssl,
+            ssl_norm=model_cfg.ssl_norm,
+        )
+    raise ValueError(f"model.name={name!r} is not a known model; known: mospa")
+
+
+def build_skeleton_for_losses(body_cfg):
+    from mospa.body.skeleton import Skeleton
+
+    if body_cfg.smplx_model:
+        return Skeleton.from_smplx(body_cfg.smplx_model)
+    return Skeleton.default()
+
+
+class EMA(nn.Module):
+    """Exponential moving average of a network's parameters (buffers copied as they are)."""
+
+    def __init__(self, net: nn.Module, decay: float):
+        super().__init__()
+        self.decay = float(decay)
+        self.net = copy.deepcopy(net)
+        self.net.requires_grad_(False)
+        self.net.eval()
+
+    @torch.no_grad()
+    def update(self, net: nn.Module) -> None:
+        for e, p in zip(self.net.parameters(), net.parameters()):
+            e.lerp_(p.detach().to(e.dtype), 1.0 - self.decay)
+        for e, b in zip(self.net.buffers(), net.buffers()):
+            e.copy_(b)
+
+    def train(self, mode: bool = True):  # the EMA copy never runs dropout
+        super().train(False)
+        return self
+
+
+class MotionDiffusionModule(L.LightningModule):
+    def __init__(self, cfg: Mapping[str, Any] | DictConfig, audio_dim: int, stats: Mapping[str, Any] | None = None):
+        super().__init__()
+        if isinstance(cfg, DictConfig):
+            cfg = OmegaConf.to_container(cfg, resolve=True)
+        # The whole resolved config travels in the checkpoint: sampling rebuilds from it.
+        self.save_hyperparameters({"cfg": cfg, "audio_dim": int(audio_dim)})
+        self.cfg = OmegaConf.create(cfg)
+        self.audio_dim = int(audio_dim)
+        self.seq_len = int(self.cfg.data.window)
+        self.net = build_network(self.cfg.model, self.audio_dim, self.seq_len)
+        self.ema = EMA(self.net, self.cfg.optim.ema_decay)
+        d = self.cfg.diffusion
+        self.diffusion = GaussianDiffusion.from_schedule(d.schedule, d.steps, predict=d.predict)
+        self.skeleton = build_skeleton_for_losses(self.cfg.body)
+        unknown = [t for t in self.cfg.loss.terms if t not in LOSS_TERMS]
+        if unknown:
+            raise ValueError(f"loss.terms has unknown term(s) {unknown}; valid: {', '.join(LOSS_TERMS)}")
+        # Motion statistics (when data.normalize_motion): saved with the weights.
+        self.register_buffer("motion_mean", torch.zeros(300), persistent=True)
+        self.register_buffer("motion_std", torch.ones(300), persistent=True)
+        self.normalized = bool(self.cfg.data.normalize_motion)
+        if stats is not None:
+            self.motion_mean.copy_(torch.as_tensor(stats["mean"], dtype=torch.float32))
+            self.motion_std.copy_(torch.as_tensor(stats["std"], dtype=torch.float32))
+
+    # ------------------------------------------------------------ helpers
+    def denormalize(self, x: Tensor) -> Tensor:
+        return x * self.motion_std.to(x.dtype) + self.motion_mean.to(x.dtype) if self.normalized else x
+
+    def normalize(self, x: Tensor) -> Tensor:
+        return (x - self.motion_mean.to(x.dtype)) / self.motion_std.to(x.dtype) if self.normalized else x
+
+    def sampling_net(self) -> nn.Module:
+        return self.ema.net if self.cfg.optim.use_ema else self.net
+
+    @staticmethod
+    def cond_of(batch: Mapping[str, Any]) -> dict[str, Tensor]:
+        return {k: batch[k] for k in CONDITIONS}
+
+    @staticmethod
+    def model_fn(net: nn.Module):
+        """Adapt a denoiser to the diffusion core's ``model_fn(x_t, t, cond, drop_mask)``."""
+
+        def fn(x_t: Tensor, t: Tensor, cond: Mapping[str, Tensor], drop_mask=None) -> Tensor:
+            return net(x_t, t, cond["audio"], cond["ssl"], cond["genre"], drop=drop_mask)
+
+        return fn
+
+    def loss_weights(self, epoch: int | None = None) -> dict[str, float]:
+        """Weights in force at ``epoch`` (default: the current one); a pure function of it."""
+        epoch = self.current_epoch if epoch is None else epoch
+        base = dict(self.cfg.loss.weights)
+        schedule = OmegaConf.to_container(self.cfg.loss.schedule, resolve=True) if self.cfg.loss.schedule else []
+        w = weights_at_epoch(base, schedule, epoch)
+        return {k: (w.get(k, 0.0) if k in self.cfg.loss.terms else 0.0) for k in LOSS_TERMS}
+
+    def _noise_for(self, batch, x0: Tensor, generator: torch.Generator | None, per_sample_seed: bool):
+        """Timesteps and noise: random in training; fixed per clip id in validation."""
+        b = x0.shape[0]
+        if not per_sample_seed:
+            t = sample_timesteps(b, self.diffusion.num_steps, generator=generator, device=x0.device)
+            noise = torch.randn(x0.shape, generator=generator, device=x0.device, dtype=x0.dtype)
+            return t, noise
+        ts, noises = [], []
+        for i in range(b):
+            key = f"{batch['id'][i]}/{int(batch['start'][i])}" if "id" in batch else str(i)
+            g = torch.Generator().manual_seed(zlib.crc32(key.encode()))
+            ts.append(torch.randint(0, self.diffusion.num_steps, (1,), generator=g))
+            noises.append(torch.randn(x0.shape[1:], generator=g))
+        return torch.cat(ts).to(x0.device), torch.stack(noises).to(device=x0.device, dtype=x0.dtype)
+
+    def _losses(self, net: nn.Module, batch, train: bool = True):
+        x0 = batch["motion"]
+        b = x0.shape[0]
+        # Validation draws timesteps and noise from each clip's id, so its loss does not depend
+        # on batching or on how clips are spread over DDP processes.
+        t, noise = self._noise_for(batch, x0, None, per_sample_seed=not train)
+        xt = self.diffusion.q_sample(x0, t, noise)
+        mask = None
+        if train:
+            probs = {k: float(v) for k, v in self.cfg.diffusion.cond_drop.items() if float(v) > 0}
+            mask = condition_dropout_masks(b, probs, device=x0.device) if probs else None
+        pred = net(xt, t, batch["audio"], batch["ssl"], batch["genre"], drop=mask)
+        weights = self.loss_weights()
+        terms = [k for k in LOSS_TERMS if weights[k] > 0]
+        losses = compute_losses(
+            pred.float(), x0.float(), self.skeleton, terms, self.cfg.loss.foot_threshold,
+            denormalize=self.denormalize if self.normalized else None,
+        )
+        total = total_loss(losses, {k: weights[k] for k in losses})
+        return total, losses, weights
+
+    # ------------------------------------------------------------ exact resume
+    def on_save_checkpoint(self, checkpoint: dict) -> None:
+        # Random states, so a resumed run draws the same shuffles, noise and dropout.
+        # (plain types and tensors only, so the checkpoint loads with weights_only=True)
+        kind, keys, pos, has_gauss, gauss = np.random.get_state()
+        checkpoint["mospa_rng"] = {
+            "torch": torch.get_rng_state(),
+            "numpy": [kind, torch.from_numpy(keys.astype(np.int64)), int(pos), int(has_gauss), float(gauss)],
+            "python": random.getstate(),
+            "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None,
+        }
+
+    def on_load_checkpoint(self, checkpoint: dict) -> None:
+        rng = checkpoint.get("mospa_rng")
+        if rng:
+            torch.set_rng_state(rng["torch"])
+            kind, keys, pos, has_gauss, gauss = rng["numpy"]
+            np.random.set_state((kind, keys.numpy().astype(np.uint32), pos, has_gauss, gauss))
+            random.setstate(rng["python"])
+            if rng.get("cuda") is not None and torch.cuda.is_available():
+                torch.cuda.set_rng_state_all(rng["cuda"])
+
+    # ------------------------------------------------------------ Lightning hooks
+    def training_step(self, batch, batch_idx):
+        total, losses, weights = self._losses(self.net, batch)
+        if not torch.isfinite(total):
+            ids = list(batch.get("id", []))
+            raise FloatingPointError(
+                f"non-finite training loss ({total.item()}) at epoch {self.current_epoch}, global step "
+                f"{self.global_step}, batch {batch_idx}; clip ids {ids}. Terms: "
+                + ", ".join(f"{k}={v.item():.4g}" for k, v in losses.items())
+                + ". Lower optim.lr, set trainer.gradient_clip_val, or check these clips' data."
+            )
+        b = batch["motion"].shape[0]
+        self.log("train/loss", total, on_step=True, on_epoch=True, prog_bar=True, batch_size=b, sync_dist=True)
+        for k in LOSS_TERMS:
+            if k in losses:
+                self.log(f"train/{k}", losses[k], on_step=False, on_epoch=True, batch_size=b, sync_dist=True)
+            self.log(f"loss_weight/{k}", float(weights[k]), on_step=False, on_epoch=True, batch_size=b, sync_dist=True)
+        return total
+
+    def on_train_batch_end(self, outputs, batch, batch_idx):
+        self.ema.update(self.net)
+
+    def validation_step(self, batch, batch_idx):
+        total, losses, _ = self._losses(self.sampling_net(), batch, train=False)
+        b = batch["motion"].shape[0]
+        self.log("val/loss", total, on_epoch=True, prog_bar=True, batch_size=b, sync_dist=True)
+        for k, v in losses.items():
+            self.log(f"val/{k}", v, on_epoch=True, batch_size=b, sync_dist=True)
+        every = max(1, int(self.cfg.train.sample_every_n_epochs))
+        last = self.trainer is not None and self.trainer.max_epochs is not None and self.current_epoch + 1 >= self.trainer.max_epochs
+        if batch_idx == 0 and self.cfg.train.sample_clips > 0 and ((self.current_epoch + 1) % every == 0 or last):
+            k = min(int(self.cfg.train.sample_clips), b)
+            sub = {key: (v[:k] if torch.is_tensor(v) else v[:k]) for key, v in batch.items()}
+            gen = torch.Generator(device=batch["motion"].device).manual_seed(int(self.cfg.run.seed))
+            pred = self.generate(sub, generator=gen)
+            from mospa.data.motion import positions_from_vector
+
+            err = (positions_from_vector(pred) - positions_from_vector(self.denormalize(sub["motion"]))).norm(dim=-1)
+            self.log("val/recon_mpjpe_mm", err.mean() * 1000.0, on_epoch=True, batch_size=k, sync_dist=True)
+
+    @torch.no_grad()
+    def generate(self, cond_batch: Mapping[str, Any], generator: torch.Generator | None = None,
+                 steps: int | None = None, guidance: float | None = None, sampler: str | None = None,
+                 step_callback=None, noise: Tensor | None = None) -> Tensor:
+        """Sample motion (B, T, 300) in metres for the batch's conditions."""
+        d = self.cfg.diffusion
+        audio = cond_batch["audio"]
+        shape = (audio.shape[0], audio.shape[1], 300)
+        x = self.diffusion.sample(
+            self.model_fn(self.sampling_net()),
+            shape,
+            cond=self.cond_of(cond_batch),
+            steps=int(steps or d.sample_steps),
+            sampler=sampler or d.sampler,
+            eta=float(d.ddim_eta),
+            guidance=float(d.guidance if guidance is None else guidance),
+            generator=generator,
+            noise=noise,
+            clip=d.clip,
+            step_callback=step_callback,
+            device=audio.device,
+        )
+        return self.denormalize(x)
+
+    def configure_optimizers(self):
+        o = self.cfg.optim
+        opt = torch.optim.AdamW(self.net.parameters(), lr=o.lr, weight_decay=o.weight_decay, betas=tuple(o.betas))
+        total = self.trainer.estimated_stepping_batches if self.trainer is not None else 1
+        total = int(total) if total and math.isfinite(total) else 1
+        sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(1, total), eta_min=o.lr_min)
+        return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step"}}

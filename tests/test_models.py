@@ -1,0 +1,356 @@
+"""mospa.models: the MOSPA denoiser (tokens, sizes, masking, SSL modes, training sanity)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+import torch.nn.functional as F
+
+from mospa.models import (
+    MOSPADenoiser,
+    SinusoidalPositionalEncoding,
+    TimestepEmbedding,
+    normalize_ssl,
+    sinusoid,
+)
+
+A = 20  # small audio width for most tests
+SMALL = dict(latent_dim=64, num_layers=2, num_heads=4, ff_dim=128, audio_hidden=32, seq_len=240)
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    # These models are tiny: a second intra-op thread only adds synchronisation, and on a
+    # busy machine OpenMP spinning makes it many times slower.
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def _model(**kw) -> MOSPADenoiser:
+    torch.manual_seed(0)
+    cfg = dict(SMALL, audio_dim=A, dropout=0.0)
+    cfg.update(kw)
+    return MOSPADenoiser(**cfg)
+
+
+def _inputs(b=3, n=12, audio_dim=A, seed=1):
+    g = torch.Generator().manual_seed(seed)
+    return dict(
+        x_t=torch.randn(b, n, 300, generator=g),
+        t=torch.randint(0, 1000, (b,), generator=g),
+        audio=torch.randn(b, n, audio_dim, generator=g),
+        ssl=torch.randn(b, n, 3, generator=g) * 2.0,
+        genre=torch.arange(b) % 3,
+    )
+
+
+def _expected_params(audio_dim, latent_dim, num_layers, ff_dim, audio_hidden, num_genres=3,
+                     use_ssl=True, use_genre=True, norm_first=False, motion_dim=300, **_):
+    L, F_, H = latent_dim, ff_dim, audio_hidden
+    n = audio_dim * H + H + H * L + L               # audio MLP
+    n += (3 * L + L) if use_ssl else 0              # SSL linear
+    n += (num_genres + 1) * L if use_genre else 0   # genre table + null row
+    n += 2 * (L * L + L)                            # timestep MLP
+    n += motion_dim * L + L                         # motion linear
+    per_layer = (3 * L * L + 3 * L) + (L * L + L)   # attention in/out projections
+    per_layer += (L * F_ + F_) + (F_ * L + L)       # feed-forward
+    per_layer += 2 * (2 * L)                        # two LayerNorms
+    n += num_layers * per_layer
+    n += 2 * L if norm_first else 0                 # final LayerNorm (pre-norm only)
+    n += L * motion_dim + motion_dim                # output head
+    return n
+
+
+# ---------------------------------------------------------------------- shapes and tokens
+def test_output_shape_and_dtype():
+    m = _model().eval()
+    x = _inputs(b=2, n=240)
+    with torch.no_grad():
+        out = m(**x)
+    assert out.shape == (2, 240, 300)
+    assert out.dtype == torch.float32
+    assert torch.isfinite(out).all()
+
+
+@pytest.mark.parametrize(
+    "kw, per_frame, extra",
+    [({}, 3, 2), ({"use_genre": False}, 3, 1), ({"use_ssl": False}, 2, 2),
+     ({"use_ssl": False, "use_genre": False}, 2, 1)],
+)
+def test_token_count(kw, per_frame, extra):
+    m = _model(**kw).eval()
+    seen = []
+    m.encoder.register_forward_hook(lambda mod, inp, out: seen.append(tuple(inp[0].shape)))
+    n = 10
+    x = _inputs(n=n)
+    if kw.get("use_ssl") is False:
+        x["ssl"] = None
+    if kw.get("use_genre") is False:
+        x["genre"] = None
+    with torch.no_grad():
+        out = m(**x)
+    assert seen == [(3, per_frame * n + extra, 64)]
+    assert m.num_tokens(n) == per_frame * n + extra
+    assert out.shape == (3, n, 300)
+    if not kw:
+        assert m.num_tokens(240) == 722
+
+
+def test_prediction_is_read_from_the_motion_tokens():
+    m = _model().eval()
+    seen = []
+    m.encoder.register_forward_hook(lambda mod, inp, out: seen.append(out))
+    x = _inputs(n=10)
+    with torch.no_grad():
+        out = m(**x)
+        torch.testing.assert_close(out, m.output(seen[0][:, -10:]))
+
+
+@pytest.mark.parametrize(
+    "kw",
+    [{}, {"num_layers": 3}, {"ff_dim": 96}, {"latent_dim": 32, "num_heads": 2},
+     {"audio_hidden": 16}, {"num_genres": 5}, {"use_ssl": False}, {"use_genre": False},
+     {"norm_first": True}, {"audio_dim": 37}, {"motion_dim": 150}],
+)
+def test_parameter_count_matches_formula(kw):
+    m = _model(**kw)
+    cfg = dict(SMALL, audio_dim=A)
+    cfg.update(kw)
+    assert sum(p.numel() for p in m.parameters()) == _expected_params(**cfg)
+
+
+def test_size_kwargs_reach_the_modules():
+    m = _model(num_layers=3, num_heads=8, ff_dim=96, dropout=0.3, activation="relu")
+    assert len(m.encoder.layers) == 3
+    for layer in m.encoder.layers:
+        assert layer.self_attn.num_heads == 8
+        assert layer.self_attn.embed_dim == 64
+        assert layer.self_attn.batch_first
+        assert layer.linear1.out_features == 96
+        assert layer.dropout.p == pytest.approx(0.3)
+        assert layer.activation is F.relu
+        assert layer.norm_first is False
+    assert m.pos_encoding.dropout.p == pytest.approx(0.3)
+    assert m.encoder.norm is None
+    gelu = _model(norm_first=True)
+    assert gelu.encoder.layers[0].activation is F.gelu
+    assert gelu.encoder.layers[0].norm_first is True
+    assert isinstance(gelu.encoder.norm, torch.nn.LayerNorm)
+
+
+def test_bad_constructor_arguments():
+    with pytest.raises(ValueError, match="divisible"):
+        _model(latent_dim=64, num_heads=5)
+    with pytest.raises(ValueError, match="ssl_norm"):
+        _model(ssl_norm="per_time")
+    with pytest.raises(ValueError, match="activation"):
+        _model(activation="tanh")
+    with pytest.raises(ValueError, match="latent_dim"):
+        _model(latent_dim=0)
+
+
+# ---------------------------------------------------------------------- boundary checks
+def test_wrong_audio_width_error_message():
+    m = _model(audio_dim=2272)
+    x = _inputs(b=4, n=240, audio_dim=1136)
+    with pytest.raises(ValueError) as err:
+        m(**x)
+    assert str(err.value) == "audio: expected (B, T, 2272) with B=4, T=240; got (4, 240, 1136)"
+
+
+def test_other_boundary_errors():
+    m = _model(seq_len=16)
+    x = _inputs(b=2, n=8)
+    ssl_msg = r"ssl: expected \(B, T, 3\) with B=2, T=8; got \(2, 8, 2\)"
+    with pytest.raises(ValueError, match=ssl_msg):
+        m(**{**x, "ssl": x["ssl"][..., :2]})
+    with pytest.raises(ValueError, match=r"x_t: expected \(B, T, 300\)"):
+        m(**{**x, "x_t": x["x_t"][..., :299]})
+    with pytest.raises(ValueError, match=r"t: expected \(B,\)"):
+        m(**{**x, "t": x["t"][:1]})
+    with pytest.raises(ValueError, match="genre: expected indices in"):
+        m(**{**x, "genre": torch.tensor([0, 3])})
+    with pytest.raises(TypeError, match="genre"):
+        m(**{**x, "genre": torch.tensor([0.0, 1.0])})
+    with pytest.raises(ValueError, match="max_len=16"):
+        m(**_inputs(b=2, n=17))
+    with pytest.raises(ValueError, match="unknown condition 'text'"):
+        m(**x, drop={"text": torch.tensor([True, False])})
+    with pytest.raises(TypeError, match="bool"):
+        m(**x, drop={"audio": torch.tensor([1, 0])})
+    with pytest.raises(ValueError, match=r"drop\['audio'\]: expected \(B,\)"):
+        m(**x, drop={"audio": torch.tensor([True])})
+    # Longer than seq_len is fine up to max_len.
+    long = _model(seq_len=16, max_len=32).eval()
+    with torch.no_grad():
+        assert long(**_inputs(b=1, n=30)).shape == (1, 30, 300)
+
+
+# ---------------------------------------------------------------------- condition dropout
+@pytest.mark.parametrize("name", ["audio", "ssl"])
+def test_drop_makes_output_independent_of_that_condition(name):
+    m = _model().eval()
+    x = _inputs(b=3, n=12)
+    drop = {name: torch.tensor([True, False, False])}
+    changed = x[name].clone()
+    changed[0] = torch.randn_like(changed[0]) * 3.0
+    changed[1] = torch.randn_like(changed[1]) * 3.0
+    with torch.no_grad():
+        out1 = m(**x, drop=drop)
+        out2 = m(**{**x, name: changed}, drop=drop)
+        zeroed = x[name].clone()
+        zeroed[0] = 0.0
+        undropped_zero = m(**{**x, name: zeroed})
+    torch.testing.assert_close(out2[0], out1[0])
+    torch.testing.assert_close(out2[2], out1[2])
+    assert (out2[1] - out1[1]).abs().max() > 1e-3
+    # Dropping means feeding zeros for that sample.
+    torch.testing.assert_close(out1[0], undropped_zero[0])
+    # And it differs from the undropped output of the same sample.
+    with torch.no_grad():
+        plain = m(**x)
+    assert (plain[0] - out1[0]).abs().max() > 1e-3
+    torch.testing.assert_close(plain[1:], out1[1:])
+
+
+def test_genre_drop_uses_the_null_row():
+    m = _model().eval()
+    x = _inputs(b=3, n=12)
+    drop = {"genre": torch.tensor([True, False, False])}
+    with torch.no_grad():
+        out1 = m(**x, drop=drop)
+        out2 = m(**{**x, "genre": torch.tensor([2, 2, 2])}, drop=drop)
+        real = [m(**{**x, "genre": torch.full((3,), g)})[0] for g in range(3)]
+    torch.testing.assert_close(out2[0], out1[0])
+    assert (out2[1] - out1[1]).abs().max() > 1e-3  # genre 1 -> 2 matters when not dropped
+    for r in real:
+        assert (r - out1[0]).abs().max() > 1e-3
+    # The null row is row num_genres and only dropped samples reach it.
+    m.train()
+    m.zero_grad()
+    m(**x).square().mean().backward()
+    assert m.genre_embed.weight.grad[3].abs().sum() == 0
+    m.zero_grad()
+    m(**x, drop=drop).square().mean().backward()
+    assert m.genre_embed.weight.grad[3].abs().sum() > 0
+    assert m.genre_embed.weight.shape == (4, 64)
+
+
+def test_drop_for_unused_condition_is_a_no_op():
+    m = _model(use_ssl=False, use_genre=False).eval()
+    x = _inputs()
+    x.update(ssl=None, genre=None)
+    drop = {"ssl": torch.ones(3, dtype=torch.bool), "genre": torch.ones(3, dtype=torch.bool)}
+    with torch.no_grad():
+        torch.testing.assert_close(m(**x, drop=drop), m(**x))
+
+
+# ---------------------------------------------------------------------- SSL normalisation
+def test_per_frame_ssl_is_scale_invariant_per_frame():
+    x = _inputs(b=2, n=12)
+    scale = torch.rand(2, 12, 1) * 10.0 + 0.1
+    for mode, invariant in (("per_frame", True), ("none", False), ("release_time", False)):
+        m = _model(ssl_norm=mode).eval()
+        with torch.no_grad():
+            a = m(**x)
+            b = m(**{**x, "ssl": x["ssl"] * scale})
+        if invariant:
+            torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
+        else:
+            assert (a - b).abs().max() > 1e-3, mode
+
+
+def test_release_time_ssl_matches_numpy():
+    ssl = torch.randn(2, 12, 3, dtype=torch.float64) * 3.0
+    s = ssl.numpy()
+    expected = s / np.linalg.norm(s, axis=1, keepdims=True)  # over time, per coordinate
+    np.testing.assert_allclose(normalize_ssl(ssl, "release_time").numpy(), expected, rtol=1e-12)
+    np.testing.assert_allclose(
+        normalize_ssl(ssl, "per_frame").numpy(),
+        s / np.linalg.norm(s, axis=2, keepdims=True), rtol=1e-12,
+    )
+    assert normalize_ssl(ssl, "none") is ssl
+    # The model applies it: release_time on raw SSL == "none" on numpy-normalised SSL.
+    m_rel = _model(ssl_norm="release_time").eval()
+    m_raw = _model(ssl_norm="none").eval()
+    m_raw.load_state_dict(m_rel.state_dict())
+    x = _inputs(b=2, n=12)
+    x["ssl"] = ssl.float()
+    with torch.no_grad():
+        a = m_rel(**x)
+        b = m_raw(**{**x, "ssl": torch.from_numpy(expected).float()})
+    torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
+    # Zero SSL (e.g. dropped) stays finite.
+    assert torch.isfinite(normalize_ssl(torch.zeros(1, 4, 3), "per_frame")).all()
+    assert torch.isfinite(normalize_ssl(torch.zeros(1, 4, 3), "release_time")).all()
+
+
+# ---------------------------------------------------------------------- embeddings
+def test_sinusoid_and_positional_encoding():
+    d = 8
+    pos = np.arange(5)[:, None]
+    w = 10000.0 ** (-2.0 * np.arange(d // 2) / d)
+    ref = np.empty((5, d))
+    ref[:, 0::2] = np.sin(pos * w)
+    ref[:, 1::2] = np.cos(pos * w)
+    np.testing.assert_allclose(sinusoid(torch.arange(5), d).numpy(), ref, rtol=1e-5, atol=1e-6)
+    assert sinusoid(torch.arange(3), 7).shape == (3, 7)
+    pe = SinusoidalPositionalEncoding(d, max_len=5)
+    x = torch.zeros(2, 4, d)
+    np.testing.assert_allclose(pe(x)[1].numpy(), ref[:4], rtol=1e-5, atol=1e-6)
+    assert "table" not in pe.state_dict()
+    with pytest.raises(ValueError, match="max_len=5"):
+        pe(torch.zeros(1, 6, d))
+    te = TimestepEmbedding(d)
+    t = torch.tensor([0, 999])
+    torch.testing.assert_close(te(t), te.mlp(sinusoid(t, d)))
+
+
+# ---------------------------------------------------------------------- training
+def test_attention_goes_through_sdpa_in_training(monkeypatch):
+    calls = []
+    real = F.scaled_dot_product_attention
+
+    def spy(*args, **kwargs):
+        calls.append(args[0].shape)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(F, "scaled_dot_product_attention", spy)
+    m = _model(num_layers=2).train()
+    m(**_inputs(b=2, n=6)).sum().backward()
+    assert len(calls) == 2  # once per layer
+    assert calls[0] == (2, 4, m.num_tokens(6), 16)  # (B, heads, tokens, head dim)
+
+
+def test_gradients_reach_every_parameter():
+    m = _model(dropout=0.1).train()
+    x = _inputs(b=4, n=8)
+    x["genre"] = torch.tensor([0, 1, 2, 0])
+    out = m(**x, drop={"genre": torch.tensor([False, False, False, True])})
+    (out - torch.randn_like(out)).square().mean().backward()
+    for name, p in m.named_parameters():
+        assert p.grad is not None, name
+        assert torch.isfinite(p.grad).all(), name
+        assert p.grad.abs().sum() > 0, name
+    assert (m.genre_embed.weight.grad.abs().sum(dim=1) > 0).all()
+
+
+def test_overfits_a_tiny_batch():
+    m = _model(dropout=0.0)
+    x = _inputs(b=2, n=8, seed=3)
+    target = torch.randn(2, 8, 300, generator=torch.Generator().manual_seed(4))
+    opt = torch.optim.Adam(m.parameters(), lr=1e-3)
+    losses = []
+    for _ in range(50):
+        opt.zero_grad()
+        loss = F.mse_loss(m(**x), target)
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    assert math.isfinite(losses[-1])
+    assert losses[-1] < 0.5 * losses[0], (losses[0], losses[-1])

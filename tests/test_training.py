@@ -1,0 +1,229 @@
+"""Training: the LightningModule, loss-weight schedule, run folder, resume, errors, sampling."""
+
+from __future__ import annotations
+
+import csv
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import lightning as L
+import numpy as np
+import pytest
+import soundfile as sf
+import torch
+
+from fakesam import write_fake_sam
+from mospa.config import compose
+from mospa.training.module import MotionDiffusionModule
+from mospa.training.run import TrainingError, train
+
+TINY = [
+    "experiment=demo",
+    "model.latent_dim=32", "model.num_layers=1", "model.num_heads=2", "model.ff_dim=64", "model.audio_hidden=32",
+    "data.batch_size=2", "data.feature_parts=[mfcc,rms,active]", "data.extract_workers=1",
+    "diffusion.sample_steps=2", "train.sample_clips=1", "train.sample_every_n_epochs=1",
+    "trainer.max_epochs=2", "trainer.enable_progress_bar=false", "trainer.deterministic=true",
+    "trainer.log_every_n_steps=1",
+]
+
+
+@pytest.fixture(scope="module")
+def sam(tmp_path_factory):
+    root = tmp_path_factory.mktemp("sam")
+    write_fake_sam(root, n_train=4, n_val=2, n_test=2, seconds=8.5, sr=16000)
+    return root
+
+
+def tiny_cfg(root, run_dir, *over):
+    return compose([*TINY, f"data.root={root}", f"run.dir={run_dir}", *over])
+
+
+def read_metrics(run_dir: Path) -> list[dict]:
+    with open(run_dir / "metrics.csv") as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_loss_weights_follow_the_paper_schedule(sam):
+    cfg = compose([*TINY, f"data.root={sam}", "loss=paper"])
+    m = MotionDiffusionModule(cfg, audio_dim=10)
+    assert m.loss_weights(0) == {"data": 1, "geo": 1, "foot": 1, "traj": 1, "rot": 1}
+    assert m.loss_weights(4999)["traj"] == 1 and m.loss_weights(5000)["traj"] == 3
+    assert m.loss_weights(5999)["rot"] == 3 and m.loss_weights(5999)["data"] == 1
+    off = MotionDiffusionModule(compose([*TINY, "loss.terms=[data,traj]"]), audio_dim=10)
+    assert off.loss_weights(0)["geo"] == 0 and off.loss_weights(0)["traj"] == 1
+
+
+def test_train_writes_run_folder_logs_and_checkpoints(sam, tmp_path):
+    run = tmp_path / "run"
+    out = train(tiny_cfg(sam, run, "loss.schedule=[{epoch: 1, weights: {traj: 3.0}}]"))
+    assert out == run.resolve()
+    for name in ("config.yaml", "run.json", "metrics.csv", "checkpoints/last.ckpt"):
+        assert (run / name).is_file(), name
+    assert list((run / "checkpoints").glob("best-*.ckpt"))
+    assert list((run / "wandb").glob("offline-run-*"))
+    rows = read_metrics(run)
+    epochs = [r for r in rows if r.get("loss_weight/traj")]
+    assert [float(r["loss_weight/traj"]) for r in epochs] == [1.0, 3.0]
+    for term in ("data", "geo", "foot", "traj", "rot"):
+        assert any(r.get(f"train/{term}") for r in rows), term
+    assert any(r.get("val/recon_mpjpe_mm") for r in rows)
+    ck = torch.load(run / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=False)
+    assert ck["hyper_parameters"]["cfg"]["model"]["latent_dim"] == 32
+    assert any(k.startswith("ema.net.") for k in ck["state_dict"])
+    import json
+
+    info = json.loads((run / "run.json").read_text())
+    assert info["dataset_fingerprint"] and info["git_commit"]
+
+
+def _final_weights(run: Path) -> dict[str, torch.Tensor]:
+    ck = torch.load(run / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=False)
+    return ck["state_dict"]
+
+
+class Killed(RuntimeError):
+    pass
+
+
+class KillAfterEpoch(L.Callback):
+    """Dies at the end of an epoch, after its checkpoint was written, like a killed job."""
+
+    def __init__(self, epoch: int):
+        self.epoch = epoch
+
+    def on_train_epoch_end(self, trainer, pl_module):
+        if trainer.current_epoch == self.epoch:
+            raise Killed(f"killed after epoch {self.epoch}")
+
+
+def test_resume_is_exact(sam, tmp_path):
+    straight = tmp_path / "straight"
+    train(tiny_cfg(sam, straight, "trainer.max_epochs=3"))
+    split = tmp_path / "split"
+    with pytest.raises(Killed):
+        train(tiny_cfg(sam, split, "trainer.max_epochs=3"), callbacks=[KillAfterEpoch(0)])
+    train(tiny_cfg(sam, split, "trainer.max_epochs=3", "train.resume=last"))
+    # nothing lost: the metrics of the killed part are still there, none twice
+    epochs = [int(r["epoch"]) for r in read_metrics(split) if r.get("val/loss")]
+    assert epochs == [0, 1, 2]
+    a, b = _final_weights(straight), _final_weights(split)
+    assert a.keys() == b.keys()
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=0, atol=1e-6, msg=k)
+
+
+def test_resume_refuses_other_audio_width_and_other_model(sam, tmp_path):
+    run = tmp_path / "run"
+    train(tiny_cfg(sam, run, "trainer.max_epochs=1"))
+    with pytest.raises(TrainingError, match="audio features"):
+        train(tiny_cfg(sam, run, "train.resume=last", "data.feature_parts=[mfcc]"))
+    with pytest.raises(TrainingError, match="latent_dim"):
+        train(tiny_cfg(sam, run, "train.resume=last", "model.latent_dim=64", "model.num_heads=2"))
+
+
+def test_nan_loss_names_step_and_clips(sam):
+    cfg = compose([*TINY, f"data.root={sam}"])
+    m = MotionDiffusionModule(cfg, audio_dim=4)
+
+    class Broken(torch.nn.Module):
+        def forward(self, x, t, audio, ssl, genre, drop=None):
+            return x * float("nan")
+
+    m.net = Broken()
+    batch = {
+        "motion": torch.zeros(2, 240, 300), "audio": torch.zeros(2, 240, 4), "ssl": torch.zeros(2, 240, 3),
+        "genre": torch.zeros(2, dtype=torch.long), "id": ["0010", "0011"], "start": torch.zeros(2, dtype=torch.long),
+    }
+    with pytest.raises(FloatingPointError, match=r"global step 0.*0010.*0011"):
+        m.training_step(batch, 0)
+
+
+@pytest.fixture(scope="module")
+def trained(sam, tmp_path_factory):
+    run = tmp_path_factory.mktemp("trained")
+    train(tiny_cfg(sam, run, "trainer.max_epochs=1"))
+    return run / "checkpoints" / "last.ckpt"
+
+
+def _mospa(*args, cwd=None):
+    env = dict(os.environ)
+    return subprocess.run([sys.executable, "-m", "mospa.cli", *args], capture_output=True, text=True, env=env, cwd=cwd)
+
+
+def test_sample_short_and_long_clips(trained, tmp_path):
+    from mospa.cli import main
+
+    sr = 30720
+    t = np.arange(int(3 * sr)) / sr
+    y = (0.3 * np.sin(2 * np.pi * 330 * t)).astype(np.float32)
+    sf.write(tmp_path / "l.wav", y, sr)
+    sf.write(tmp_path / "r.wav", 0.3 * y, sr)
+    assert main(["sample", "--ckpt", str(trained), "--left", str(tmp_path / "l.wav"), "--right", str(tmp_path / "r.wav"),
+                 "--source", "1,0,1", "--genre", "sensitive", "--steps", "2", "--out", str(tmp_path / "a.npz")]) == 0
+    z = np.load(tmp_path / "a.npz")
+    assert z["motion"].shape == (90, 300) and z["poses"].shape == (90, 55, 3) and z["joints"].shape == (90, 25, 3)
+    assert int(z["genre"]) == 2 and np.isfinite(z["motion"]).all()
+    np.testing.assert_allclose(z["sound_source"], np.tile([1, 0, 1], (90, 1)))
+    assert (tmp_path / "a.config.yaml").is_file()
+    # 11 s at 44.1 kHz stereo: resampled, windowed with overlap, 330 frames
+    t = np.arange(int(11 * 44100)) / 44100
+    y = (0.3 * np.sin(2 * np.pi * 330 * t)).astype(np.float32)
+    sf.write(tmp_path / "st.wav", np.stack([y, 0.5 * y], 1), 44100)
+    np.save(tmp_path / "ssl.npy", np.linspace([-1, 0, 1], [1, 0, 1], 7).astype(np.float32))
+    assert main(["sample", "--ckpt", str(trained), "--stereo", str(tmp_path / "st.wav"), "--source-file",
+                 str(tmp_path / "ssl.npy"), "--steps", "2", "--out", str(tmp_path / "b.npz")]) == 0
+    z = np.load(tmp_path / "b.npz")
+    assert z["motion"].shape == (330, 300)
+    assert z["sound_source"][0, 0] == pytest.approx(-1) and z["sound_source"][-1, 0] == pytest.approx(1, abs=0.02)
+
+
+def test_sample_errors(trained, tmp_path, capsys):
+    from mospa.cli import main
+
+    sr = 30720
+    y = np.zeros(sr, np.float32)
+    sf.write(tmp_path / "m.wav", y, sr)
+    base = ["sample", "--ckpt", str(trained), "--source", "0,0,1", "--out", str(tmp_path / "o.npz")]
+    assert main([*base, "--left", str(tmp_path / "m.wav"), "--right", str(tmp_path / "m.wav"), "--genre", "happy"]) != 0
+    assert "unknown genre 'happy'" in capsys.readouterr().err
+    assert main([*base, "--stereo", str(tmp_path / "m.wav")]) != 0
+    assert "m.wav" in capsys.readouterr().err
+    assert main([*base, "--left", str(tmp_path / "nope.wav"), "--right", str(tmp_path / "m.wav")]) != 0
+    assert "nope.wav" in capsys.readouterr().err
+    bad = tmp_path / "bad.ckpt"
+    torch.save({"state_dict": {}}, bad)
+    assert main(["sample", "--ckpt", str(bad), "--stereo", str(tmp_path / "m.wav"), "--source", "0,0,1",
+                 "--out", str(tmp_path / "o.npz")]) != 0
+    assert "no saved mospa config" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_ddp_two_cpu_processes(sam, tmp_path):
+    """trainer.strategy=ddp with two gloo processes: one run folder, one checkpoint, synced loss."""
+    run = tmp_path / "ddp"
+    args = ["train", *TINY, f"data.root={sam}", f"run.dir={run}", "trainer=ddp_sim", "trainer.max_epochs=1",
+            "logger.wandb.enabled=false"]
+    r = _mospa(*args, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ddp"]  # no second run folder
+    assert [p.name for p in (run / "checkpoints").glob("last*.ckpt")] == ["last.ckpt"]
+    import json
+
+    assert json.loads((run / "run.json").read_text())["world_size"] == 2
+    logged = [float(r["val/loss"]) for r in read_metrics(run) if r.get("val/loss")]
+    assert len(logged) == 1
+    # The logged val loss (two processes, one val clip each, synced) equals the val loss of the
+    # same weights over both clips in one process.
+    import lightning as L
+
+    from mospa.data.datamodule import SAMDataModule
+    from mospa.sampling import load_checkpoint
+
+    module = load_checkpoint(run / "checkpoints" / "last.ckpt")
+    module.cfg.train.sample_clips = 0
+    cfg = tiny_cfg(sam, tmp_path / "single")
+    dm = SAMDataModule(cfg.data, cfg.body, progress=False)
+    res = L.Trainer(accelerator="cpu", devices=1, logger=False, enable_progress_bar=False).validate(module, dm, verbose=False)
+    assert res[0]["val/loss"] == pytest.approx(logged[0], rel=1e-5)
