@@ -17,7 +17,7 @@ optim:
   lr_min: 5.0e-5
   ema_decay: 0.99
 trainer:
-  max_epochs: 40
+  max_epochs: 30
   log_every_n_steps: 5
 train:
   sample_every_n_epochs: 10

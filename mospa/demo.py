@@ -1,0 +1,147 @@
+"""``mospa demo``: the main job end to end on the built-in synthetic data.
+
+1. generate a small synthetic SAM-like set (skipped if it is already there);
+2. extract and cache the audio features, then validate the folder (``mospa data check``);
+3. write a preview image per genre: skeleton frames of one clip with its source marked;
+4. train the demo-size model (``experiment=demo``);
+5. sample a few test clips with the trained model (SAM-style npz plus a preview each).
+
+Everything goes under one folder, printed at the end.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+DEMO_OVERRIDES = ["experiment=demo"]
+
+
+def demo_config(out: Path, overrides: list[str]):
+    from mospa.config import compose
+
+    return compose([*DEMO_OVERRIDES, f"data.synth.dir={out / 'data'}", f"run.dir={out / 'train'}", *overrides])
+
+
+def _step(n: int, text: str) -> float:
+    print(f"\n== [{n}] {text}", flush=True)
+    return time.perf_counter()
+
+
+def genre_previews(root: Path, out: Path, cfg) -> list[Path]:
+    """One picture per genre of the same clip and source position."""
+    import torch
+
+    from mospa.body.rotations import axis_angle_to_matrix
+    from mospa.config.schema import GENRES
+    from mospa.data.datamodule import build_skeleton
+    from mospa.data.layout import index_dataset, load_motion, read_audio_labels
+    from mospa.viz import save_preview, source_to_world
+
+    index = index_dataset(root, cfg.data.genre_map, cfg.data.ignore_list)
+    seqs = [s for split in index.values() for s in split]
+    labels = read_audio_labels(root / "audio.txt")
+    by_key: dict[tuple[str, str], dict[int, object]] = {}
+    for s in seqs:
+        by_key.setdefault((s.audio_id, s.id[3:-1]), {})[s.genre] = s
+    full = [v for k, v in sorted(by_key.items()) if len(v) == len(GENRES)] or [dict(enumerate(seqs[:3]))]
+    # a near, lateral source shows the reaction best (synthetic ids: location digits 3-4)
+    def score(v):
+        loc = next(iter(v.values())).id[3:-1]
+        return (0 if loc.isdigit() and int(loc) in (1, 2, 3, 5, 6, 7) else 1)
+    chosen = sorted(full, key=score)[0]
+    skeleton = build_skeleton(cfg.body)
+    paths = []
+    for g, s in sorted(chosen.items()):
+        m = load_motion(s.motion)
+        poses = torch.from_numpy(m["poses"][::4])
+        trans = torch.from_numpy(m["trans"][::4])
+        joints = skeleton.fk(poses, trans).numpy()
+        root_rot = axis_angle_to_matrix(poses[:, 0]).numpy()
+        src = source_to_world(m["sound_source"][::4], root_rot, joints[:, 0])
+        title = f"{s.id}: {labels.get(s.audio_id, '?')} - genre {GENRES[s.genre]}"
+        paths.append(save_preview(out / f"preview_{GENRES[s.genre]}.png", joints, src, title))
+    return paths
+
+
+def sample_test_clips(run_dir: Path, dm, out: Path, k: int = 3) -> list[Path]:
+    import torch
+
+    from mospa.config.schema import GENRES
+    from mospa.sampling import load_checkpoint, write_motion_npz
+    from mospa.viz import save_preview, source_to_world
+
+    module = load_checkpoint(run_dir / "checkpoints" / "last.ckpt")
+    ds = dm.datasets["test"]
+    items = [ds[i] for i in range(min(k, len(ds)))]
+    batch = {key: torch.stack([it[key] for it in items]) for key in ("audio", "ssl", "genre", "motion")}
+    gen = torch.Generator().manual_seed(0)
+    motion = module.generate(batch, generator=gen).numpy()
+    paths = []
+    from mospa.data.motion import vector_to_sam
+
+    for it, mo in zip(items, motion):
+        g = int(it["genre"])
+        p = write_motion_npz(out / f"{it['id']}.npz", mo, it["ssl"].numpy(), g, module.skeleton)
+        sam = vector_to_sam(mo, module.skeleton)
+        import torch as _t
+
+        from mospa.body.rotations import axis_angle_to_matrix
+
+        root_rot = axis_angle_to_matrix(_t.as_tensor(np.asarray(sam["poses"])[:, 0])).numpy()
+        joints = np.asarray(sam["joints"])
+        src = source_to_world(it["ssl"].numpy(), root_rot, joints[:, 0])
+        save_preview(out / f"{it['id']}.png", joints, src, f"generated {it['id']} ({GENRES[g]})")
+        paths.append(p)
+    return paths
+
+
+def demo_command(out: str | Path, overrides: list[str] | None = None) -> int:
+    from mospa.config import save_config
+    from mospa.data.datamodule import SAMDataModule, ensure_synthetic
+    from mospa.data.layout import check_command
+    from mospa.training.run import train
+
+    out = Path(out).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    cfg = demo_config(out, list(overrides or []))
+    save_config(cfg, out)
+    t_all = time.perf_counter()
+
+    t = _step(1, f"synthetic SAM-like data ({cfg.data.synth.sequences} sequences) -> {cfg.data.synth.dir}")
+    root = ensure_synthetic(cfg.data)
+    print(f"   {time.perf_counter() - t:.1f} s")
+
+    t = _step(2, "audio features (cached) and dataset check")
+    dm = SAMDataModule(cfg.data, cfg.body, validate=False)
+    dm.prepare_data()
+    check_cfg = cfg.copy()
+    check_cfg.data.root = str(root)
+    if check_command(check_cfg) != 0:
+        raise RuntimeError(f"the synthetic data in {root} failed its check")
+    print(f"   {time.perf_counter() - t:.1f} s")
+
+    t = _step(3, "preview images per genre")
+    previews = genre_previews(root, out / "previews", cfg)
+    for p in previews:
+        print(f"   {p}")
+
+    t = _step(4, "train the demo model (experiment=demo)")
+    run_dir = train(cfg, datamodule=dm)
+    print(f"   {time.perf_counter() - t:.1f} s; run folder {run_dir}")
+
+    t = _step(5, "sample test clips")
+    dm.setup("test")
+    samples = sample_test_clips(run_dir, dm, out / "samples")
+    for p in samples:
+        print(f"   {p}")
+    print(f"   {time.perf_counter() - t:.1f} s")
+
+    print(f"\nDemo finished in {time.perf_counter() - t_all:.0f} s. Outputs under {out}:")
+    print(f"  data      {root}")
+    print(f"  previews  {out / 'previews'}")
+    print(f"  training  {run_dir} (metrics.csv, checkpoints/, wandb/)")
+    print(f"  samples   {out / 'samples'}")
+    return 0
