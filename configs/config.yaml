@@ -9,4 +9,6 @@ defaults:
   - loss: default
   - trainer: cpu
   - logger: default
+  - evaluator: default
   - experiment: null
+  - ablation: null

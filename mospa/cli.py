@@ -81,10 +81,43 @@ def cmd_train(args):
     print(f"run folder: {run_dir}")
 
 
+def cmd_train_evaluator(args):
+    from mospa.evaluator.train import train_evaluator
+
+    train_evaluator(_config(args))  # prints the evaluator's path
+
+
 def cmd_sample(args):
     from mospa.sampling import sample_command
 
     return sample_command(args)
+
+
+def cmd_eval(args):
+    from mospa.evaluation import eval_command
+
+    return eval_command(args.ckpt, args.evaluator, args.repeats, args.out, list(args.overrides))
+
+
+def cmd_run(args):
+    from mospa.evaluation import run_command
+
+    return run_command(list(args.overrides))
+
+
+def cmd_sweep_run(args):
+    from mospa.sweeps import sweep_run_command
+
+    return sweep_run_command(
+        args.file, workers=args.workers, gpus=args.gpus, shard=args.shard, dry_run=args.dry_run,
+        out=args.out, retries=args.retries, seed=args.seed, overrides=args.overrides,
+    )
+
+
+def cmd_sweep_report(args):
+    from mospa.sweeps import sweep_report_command
+
+    return sweep_report_command(args.dir)
 
 
 def cmd_demo(args):
@@ -127,6 +160,9 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--workers", type=int, help="parallel worker processes")
 
     add(sub, "train", cmd_train, "train a model (e.g. mospa train experiment=demo run.dir=runs/demo)")
+    add(sub, "train-evaluator", cmd_train_evaluator,
+        "train the audio/motion evaluator for R-precision, FID and Diversity (e.g. mospa train-evaluator "
+        "evaluator=demo run.dir=runs/evaluator); writes <run.dir>/evaluator.ckpt")
 
     sp = add(sub, "sample", cmd_sample, "generate motion for binaural audio from a trained checkpoint")
     sp.add_argument("--ckpt", required=True, help="checkpoint written by mospa train")
@@ -143,6 +179,28 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--seed", type=int, default=0)
     sp.add_argument("--device", default="cpu")
     sp.add_argument("--out", required=True, help="output .npz (a folder with --input-dir)")
+
+    sp = add(sub, "eval", cmd_eval, "evaluate a checkpoint on the test split: every metric, mean and 95%% CI")
+    sp.add_argument("--ckpt", required=True, help="checkpoint written by mospa train")
+    sp.add_argument("--evaluator", help="evaluator checkpoint (mospa train-evaluator); default evaluator.path")
+    sp.add_argument("--repeats", type=int, help="generations of the test split (default eval.repeats)")
+    sp.add_argument("--out", required=True, help="output folder (eval.json, eval.md, eval.csv)")
+
+    add(sub, "run", cmd_run, "train, then evaluate the best checkpoint (the entry sweeps call)")
+
+    sweep = sub.add_parser("sweep", help="run a wandb-format sweep offline, report its results").add_subparsers(
+        dest="sub", metavar="SUB")
+    sp = add(sweep, "run", cmd_sweep_run, "run every point of a sweep file (grid or random) here, resumably")
+    sp.add_argument("file", help="sweep file in wandb's format (e.g. sweeps/ablation_paper.yaml)")
+    sp.add_argument("--workers", type=int, help="runs at once (default: one per --gpus entry, else 1)")
+    sp.add_argument("--gpus", help="comma-separated GPU ids; worker k runs with CUDA_VISIBLE_DEVICES=gpus[k %% len]")
+    sp.add_argument("--shard", help="i/n: run only every n-th point starting at the i-th (split over n machines)")
+    sp.add_argument("--dry-run", action="store_true", help="print each run's id, state and overrides; run nothing")
+    sp.add_argument("--out", help="folder for sweeps (default runs/sweeps); runs go to OUT/<sweep name>/<run id>")
+    sp.add_argument("--retries", type=int, help="re-launches of a crashed run per invocation, resuming it (default 1)")
+    sp.add_argument("--seed", type=int, default=0, help="seed of a random sweep's draws (with the sweep name)")
+    sp = add(sweep, "report", cmd_sweep_report, "gather a sweep's eval.json files into report.md, report.csv, plots")
+    sp.add_argument("dir", help="the sweep folder (e.g. runs/sweeps/ablation_paper)")
 
     sp = add(sub, "demo", cmd_demo, "run the main job end to end on the built-in synthetic data")
     sp.add_argument("--out", default="outputs/demo", help="output folder")
@@ -183,6 +241,9 @@ def _user_errors() -> tuple[type[BaseException], ...]:
         from mospa.sampling import SamplingError
 
         errs.append(SamplingError)
+        from mospa.evaluation import EvaluationError
+
+        errs.append(EvaluationError)
     except ImportError:  # pragma: no cover
         pass
     try:

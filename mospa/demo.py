@@ -4,7 +4,8 @@
 2. extract and cache the audio features, then validate the folder (``mospa data check``);
 3. write a preview image per genre: skeleton frames of one clip with its source marked;
 4. train the demo-size model (``experiment=demo``);
-5. sample a few test clips with the trained model (SAM-style npz plus a preview each).
+5. sample a few test clips with the trained model (SAM-style npz plus a preview each);
+6. train a small evaluator (cached per dataset) and print the evaluation table.
 
 Everything goes under one folder, printed at the end.
 """
@@ -139,9 +140,20 @@ def demo_command(out: str | Path, overrides: list[str] | None = None) -> int:
         print(f"   {p}")
     print(f"   {time.perf_counter() - t:.1f} s")
 
+    t = _step(6, "evaluator (experiment=demo: evaluator=demo) and evaluation table")
+    from mospa.evaluation import _table_markdown, ensure_evaluator, evaluate
+    from mospa.sampling import load_checkpoint
+
+    evaluator, edm = ensure_evaluator(cfg, dm)
+    module = load_checkpoint(run_dir / "checkpoints" / "last.ckpt")
+    result = evaluate(module, dm, evaluator, cfg, out / "eval", evaluator_dm=edm)
+    print(_table_markdown(result))
+    print(f"   {time.perf_counter() - t:.1f} s")
+
     print(f"\nDemo finished in {time.perf_counter() - t_all:.0f} s. Outputs under {out}:")
     print(f"  data      {root}")
     print(f"  previews  {out / 'previews'}")
     print(f"  training  {run_dir} (metrics.csv, checkpoints/, wandb/)")
     print(f"  samples   {out / 'samples'}")
+    print(f"  eval      {out / 'eval'} (eval.json, eval.md, eval.csv)")
     return 0

@@ -1,4 +1,6 @@
 # Small enough to train on the built-in synthetic data on 2 CPU cores in a few minutes.
+defaults:
+  - evaluator: demo
 data:
   batch_size: 16
   feature_parts: [mfcc, mfcc_delta, chroma_stft, onset, beats, rms, active]
@@ -22,3 +24,6 @@ trainer:
 train:
   sample_every_n_epochs: 10
   sample_clips: 4
+eval:
+  repeats: 5
+  batch_size: 16

@@ -7,7 +7,9 @@ Layers, later wins:
 3. each chosen group file ``configs/<group>/<name>.yaml`` (placed under ``<group>``);
 4. the chosen ``configs/experiment/<name>.yaml``, a small override of the whole tree whose own
    ``defaults`` list may pick other group files;
-5. ``key=value`` overrides from the command line (``group=name`` picks a group file).
+5. the chosen ``configs/ablation/<name>.yaml``: like an experiment, merged at the root (after it),
+   one row of the paper's ablation tables as a small change of the experiment;
+6. ``key=value`` overrides from the command line (``group=name`` picks a group file).
 
 Every layer is merged onto the structured schema, so an unknown key or a wrongly typed
 value fails here, naming the key, where it came from and what would have been valid.
@@ -26,6 +28,10 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import ConfigKeyError, OmegaConfBaseException, ValidationError
 
 from mospa.config.schema import RootConfig
+
+# Groups whose files override the whole tree (merged at the root, in this order, after every
+# other group file) rather than sitting under their group's key.
+ROOT_GROUPS = ("experiment", "ablation")
 
 
 class ConfigError(ValueError):
@@ -175,27 +181,31 @@ def compose(overrides: Sequence[str] = (), root: Path | None = None) -> DictConf
     cli_choices, dotlist = _split_overrides(overrides, known)
 
     choices: dict[str, str | None] = dict(defaults)
-    choices.update({k: v for k, v in cli_choices.items() if k == "experiment"})
-    experiment_body: dict = {}
-    exp_path = None
-    if choices.get("experiment"):
-        exp_path = root / "experiment" / f"{choices['experiment']}.yaml"
-        experiment_body = _load_yaml(exp_path)
-        for g, n in _defaults_list(experiment_body, exp_path):
+    choices.update({k: v for k, v in cli_choices.items() if k in ROOT_GROUPS})
+    root_layers: list[tuple[Path, dict]] = []
+    for rg in ROOT_GROUPS:
+        if not choices.get(rg):
+            continue
+        path = root / rg / f"{choices[rg]}.yaml"
+        body = _load_yaml(path)
+        for g, n in _defaults_list(body, path):
+            if g in ROOT_GROUPS:
+                raise ConfigError(f"{path}: 'defaults' cannot pick '{g}' (only ordinary groups)")
             choices[g] = n
+        root_layers.append((path, body))
     choices.update(cli_choices)
 
     cfg: DictConfig = OmegaConf.structured(RootConfig)
     cfg = _merge(cfg, top, str(top_path))
     for group, name in choices.items():
-        if group == "experiment" or name is None:
+        if group in ROOT_GROUPS or name is None:
             continue
         if group not in known:
             raise ConfigError(f"{top_path}: 'defaults' names group '{group}', but configs/{group}/ does not exist")
         path = root / group / f"{name}.yaml"
         cfg = _merge(cfg, {group: _load_yaml(path)}, str(path))
-    if exp_path is not None:
-        cfg = _merge(cfg, experiment_body, str(exp_path))
+    for path, body in root_layers:
+        cfg = _merge(cfg, body, str(path))
     for tok in dotlist:
         try:
             layer = OmegaConf.from_dotlist([tok])

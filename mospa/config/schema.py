@@ -139,6 +139,9 @@ class TrainConfig:
     # Checkpoint selection (never the test split).
     monitor: str = "val/loss"
     monitor_mode: str = "min"
+    # Optional evaluator checkpoint: when set, the clips sampled every sample_every_n_epochs
+    # also give val/FID and val/R@1 (with the same metric classes as mospa eval).
+    evaluator: Optional[str] = None
     save_every_n_epochs: int = 1
 
 
@@ -198,6 +201,70 @@ class RunConfig:
 
 
 @dataclass
+class EvaluatorConfig:
+    """The audio/motion embedding network behind R-precision, FID and Diversity
+    (``mospa train-evaluator``; see :mod:`mospa.evaluator`)."""
+
+    # mospa: trained on train + val windows. release: train + val + test, the release's defect,
+    # kept only to reproduce its numbers (recorded in the checkpoint, warned about).
+    protocol: str = "mospa"
+    # Fraction of the training pool's sequences (whole sequences, seeded by run.seed) held out
+    # to monitor val/loss; 0 = no validation. Held-out sequences are not trained on.
+    holdout: float = 0.1
+    margin: float = 10.0
+    lr: float = 5e-5
+    # Global batch: each device gets batch_size / world size.
+    batch_size: int = 64
+    # Overrides trainer.max_epochs for this command.
+    max_epochs: int = 1500
+    # Epochs with the motion reconstruction term; afterwards the motion encoder's input
+    # projection, Transformer and decoder are frozen (its GRU and the audio encoder train on).
+    recon_epochs: int = 1000
+    recon_weight: float = 1.0
+    # Audio GRU input width: Linear(D -> audio_hidden - 4), then unit SSL (3) and genre (1).
+    audio_hidden: int = 1024
+    # Both bi-GRUs: hidden size and layers; the embedding is 2 * gru_hidden wide.
+    gru_hidden: int = 1024
+    gru_layers: int = 4
+    motion_latent: int = 512
+    motion_layers: int = 4
+    motion_heads: int = 4
+    motion_ff: int = 1024
+    dropout: float = 0.1
+    # Standardise audio features with the training pool's per-dimension mean/std (stored in the
+    # evaluator). The release feeds raw features (false); see mospa.evaluator.encoders.
+    normalize_audio: bool = True
+    # The evaluator checkpoint `mospa eval` uses (written by mospa train-evaluator).
+    path: Optional[str] = None
+
+
+@dataclass
+class EvalConfig:
+    """``mospa eval``: how the test split is generated and scored."""
+
+    # Generations of the whole test split (20 or 32 in the literature); CI over these.
+    repeats: int = 20
+    batch_size: int = 32
+    # Sampling for evaluation; null = the model's diffusion.sample_steps / guidance / sampler.
+    steps: Optional[int] = None
+    guidance: Optional[float] = None
+    sampler: Optional[str] = None
+    # R-precision protocol: mospa (a pool of the clip's own audio and pool_size - 1 others)
+    # or guo (32 x 32 blocks). Pools and pairs shrink to the test-set size if it is smaller.
+    rprecision: str = "mospa"
+    pool_size: int = 32
+    top_k: int = 3
+    diversity_pairs: int = 64
+    seed: int = 0
+    # The Real motion / Random training motion / Mean pose rows.
+    reference_rows: bool = True
+    # Left/right swap test (one extra generation with ears swapped and SSL mirrored).
+    swap_test: bool = True
+    # Evaluate only the first N test clips (null: all).
+    max_clips: Optional[int] = None
+
+
+@dataclass
 class RootConfig:
     data: DataConfig = field(default_factory=DataConfig)
     body: BodyConfig = field(default_factory=BodyConfig)
@@ -208,6 +275,8 @@ class RootConfig:
     train: TrainConfig = field(default_factory=TrainConfig)
     trainer: TrainerConfig = field(default_factory=TrainerConfig)
     logger: LoggerConfig = field(default_factory=LoggerConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
     run: RunConfig = field(default_factory=RunConfig)
+    evaluator: EvaluatorConfig = field(default_factory=EvaluatorConfig)
     # Which file of each group was chosen (filled in by compose; informational).
     choices: Dict[str, str] = field(default_factory=dict)

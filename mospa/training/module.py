@@ -107,6 +107,16 @@ class MotionDiffusionModule(L.LightningModule):
         if stats is not None:
             self.motion_mean.copy_(torch.as_tensor(stats["mean"], dtype=torch.float32))
             self.motion_std.copy_(torch.as_tensor(stats["std"], dtype=torch.float32))
+        # Optional evaluator for val/FID and val/R@1 (kept out of the state dict: a plain list).
+        self._evaluator: list = []
+        if self.cfg.train.get("evaluator"):
+            from mospa.evaluator import load_evaluator
+            from mospa.metrics import FrechetDistance, RPrecision
+
+            ev = load_evaluator(self.cfg.train.evaluator)
+            self._evaluator.append(ev)
+            self.val_fid = FrechetDistance(ev.embedding_dim)
+            self.val_rprec = RPrecision(top_k=1, pool_size=min(32, max(2, int(self.cfg.train.sample_clips))), repeats=4)
 
     # ------------------------------------------------------------ helpers
     def denormalize(self, x: Tensor) -> Tensor:
@@ -236,6 +246,23 @@ class MotionDiffusionModule(L.LightningModule):
 
             err = (positions_from_vector(pred) - positions_from_vector(self.denormalize(sub["motion"]))).norm(dim=-1)
             self.log("val/recon_mpjpe_mm", err.mean() * 1000.0, on_epoch=True, batch_size=k, sync_dist=True)
+            if self._evaluator:
+                ev = self._evaluator[0].to(pred.device)
+                real = ev.encode_motion(self.denormalize(sub["motion"])).double()
+                self.val_fid.update(real, real=True)
+                self.val_fid.update(ev.encode_motion(pred).double(), real=False)
+                self.val_rprec.update(ev.encode_audio(sub["audio"], sub["ssl"], sub["genre"]).double(),
+                                      ev.encode_motion(pred).double())
+                self._val_embedded = True
+
+    def on_validation_epoch_end(self) -> None:
+        if self._evaluator and getattr(self, "_val_embedded", False):
+            self.log("val/FID", float(next(iter(self.val_fid.compute().values()))), sync_dist=False)
+            if int(self.val_rprec.pool_size) <= int(self.cfg.train.sample_clips):
+                self.log("val/R@1", float(self.val_rprec.compute()["R@1"]), sync_dist=False)
+            self.val_fid.reset()
+            self.val_rprec.reset()
+            self._val_embedded = False
 
     @torch.no_grad()
     def generate(self, cond_batch: Mapping[str, Any], generator: torch.Generator | None = None,

@@ -230,6 +230,11 @@ def train(cfg: DictConfig, datamodule=None, callbacks: list | None = None) -> Pa
         torch.set_float32_matmul_precision("high")
 
     dm = datamodule or SAMDataModule(cfg.data, cfg.body)
+    # The built-in synthetic data is made on first use, before anything reads the folder.
+    from mospa.data.datamodule import ensure_synthetic
+
+    if not _is_child_process():
+        ensure_synthetic(cfg.data)
     ckpt = find_resume_checkpoint(cfg, run_dir)
     resume_step = check_checkpoint_compatible(ckpt, cfg, dm.audio_dim) if ckpt else None
 

@@ -1,0 +1,477 @@
+"""``mospa eval``: every metric of a trained model on the test split, with confidence intervals.
+
+The test split is generated ``eval.repeats`` times, each with its own seeded generator, in
+batches, at the configured step count and guidance. Per repeat every metric is computed once
+(R-precision with one seeded draw of pools, Diversity with one seeded draw of pairs, FID of
+that repeat's motion against the test motion); the table reports the mean over repeats and a
+95% t-interval (t_{0.975, R-1} std(ddof=1) / sqrt(R)). FID is also given pooled over every
+repeat's motion at once.
+
+Rows that make the table mean something:
+
+- **Real motion**: the test motion itself, a bootstrap resample of the test set per repeat
+  (its FID is the resampling floor, its R-precision what a perfect model would get);
+- **Random training motion**: for each test clip a random training window, whatever the audio;
+- **Mean pose**: the mean training frame, held still;
+- **model**: the checkpoint's samples.
+
+Writes ``eval.json`` (``{"protocol", "evaluator", "rows": [{"method", "metrics": {name:
+{"mean", "ci"}}}]}``), ``eval.md`` and ``eval.csv`` in the output folder, and logs a wandb
+Table when a wandb run is active.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import torch
+from torch import Tensor
+
+LOWER_IS_BETTER = {"FID", "FID_pooled", "MPJPE", "MPJPE_root", "PA_MPJPE", "foot_skating", "PFC", "penetration_mm",
+                   "floating_mm", "facing_error_deg", "swap_yaw_diff_deg"}
+
+
+class EvaluationError(ValueError):
+    pass
+
+
+def _scalar_dict(d: dict[str, Tensor]) -> dict[str, float]:
+    return {k: float(v) for k, v in d.items() if torch.is_tensor(v) and v.dim() == 0}
+
+
+def _stack_split(ds, limit: int | None = None) -> dict[str, Any]:
+    n = len(ds) if limit is None else min(limit, len(ds))
+    items = [ds[i] for i in range(n)]
+    out = {k: torch.stack([it[k] for it in items]) for k in ("audio", "ssl", "genre", "motion")}
+    out["id"] = [it["id"] for it in items]
+    return out
+
+
+def _batched(fn: Callable[[dict], Tensor], data: dict, batch_size: int) -> Tensor:
+    n = data["audio"].shape[0]
+    outs = []
+    for a in range(0, n, batch_size):
+        outs.append(fn({k: v[a:a + batch_size] for k, v in data.items() if torch.is_tensor(v)}))
+    return torch.cat(outs)
+
+
+class MetricSuite:
+    """All metrics of one set of motions against the test set (one repeat)."""
+
+    def __init__(self, cfg, evaluator, test: dict, source_world: Tensor, audio_emb: Tensor | None,
+                 real_emb: Tensor | None):
+        self.cfg = cfg
+        self.evaluator = evaluator
+        self.test = test
+        self.source_world = source_world
+        self.audio_emb = audio_emb
+        self.real_emb = real_emb
+
+    def __call__(self, motion: Tensor, seed: int, motion_emb: Tensor | None = None) -> dict[str, float]:
+        from mospa.data.motion import positions_from_vector
+        from mospa.metrics import (
+            APD, MPJPE, PFC, ApproachAgreement, Diversity, FacingError, FootSkating, FrechetDistance,
+            PenetrationFloating, RPrecision,
+        )
+
+        e = self.cfg.eval
+        out: dict[str, float] = {}
+        joints = positions_from_vector(motion.double())
+        gt_joints = positions_from_vector(self.test["motion"].double())
+        if self.evaluator is not None:
+            if motion_emb is None:
+                motion_emb = self.encode(motion)
+            fid = FrechetDistance(motion_emb.shape[1])
+            fid.update(self.real_emb, real=True)
+            fid.update(motion_emb, real=False)
+            out["FID"] = next(iter(_scalar_dict(fid.compute()).values()))
+            n = motion_emb.shape[0]
+            pool = min(e.pool_size, n)
+            if pool > e.top_k:
+                rp = RPrecision(top_k=e.top_k, protocol=e.rprecision, pool_size=pool, repeats=1, seed=seed)
+                rp.update(self.audio_emb, motion_emb)
+                out.update({k: v for k, v in _scalar_dict(rp.compute()).items() if k.startswith("R@")})
+            dv = Diversity(pairs=min(e.diversity_pairs, n), repeats=1, seed=seed)
+            dv.update(motion_emb)
+            out["Diversity"] = _scalar_dict(dv.compute())["diversity"]
+        apd = APD()
+        apd.update(joints)
+        out["APD"] = next(iter(_scalar_dict(apd.compute()).values()))
+        for mode, name in (("global", "MPJPE"), ("root_relative", "MPJPE_root"), ("procrustes", "PA_MPJPE")):
+            m = MPJPE(mode=mode)
+            m.update(joints, gt_joints)
+            out[name] = next(iter(_scalar_dict(m.compute()).values()))
+        fs = FootSkating()
+        fs.update(joints)
+        out["foot_skating"] = _scalar_dict(fs.compute())["skating_ratio"]
+        pfc = PFC()
+        pfc.update(joints)
+        out["PFC"] = next(iter(_scalar_dict(pfc.compute()).values()))
+        pf = PenetrationFloating()
+        pf.update(joints)
+        for k, v in _scalar_dict(pf.compute()).items():
+            out[k if k.endswith("_mm") else f"{k}_mm"] = v
+        fe = FacingError()
+        fe.update(joints, self.source_world)
+        for k, v in _scalar_dict(fe.compute()).items():
+            out[k] = v
+        aa = ApproachAgreement()
+        aa.update(joints, gt_joints, self.source_world)
+        for k, v in _scalar_dict(aa.compute()).items():
+            out[k] = v
+        return out
+
+    def encode(self, motion: Tensor) -> Tensor:
+        with torch.no_grad():
+            return _batched(lambda b: self.evaluator.encode_motion(b["motion"]), {"motion": motion, "audio": motion},
+                            self.cfg.eval.batch_size).double()
+
+
+def summarize_repeats(per_repeat: list[dict[str, float]], level: float = 0.95) -> dict[str, dict[str, float]]:
+    from mospa.metrics.stats import mean_ci
+
+    keys = sorted({k for r in per_repeat for k in r})
+    out = {}
+    for k in keys:
+        vals = [r[k] for r in per_repeat if k in r and np.isfinite(r[k])]
+        if not vals:
+            continue
+        if len(vals) == 1:
+            out[k] = {"mean": float(vals[0]), "ci": float("nan"), "n": 1}
+        else:
+            m, ci = mean_ci(vals, level=level, method="t")
+            out[k] = {"mean": float(m), "ci": float(ci), "n": len(vals)}
+    return out
+
+
+def _table_markdown(result: dict) -> str:
+    rows = result["rows"]
+    keys = [k for k in result["metric_order"] if any(k in r["metrics"] for r in rows)]
+    head = "| method | " + " | ".join(keys) + " |\n|---|" + "---|" * len(keys) + "\n"
+    lines = []
+    for r in rows:
+        cells = []
+        for k in keys:
+            v = r["metrics"].get(k)
+            if v is None:
+                cells.append("-")
+            elif np.isfinite(v.get("ci", float("nan"))):
+                cells.append(f"{v['mean']:.3f} ± {v['ci']:.3f}")
+            else:
+                cells.append(f"{v['mean']:.3f}")
+        lines.append(f"| {r['method']} | " + " | ".join(cells) + " |")
+    note = (f"\nProtocol: {result['protocol']}; {result['repeats']} repeats, mean ± 95% t-interval; "
+            f"{result['clips']} test clips; sampling {result['sampling']}; evaluator {result['evaluator']}.\n")
+    return head + "\n".join(lines) + "\n" + note
+
+
+def _write_outputs(result: dict, out: Path) -> None:
+    import csv
+    import io
+
+    from mospa.utils.io import write_text_atomic
+
+    out.mkdir(parents=True, exist_ok=True)
+    write_text_atomic(out / "eval.json", json.dumps(result, indent=2))
+    write_text_atomic(out / "eval.md", _table_markdown(result))
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(["method", "metric", "mean", "ci", "protocol"])
+    for r in result["rows"]:
+        for k, v in r["metrics"].items():
+            w.writerow([r["method"], k, v["mean"], v["ci"], result["protocol"]])
+    write_text_atomic(out / "eval.csv", buf.getvalue())
+
+
+def evaluator_datamodule(cfg, dm, evaluator):
+    """A data module whose audio features are the evaluator's own parts.
+
+    An ablation row that drops feature parts (no MFCC, no tempogram) is still scored by the
+    one evaluator every row shares: its audio embedding is computed from the features that
+    evaluator was trained on, the model sees its own."""
+    from mospa.data.audio import normalize_parts
+    from mospa.data.datamodule import SAMDataModule
+
+    want = evaluator.meta.get("feature_parts")
+    if not want or list(normalize_parts(want)) == list(normalize_parts(list(cfg.data.feature_parts))):
+        return dm
+    data_cfg = cfg.data.copy()
+    data_cfg.feature_parts = list(want)
+    edm = SAMDataModule(data_cfg, cfg.body, validate=False)
+    edm.prepare_data()
+    edm.setup("test")
+    return edm
+
+
+def evaluate(module, dm, evaluator, cfg, out: Path, progress: bool = True, evaluator_dm=None) -> dict:
+    """Evaluate ``module`` (a trained MotionDiffusionModule) on ``dm``'s test split.
+
+    ``evaluator_dm`` (default ``dm``) supplies the audio features the evaluator embeds."""
+    from mospa.metrics import SwapConsistency
+    from mospa.metrics.spatial import mirror_audio_features, mirror_ssl, ssl_to_world
+
+    e = cfg.eval
+    t_start = time.perf_counter()
+    timings = {"sampling": 0.0, "encoding": 0.0, "metrics": 0.0}
+    test = _stack_split(dm.datasets["test"], e.max_clips)
+    n = test["motion"].shape[0]
+    if n < 2:
+        raise EvaluationError(f"the test split has {n} clip(s); evaluation needs at least 2")
+    source_world = ssl_to_world(test["ssl"].double(), test["motion"].double())
+    audio_emb = real_emb = None
+    if evaluator is not None:
+        t0 = time.perf_counter()
+        ev_test = test if evaluator_dm is None or evaluator_dm is dm else _stack_split(evaluator_dm.datasets["test"], e.max_clips)
+        if ev_test["id"] != test["id"]:
+            raise EvaluationError("the evaluator's features and the model's test clips differ in order or ids")
+        with torch.no_grad():
+            audio_emb = _batched(lambda b: evaluator.encode_audio(b["audio"], b["ssl"], b["genre"]), ev_test,
+                                 e.batch_size).double()
+            real_emb = _batched(lambda b: evaluator.encode_motion(b["motion"]), test, e.batch_size).double()
+        timings["encoding"] += time.perf_counter() - t0
+    suite = MetricSuite(cfg, evaluator, test, source_world, audio_emb, real_emb)
+    steps = int(e.steps or cfg.diffusion.sample_steps)
+    guidance = float(cfg.diffusion.guidance if e.guidance is None else e.guidance)
+    sampler = e.sampler or cfg.diffusion.sampler
+
+    train_ds = dm.datasets["train"]
+    rows: dict[str, list[dict[str, float]]] = {"Real motion": [], "Random training motion": [], "Mean pose": [], "model": []}
+    pooled_emb = []
+    mean_frame = torch.from_numpy(np.concatenate([s.motion for s in dm.splits["train"]]).mean(0)).float()
+    iterator = range(int(e.repeats))
+    if progress:
+        from mospa.utils.progress import track
+
+        iterator = track(iterator, description=f"evaluating ({e.repeats} repeats)")
+    swap = None
+    for r in iterator:
+        seed = int(e.seed) + r
+        g = torch.Generator().manual_seed(seed)
+        t0 = time.perf_counter()
+        motion = _batched(lambda b: module.generate(b, generator=g, steps=steps, guidance=guidance, sampler=sampler),
+                          test, e.batch_size).float()
+        timings["sampling"] += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        emb = suite.encode(motion) if evaluator is not None else None
+        timings["encoding"] += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        rows["model"].append(suite(motion, seed, emb))
+        if emb is not None:
+            pooled_emb.append(emb)
+        if e.reference_rows:
+            idx = torch.randint(0, n, (n,), generator=g)
+            row = suite(test["motion"], seed, real_emb)
+            if evaluator is not None:  # FID of a bootstrap resample against the test set
+                from mospa.metrics import FrechetDistance
+
+                fid = FrechetDistance(real_emb.shape[1])
+                fid.update(real_emb, real=True)
+                fid.update(real_emb[idx], real=False)
+                row["FID"] = next(iter(_scalar_dict(fid.compute()).values()))
+            rows["Real motion"].append(row)
+            pick = torch.randint(0, len(train_ds), (n,), generator=g).tolist()
+            rand_motion = torch.stack([train_ds[i]["motion"] for i in pick])
+            rows["Random training motion"].append(suite(rand_motion, seed))
+            rows["Mean pose"].append(suite(mean_frame.expand(n, test["motion"].shape[1], -1).clone(), seed))
+        timings["metrics"] += time.perf_counter() - t0
+        if r == 0 and e.swap_test:
+            t0 = time.perf_counter()
+            mirrored = {**test, "audio": mirror_audio_features(test["audio"], list(cfg.data.feature_parts)),
+                        "ssl": mirror_ssl(test["ssl"])}
+            # the same start noise as this repeat's own samples, mirrored conditions
+            g2 = torch.Generator().manual_seed(seed)
+            flipped = _batched(lambda b: module.generate(b, generator=g2, steps=steps, guidance=guidance, sampler=sampler),
+                               mirrored, e.batch_size).float()
+            timings["sampling"] += time.perf_counter() - t0
+            from mospa.data.motion import positions_from_vector
+
+            sc = SwapConsistency()
+            sc.update(positions_from_vector(motion.double()), positions_from_vector(flipped.double()))
+            swap = _scalar_dict(sc.compute())
+    result_rows = []
+    for name in ("Real motion", "Random training motion", "Mean pose", "model"):
+        if not rows[name]:
+            continue
+        metrics = summarize_repeats(rows[name])
+        if name == "model":
+            if pooled_emb and evaluator is not None:
+                from mospa.metrics import FrechetDistance
+
+                fid = FrechetDistance(real_emb.shape[1])
+                fid.update(real_emb, real=True)
+                fid.update(torch.cat(pooled_emb), real=False)
+                metrics["FID_pooled"] = {"mean": next(iter(_scalar_dict(fid.compute()).values())), "ci": float("nan"), "n": 1}
+                metrics["FID_per_repeat"] = {"mean": float("nan"), "ci": float("nan"),
+                                             "values": [row["FID"] for row in rows["model"]]}
+            for k, v in (swap or {}).items():
+                metrics[k if k.startswith("swap_") else f"swap_{k}"] = {"mean": v, "ci": float("nan"), "n": 1}
+        result_rows.append({"method": name if name != "model" else "model", "metrics": metrics})
+    order = ["R@1", "R@2", "R@3", "FID", "FID_pooled", "Diversity", "APD", "MPJPE", "MPJPE_root", "PA_MPJPE",
+             "foot_skating", "PFC", "penetration_mm", "floating_mm"]
+    extra = sorted({k for r in result_rows for k in r["metrics"]} - set(order) - {"FID_per_repeat"})
+    result = {
+        "protocol": f"{'release' if evaluator is not None and evaluator.protocol == 'release' else 'mospa'}"
+                    f" (R-precision {e.rprecision}, pool {min(e.pool_size, n)}; diversity {min(e.diversity_pairs, n)} pairs)",
+        "evaluator": "none (embedding metrics skipped)" if evaluator is None else
+                     f"{getattr(evaluator, 'path', '?')} (trained on {evaluator.protocol} split"
+                     f"{': TRAIN + VAL + TEST, the release defect' if evaluator.protocol == 'release' else ': train + val'})",
+        "repeats": int(e.repeats),
+        "clips": n,
+        "sampling": f"{sampler}, {steps} steps, guidance {guidance}",
+        "seconds": {**{k: round(v, 2) for k, v in timings.items()}, "total": round(time.perf_counter() - t_start, 2)},
+        "metric_order": [k for k in order + extra],
+        "rows": result_rows,
+    }
+    _write_outputs(result, out)
+    _log_wandb_table(result)
+    return result
+
+
+def _log_wandb_table(result: dict) -> None:
+    try:
+        import wandb
+    except ImportError:  # pragma: no cover
+        return
+    if wandb.run is None:
+        return
+    keys = result["metric_order"]
+    table = wandb.Table(columns=["method", "protocol"] + [f"{k}" for k in keys] + [f"{k}_ci" for k in keys])
+    for r in result["rows"]:
+        vals = [r["metrics"].get(k, {}).get("mean") for k in keys]
+        cis = [r["metrics"].get(k, {}).get("ci") for k in keys]
+        table.add_data(r["method"], result["protocol"], *vals, *cis)
+    wandb.log({"eval/table": table})
+
+
+def eval_command(ckpt: str, evaluator_path: str | None, repeats: int | None, out: str, overrides: list[str]) -> int:
+    """``mospa eval --ckpt C [--evaluator E] [--repeats R] --out DIR [key=value ...]``."""
+    from omegaconf import OmegaConf
+
+    from mospa.config import compose, save_config
+    from mospa.data.datamodule import SAMDataModule
+    from mospa.sampling import load_checkpoint
+
+    module = load_checkpoint(ckpt)
+    # The checkpoint's config, with this command's overrides (data.root, eval.*) on top.
+    cfg = compose(overrides)
+    merged = OmegaConf.merge(cfg, {k: v for k, v in OmegaConf.to_container(module.cfg).items()
+                                   if k in ("data", "body", "model", "diffusion")})
+    for tok in overrides:
+        key = tok.split("=", 1)[0]
+        if key.split(".")[0] in ("data", "diffusion", "body"):
+            merged = OmegaConf.merge(merged, OmegaConf.from_dotlist([tok]))
+    cfg = merged
+    if repeats is not None:
+        cfg.eval.repeats = int(repeats)
+    dm = SAMDataModule(cfg.data, cfg.body)
+    dm.prepare_data()
+    dm.setup("test")
+    evaluator = edm = None
+    path = evaluator_path or cfg.evaluator.path
+    if path:
+        from mospa.evaluator import check_compatible, load_evaluator
+
+        evaluator = load_evaluator(path)
+        edm = evaluator_datamodule(cfg, dm, evaluator)
+        check_compatible(evaluator, edm)
+    else:
+        print("mospa eval: no evaluator given (--evaluator or evaluator.path): FID, R-precision and Diversity "
+              "are skipped. Train one with 'mospa train-evaluator'.")
+    outp = Path(out)
+    result = evaluate(module, dm, evaluator, cfg, outp, evaluator_dm=edm if evaluator is not None else None)
+    save_config(cfg, outp)
+    print(_table_markdown(result))
+    print(f"wrote {outp / 'eval.json'}, eval.md, eval.csv")
+    return 0
+
+
+def ensure_evaluator(cfg, dm):
+    """``evaluator.path`` if set; otherwise an evaluator for this data and evaluator config,
+    trained once and cached under ``<feature cache>/evaluators/`` (a lock file keeps parallel
+    sweep workers from training it twice)."""
+    import fcntl
+    import hashlib
+
+    from omegaconf import OmegaConf
+
+    from mospa.evaluator import check_compatible, load_evaluator, train_evaluator
+
+    if cfg.evaluator.path:
+        ev = load_evaluator(cfg.evaluator.path)
+        edm = evaluator_datamodule(cfg, dm, ev)
+        check_compatible(ev, edm)
+        return ev, edm
+    from mospa.data.datamodule import cache_dir
+
+    key = hashlib.sha1(json.dumps(
+        {"ev": OmegaConf.to_container(cfg.evaluator), "parts": list(cfg.data.feature_parts)}, sort_keys=True
+    ).encode()).hexdigest()[:10]
+    folder = cache_dir(cfg.data) / "evaluators" / f"{dm.fingerprint}-{key}"
+    path = folder / "evaluator.ckpt"
+    folder.mkdir(parents=True, exist_ok=True)
+    with open(folder / ".lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not path.is_file():
+            ev_cfg = cfg.copy()
+            ev_cfg.run.dir = str(folder)
+            ev_cfg.train.resume = "last"
+            ev_cfg.logger.wandb.enabled = False
+            import os
+
+            saved = os.environ.pop("MOSPA_RUN_DIR", None)
+            try:
+                path = Path(train_evaluator(ev_cfg, datamodule=dm))
+            finally:
+                if saved is not None:
+                    os.environ["MOSPA_RUN_DIR"] = saved
+    ev = load_evaluator(path)
+    check_compatible(ev, dm)
+    return ev, dm
+
+
+def run_command(overrides: list[str]) -> int:
+    """``mospa run``: train, then evaluate the best-by-validation checkpoint into run.dir."""
+    from mospa.config import compose
+    from mospa.data.datamodule import SAMDataModule
+    from mospa.sampling import load_checkpoint
+    from mospa.training.run import train
+
+    cfg = compose(overrides)
+    dm = SAMDataModule(cfg.data, cfg.body)
+    run_dir = train(cfg, datamodule=dm)
+    dm.prepare_data()
+    best = sorted((run_dir / "checkpoints").glob("best-*.ckpt"))
+    ckpt = best[-1] if best else run_dir / "checkpoints" / "last.ckpt"
+    module = load_checkpoint(ckpt)
+    dm.setup("test")
+    evaluator, edm = ensure_evaluator(cfg, dm)
+    wb = _reopen_wandb(cfg, run_dir)
+    try:
+        result = evaluate(module, dm, evaluator, cfg, run_dir, evaluator_dm=edm)
+        if wb is not None:
+            for r in result["rows"]:
+                if r["method"] == "model":
+                    wb.summary.update({f"eval/{k}": v["mean"] for k, v in r["metrics"].items()
+                                       if isinstance(v.get("mean"), float)})
+    finally:
+        if wb is not None:
+            wb.finish()
+    print(_table_markdown(result))
+    print(f"run folder: {run_dir} (eval.json, eval.md, eval.csv; evaluated {ckpt.name})")
+    return 0
+
+
+def _reopen_wandb(cfg, run_dir: Path):
+    """The training run's wandb run, resumed, so the eval table lands beside its curves."""
+    w = cfg.logger.wandb
+    id_file = run_dir / "wandb_id.txt"
+    if not w.enabled or w.mode == "disabled" or not id_file.is_file():
+        return None
+    import wandb
+
+    return wandb.init(id=id_file.read_text().strip(), resume="allow", dir=str(run_dir), mode=w.mode,
+                      project=w.project, entity=w.entity, group=w.group)

@@ -1,0 +1,15 @@
+"""Sweeps: wandb-format sweep files run offline (``mospa sweep run``), resumably, over several
+workers, GPUs and machines, and gathered into one paper-style table (``mospa sweep report``).
+
+The same files work with wandb's own controller: ``wandb sweep FILE`` then ``wandb agent ID``.
+See docs/sweeps.md.
+"""
+
+from mospa.sweeps.report import make_report, sweep_report_command
+from mospa.sweeps.runner import sweep_run_command
+from mospa.sweeps.spec import Run, Sweep, SweepError, expand, load, parse, shard
+
+__all__ = [
+    "Run", "Sweep", "SweepError", "expand", "load", "make_report", "parse", "shard",
+    "sweep_report_command", "sweep_run_command",
+]

@@ -1,0 +1,445 @@
+"""``mospa sweep report DIR``: one table of a sweep's results, like the paper's.
+
+Reads ``DIR/sweep.json`` (written by ``mospa sweep run``) for the runs expected and their
+settings, and each run's ``eval.json`` (written by ``mospa run``)::
+
+    {"protocol": "mospa", "rows": [{"method": "model", "metrics": {"FID": {"mean": 7.9, "ci": 0.1}, ...}},
+                                   {"method": "real", "metrics": {...}}]}
+
+and writes, in DIR:
+
+- ``report.md``: one row per run, its setting (the parameters that differ across runs; for the
+  ablation sweep, the row name, with the paper's FID beside it), each metric as ``mean ± ci``
+  and the best value of each metric in bold; a real-motion reference row when the eval files
+  have one; then the runs that are missing or failed.
+- ``report.csv``: the same numbers, one column per metric and one for its CI, plus ``best_in``.
+- ``plots/<metric>.png``: the metric against each swept setting, error bars from the CIs.
+
+Which value is best: lower for FID, MPJPE, foot skating, PFC, penetration, floating and
+facing error; higher for R@k, approach accuracy (agreement) and the swap test's opposite-turn
+fraction; for Diversity and APD the one closest to the
+real-motion row when there is one (higher otherwise). Metrics of unknown direction are shown
+but not marked.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import re
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+from mospa.sweeps.spec import format_value
+
+REAL_METHODS = ("real", "real motion", "real_motion", "gt", "ground truth", "ground_truth")
+MODEL_METHOD = "model"
+
+# The paper's Tables 3 and 4 (FID on the SAM test set), for the ablation sweep's rows.
+PAPER_ABLATION_FID = {
+    "full": 7.981, "latent256": 9.226, "heads4": 9.282, "steps100": 8.456, "steps4": 8.387,
+    "no_genre": 10.930, "no_mfcc": 9.070, "no_tempogram": 10.786,
+}
+
+_REAL_LIKE = ("diversity", "apd", "multimodality")
+_HIGHER = ("r@", "r_precision", "r-precision", "top", "agree", "accuracy", "opposite")
+_LOWER = ("fid", "mpjpe", "skat", "pfc", "penetr", "float", "facing", "error", "dist", "diff")
+
+
+def metric_goal(name: str) -> str | None:
+    """``min``, ``max`` or ``real`` (closest to real motion), or None when unknown.
+
+    By name, so the report needs no torch; tests check it agrees with
+    ``mospa.evaluation.LOWER_IS_BETTER``."""
+    n = name.lower()
+    if any(k in n for k in _REAL_LIKE):
+        return "real"
+    if any(k in n for k in _HIGHER):
+        return "max"
+    if any(k in n for k in _LOWER):
+        return "min"
+    return None
+
+
+@dataclass
+class Entry:
+    id: str
+    params: dict[str, Any] = field(default_factory=dict)
+    state: str = "missing"
+    error: str | None = None
+    metrics: dict[str, tuple[float, float | None]] = field(default_factory=dict)  # model row
+    real: dict[str, tuple[float, float | None]] = field(default_factory=dict)
+    protocol: str | None = None
+    order: list[str] = field(default_factory=list)  # eval.json's metric_order, if any
+    in_manifest: bool = True
+
+    @property
+    def ok(self) -> bool:
+        return bool(self.metrics)
+
+
+@dataclass
+class Report:
+    dir: Path
+    name: str
+    entries: list[Entry]
+    settings: list[str]  # parameter names shown as the row's setting
+    metrics: list[str]
+    best: dict[str, set[str]]  # metric -> ids of the best runs
+    real: dict[str, tuple[float, float | None]]
+    markdown: str = ""
+    plots: list[Path] = field(default_factory=list)
+
+
+def _read_json(path: Path) -> Any:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def _num(x: Any) -> float | None:
+    if isinstance(x, bool) or x is None:
+        return None
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        return None
+    return v if math.isfinite(v) else None
+
+
+def _metrics_of(row: dict) -> dict[str, tuple[float, float | None]]:
+    out = {}
+    for name, m in (row.get("metrics") or {}).items():
+        if isinstance(m, dict):
+            mean, ci = _num(m.get("mean")), _num(m.get("ci"))
+        else:
+            mean, ci = _num(m), None
+        if mean is not None:
+            out[str(name)] = (mean, ci)
+    return out
+
+
+def _load_eval(entry: Entry, path: Path) -> None:
+    data = _read_json(path)
+    if not isinstance(data, dict) or not isinstance(data.get("rows"), list):
+        entry.error = f"{path.name} is not readable"
+        return
+    entry.protocol = data.get("protocol")
+    if isinstance(data.get("metric_order"), list):
+        entry.order = [str(m) for m in data["metric_order"]]
+    rows = [r for r in data["rows"] if isinstance(r, dict)]
+    model = next((r for r in rows if str(r.get("method", "")).lower() == MODEL_METHOD), None)
+    if model is None:
+        model = next((r for r in rows if str(r.get("method", "")).lower() not in REAL_METHODS), None)
+    real = next((r for r in rows if str(r.get("method", "")).lower() in REAL_METHODS), None)
+    if model is not None:
+        entry.metrics = _metrics_of(model)
+    if real is not None:
+        entry.real = _metrics_of(real)
+
+
+def gather(sweep_dir: str | Path) -> Report:
+    """Every run of the sweep folder, in the sweep's order, with its model row's metrics."""
+    d = Path(sweep_dir)
+    manifest = _read_json(d / "sweep.json")
+    entries: dict[str, Entry] = {}
+    if isinstance(manifest, dict):
+        for r in manifest.get("runs", []):
+            entries[r["id"]] = Entry(id=r["id"], params=dict(r.get("params") or {}))
+    # Run folders: every sub-folder holding a status.json or an eval.json.
+    found = sorted({p.parent for p in d.glob("*/status.json")} | {p.parent for p in d.glob("*/eval.json")})
+    for run_dir in found:
+        rid = run_dir.relative_to(d).as_posix()
+        e = entries.get(rid)
+        if e is None:
+            e = entries[rid] = Entry(id=rid, in_manifest=not isinstance(manifest, dict))
+        st = _read_json(run_dir / "status.json")
+        if isinstance(st, dict):
+            e.state = str(st.get("state", "unknown"))
+            e.error = st.get("error")
+            if not e.params and isinstance(st.get("params"), dict):
+                e.params = dict(st["params"])
+        elif (run_dir / "eval.json").is_file():
+            e.state = "done"
+        if (run_dir / "eval.json").is_file():
+            _load_eval(e, run_dir / "eval.json")
+    all_entries = list(entries.values())
+    ok = [e for e in all_entries if e.ok]
+
+    # The row's setting: parameters whose values differ across the runs.
+    keys: list[str] = []
+    for e in all_entries:
+        for k in e.params:
+            if k not in keys:
+                keys.append(k)
+    settings = [k for k in keys if len({format_value(e.params.get(k)) for e in all_entries if e.params}) > 1]
+    if not settings and isinstance(manifest, dict):
+        settings = [k for k in manifest.get("varying", []) if k in keys]
+
+    metrics: list[str] = []
+    for e in ok:  # eval.json's own order first, then any others as they come
+        for m in list(e.order) + list(e.metrics):
+            if m not in metrics and any(m in x.metrics for x in ok):
+                metrics.append(m)
+    real: dict[str, tuple[float, float | None]] = {}
+    for e in ok:
+        for m, v in e.real.items():
+            real.setdefault(m, v)
+
+    best: dict[str, set[str]] = {}
+    for m in metrics:
+        goal = metric_goal(m)
+        vals = [(e.id, e.metrics[m][0], (e.real.get(m) or real.get(m) or (None,))[0]) for e in ok if m in e.metrics]
+        if not vals or goal is None:
+            continue
+        if goal == "real" and all(r is not None for _, _, r in vals):
+            score = {i: abs(v - r) for i, v, r in vals}
+            target = min(score.values())
+        elif goal in ("max", "real"):
+            score = {i: -v for i, v, _ in vals}
+            target = min(score.values())
+        else:
+            score = {i: v for i, v, _ in vals}
+            target = min(score.values())
+        best[m] = {i for i, s in score.items() if math.isclose(s, target, rel_tol=1e-12, abs_tol=1e-12)}
+    name = manifest.get("name") if isinstance(manifest, dict) else d.name
+    return Report(dir=d, name=str(name or d.name), entries=all_entries, settings=settings, metrics=metrics,
+                  best=best, real=real)
+
+
+# ------------------------------------------------------------------ writing
+def _fmt(x: float, like: float | None = None) -> str:
+    """3 decimals (as the paper's tables), 1 from 1000 up; ``like`` picks the decimals (a CI is
+    written with its mean's)."""
+    digits = 1 if abs(x if like is None else like) >= 1000 else 3
+    out = f"{x:.{digits}f}"
+    return out[1:] if out.startswith("-") and float(out) == 0 else out
+
+
+def _cell(v: tuple[float, float | None] | None) -> str:
+    if v is None:
+        return "–"
+    mean, ci = v
+    return _fmt(mean) + (f" ± {_fmt(ci, like=mean)}" if ci is not None else "")
+
+
+def _setting_cells(report: Report, e: Entry) -> list[str]:
+    return [format_value(e.params[k]) if k in e.params else "" for k in report.settings]
+
+
+def _paper_column(report: Report) -> bool:
+    return "ablation" in report.settings
+
+
+def to_markdown(report: Report) -> str:
+    paper = _paper_column(report)
+    head = ["run"] + report.settings + (["paper FID"] if paper else []) + report.metrics
+    lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
+
+    def esc(s: str) -> str:
+        return s.replace("|", "\\|")
+
+    if report.real:
+        cells = ["real motion"] + [""] * len(report.settings) + ([""] if paper else [])
+        cells += [_cell(report.real.get(m)) for m in report.metrics]
+        lines.append("| " + " | ".join(esc(c) for c in cells) + " |")
+    for e in report.entries:
+        if not e.ok:
+            continue
+        cells = [e.id + ("" if e.in_manifest else " †")] + _setting_cells(report, e)
+        if paper:
+            row = e.params.get("ablation")
+            cells.append(_fmt(PAPER_ABLATION_FID[row]) if row in PAPER_ABLATION_FID else "")
+        for m in report.metrics:
+            c = _cell(e.metrics.get(m))
+            cells.append(f"**{c}**" if e.id in report.best.get(m, ()) else c)
+        lines.append("| " + " | ".join(esc(c) for c in cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _missing(report: Report) -> list[Entry]:
+    return [e for e in report.entries if not e.ok]
+
+
+def _goal_note(report: Report) -> str:
+    words = {"min": "lower is better", "max": "higher is better",
+             "real": "closest to real motion is best" if report.real else "higher is better"}
+    parts = [f"{m}: {words[g]}" for m in report.metrics if (g := metric_goal(m))]
+    unknown = [m for m in report.metrics if metric_goal(m) is None]
+    note = "; ".join(parts)
+    if unknown:
+        note += ("; " if note else "") + f"not marked (direction unknown): {', '.join(unknown)}"
+    return note
+
+
+def write_markdown(report: Report) -> str:
+    protocols = sorted({e.protocol for e in report.entries if e.protocol})
+    out = io.StringIO()
+    out.write(f"# Sweep {report.name}\n\n")
+    n_ok = sum(e.ok for e in report.entries)
+    out.write(f"{n_ok} of {len(report.entries)} runs have results"
+              + (f" (evaluation protocol: {', '.join(protocols)})" if protocols else "") + ". ")
+    out.write("Each cell is mean ± 95% CI of the model's row; the best value of each metric is in bold "
+              f"({_goal_note(report)}).\n\n")
+    out.write(report.markdown)
+    if any(not e.in_manifest for e in report.entries if e.ok):
+        out.write("\n† not in sweep.json (a run of another version of the sweep file?)\n")
+    missing = _missing(report)
+    out.write("\n## Missing or failed runs\n\n")
+    if not missing:
+        out.write("None.\n")
+    for e in missing:
+        setting = " ".join(f"{k}={format_value(e.params[k])}" for k in report.settings if k in e.params)
+        why = f": {e.error}" if e.error else ""
+        log = f" (log: {e.id}/log.txt)" if (report.dir / e.id / "log.txt").is_file() else ""
+        out.write(f"- `{e.id}` {e.state}{why}; {setting}{log}\n")
+    if report.plots:
+        out.write("\n## Plots\n\n")
+        for p in report.plots:
+            rel = p.relative_to(report.dir).as_posix()
+            out.write(f"![{p.stem}]({rel})\n")
+    return out.getvalue()
+
+
+def write_csv(report: Report, path: Path) -> None:
+    head = ["run", "state"] + report.settings
+    for m in report.metrics:
+        head += [m, f"{m}_ci"]
+    head.append("best_in")
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(head)
+        if report.real:
+            row = ["real motion", ""] + [""] * len(report.settings)
+            for m in report.metrics:
+                v = report.real.get(m)
+                row += ["" if v is None else repr(v[0]), "" if v is None or v[1] is None else repr(v[1])]
+            w.writerow(row + [""])
+        for e in report.entries:
+            row = [e.id, e.state] + _setting_cells(report, e)
+            for m in report.metrics:
+                v = e.metrics.get(m)
+                row += ["" if v is None else repr(v[0]), "" if v is None or v[1] is None else repr(v[1])]
+            row.append(";".join(m for m in report.metrics if e.id in report.best.get(m, ())))
+            w.writerow(row)
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _plot_name(metric: str) -> str:
+    return re.sub(r"[^A-Za-z0-9._-]+", "_", metric).strip("_") or "metric"
+
+
+def write_plots(report: Report) -> list[Path]:
+    """One PNG per metric: a panel per swept setting, mean with CI error bars."""
+    ok = [e for e in report.entries if e.ok]
+    if not ok or not report.metrics or not report.settings:
+        return []
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out_dir = report.dir / "plots"
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = []
+    words = {"min": "lower is better", "max": "higher is better", "real": "closest to real motion"}
+    for m in report.metrics:
+        n = len(report.settings)
+        fig, axes = plt.subplots(1, n, figsize=(max(4.5, 4.2 * n), 3.6), squeeze=False)
+        for ax, key in zip(axes[0], report.settings):
+            pts = [(e.params.get(key), e.metrics[m], e.id) for e in ok if m in e.metrics and key in e.params]
+            if not pts:
+                ax.set_visible(False)
+                continue
+            numeric = all(_is_number(x) for x, _, _ in pts)
+            if numeric:
+                pts.sort(key=lambda p: p[0])
+                xs = [float(x) for x, _, _ in pts]
+                labels = None
+            else:
+                cats: list[str] = []
+                for x, _, _ in pts:
+                    if format_value(x) not in cats:
+                        cats.append(format_value(x))
+                xs = [float(cats.index(format_value(x))) for x, _, _ in pts]
+                labels = cats
+            ys = [v[0] for _, v, _ in pts]
+            err = [v[1] or 0.0 for _, v, _ in pts]
+            unique_x = len(set(xs)) == len(xs)
+            ax.errorbar(xs, ys, yerr=err, fmt="o-" if (numeric and unique_x) else "o", capsize=3, color="C0")
+            best = [(x, y) for (x, y, (_, _, i)) in zip(xs, ys, pts) if i in report.best.get(m, ())]
+            if best:
+                ax.plot([b[0] for b in best], [b[1] for b in best], "*", color="C3", markersize=12, label="best")
+            if key == "ablation" and m == "FID" and labels is not None:
+                paper = [(i, PAPER_ABLATION_FID[c]) for i, c in enumerate(labels) if c in PAPER_ABLATION_FID]
+                if paper:
+                    ax.plot([p[0] for p in paper], [p[1] for p in paper], "x", color="0.3", label="paper")
+            if m in report.real:
+                ax.axhline(report.real[m][0], color="0.4", linestyle="--", linewidth=1, label="real motion")
+            if labels is not None:
+                ax.set_xticks(range(len(labels)))
+                ax.set_xticklabels(labels, rotation=30, ha="right", fontsize=8)
+            elif min(xs) > 0 and max(xs) / min(xs) > 20:
+                ax.set_xscale("log")
+            elif len(set(xs)) <= 10:
+                ax.set_xticks(sorted(set(xs)))
+                ax.set_xticklabels([format_value(x) for x in sorted({x for x, _, _ in pts})], fontsize=8)
+            ax.set_xlabel(key)
+            ax.set_ylabel(m)
+            ax.grid(alpha=0.3)
+            if ax.get_legend_handles_labels()[0]:
+                ax.legend(fontsize=7)
+        goal = metric_goal(m)
+        fig.suptitle(f"{report.name}: {m}" + (f" ({words[goal]})" if goal else ""), fontsize=10)
+        fig.tight_layout()
+        path = out_dir / f"{_plot_name(m)}.png"
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        paths.append(path)
+    return paths
+
+
+def make_report(sweep_dir: str | Path) -> Report:
+    """Gather, then write report.md, report.csv and the plots into the sweep folder."""
+    report = gather(sweep_dir)
+    report.markdown = to_markdown(report)
+    report.plots = write_plots(report)
+    (report.dir / "report.md").write_text(write_markdown(report))
+    write_csv(report, report.dir / "report.csv")
+    return report
+
+
+def sweep_report_command(dir: str | Path) -> int:
+    """``mospa sweep report DIR``: 0 when a report was written, 1 when no run has results yet,
+    2 when DIR is not a sweep folder."""
+    d = Path(dir)
+    if not d.is_dir():
+        print(f"mospa: error: {d} is not a folder", file=sys.stderr)
+        return 2
+    if not (d / "sweep.json").is_file() and not any(d.glob("*/eval.json")):
+        inner = sorted(p.parent for p in d.glob("*/sweep.json"))
+        hint = f"; sweeps inside it: {', '.join(str(p) for p in inner)}" if inner else ""
+        print(f"mospa: error: {d} holds no sweep.json and no eval.json{hint}", file=sys.stderr)
+        return 2
+    report = make_report(d)
+    print(f"sweep {report.name}: {d}")
+    print(report.markdown, end="")
+    missing = _missing(report)
+    if missing:
+        print(f"\nmissing or failed ({len(missing)}):")
+        for e in missing:
+            setting = " ".join(f"{k}={format_value(e.params[k])}" for k in report.settings if k in e.params)
+            print(f"  {e.id}  {e.state}  {setting}" + (f"  ({e.error})" if e.error else ""))
+    print(f"\nwrote {d / 'report.md'}, {d / 'report.csv'} and {len(report.plots)} plot(s) in {d / 'plots'}")
+    return 0 if any(e.ok for e in report.entries) else 1
+
+
+__all__: Sequence[str] = ("gather", "make_report", "metric_goal", "sweep_report_command", "PAPER_ABLATION_FID")
