@@ -27,6 +27,8 @@ test-fast: venv
 
 bench: venv
 	$(BIN)/python benchmarks/features.py
+	$(BIN)/python benchmarks/train_step.py
+	$(BIN)/python benchmarks/eval.py
 
 demo: venv
 	$(BIN)/mospa demo --out $(DEMO_OUT)

@@ -94,7 +94,8 @@ class MetricSuite:
             if pool > e.top_k:
                 rp = RPrecision(top_k=e.top_k, protocol=e.rprecision, pool_size=pool, repeats=1, seed=seed)
                 rp.update(self.audio_emb, motion_emb)
-                out.update({k: v for k, v in _scalar_dict(rp.compute()).items() if k.startswith("R@")})
+                out.update({k: v for k, v in _scalar_dict(rp.compute()).items()
+                            if k.startswith("R@") and not k.endswith("_all")})
             dv = Diversity(pairs=min(e.diversity_pairs, n), repeats=1, seed=seed)
             dv.update(motion_emb)
             out["Diversity"] = _scalar_dict(dv.compute())["diversity"]
@@ -218,6 +219,10 @@ def evaluate(module, dm, evaluator, cfg, out: Path, progress: bool = True, evalu
     t_start = time.perf_counter()
     timings = {"sampling": 0.0, "encoding": 0.0, "metrics": 0.0}
     test = _stack_split(dm.datasets["test"], e.max_clips)
+    # Metrics judge motion in metres; a data module with data.normalize_motion serves
+    # standardised windows, so undo that for the ground truth and the reference rows.
+    raw = (lambda m: dm.stats.denormalize(m).float()) if dm.stats is not None else (lambda m: m)
+    test["motion"] = raw(test["motion"])
     n = test["motion"].shape[0]
     if n < 2:
         raise EvaluationError(f"the test split has {n} clip(s); evaluation needs at least 2")
@@ -226,6 +231,7 @@ def evaluate(module, dm, evaluator, cfg, out: Path, progress: bool = True, evalu
     if evaluator is not None:
         t0 = time.perf_counter()
         ev_test = test if evaluator_dm is None or evaluator_dm is dm else _stack_split(evaluator_dm.datasets["test"], e.max_clips)
+        ev_test = {**ev_test, "motion": test["motion"]}
         if ev_test["id"] != test["id"]:
             raise EvaluationError("the evaluator's features and the model's test clips differ in order or ids")
         with torch.no_grad():
@@ -274,7 +280,7 @@ def evaluate(module, dm, evaluator, cfg, out: Path, progress: bool = True, evalu
                 row["FID"] = next(iter(_scalar_dict(fid.compute()).values()))
             rows["Real motion"].append(row)
             pick = torch.randint(0, len(train_ds), (n,), generator=g).tolist()
-            rand_motion = torch.stack([train_ds[i]["motion"] for i in pick])
+            rand_motion = raw(torch.stack([train_ds[i]["motion"] for i in pick]))
             rows["Random training motion"].append(suite(rand_motion, seed))
             rows["Mean pose"].append(suite(mean_frame.expand(n, test["motion"].shape[1], -1).clone(), seed))
         timings["metrics"] += time.perf_counter() - t0
@@ -424,7 +430,8 @@ def ensure_evaluator(cfg, dm):
 
             saved = os.environ.pop("MOSPA_RUN_DIR", None)
             try:
-                path = Path(train_evaluator(ev_cfg, datamodule=dm))
+                # the evaluator needs motion in metres: it builds its own data module then
+                path = Path(train_evaluator(ev_cfg, datamodule=dm if dm.stats is None else None))
             finally:
                 if saved is not None:
                     os.environ["MOSPA_RUN_DIR"] = saved

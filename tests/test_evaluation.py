@@ -54,7 +54,7 @@ def test_run_writes_the_table(run):
 
 
 @pytest.mark.slow
-def test_eval_refuses_an_evaluator_for_other_features(run, tmp_path, capsys):
+def test_eval_uses_the_evaluators_features_and_refuses_other_data(run, tmp_path, capsys):
     root, out = run
     ev = next((root / "cache" / "evaluators").glob("*/evaluator.ckpt"))
     ckpt = out / "checkpoints" / "last.ckpt"
@@ -63,15 +63,22 @@ def test_eval_refuses_an_evaluator_for_other_features(run, tmp_path, capsys):
                  "eval.swap_test=false", "eval.reference_rows=false"]) == 0
     res = json.loads((tmp_path / "e" / "eval.json").read_text())
     assert res["repeats"] == 2 and [r["method"] for r in res["rows"]] == ["model"]
-    # an evaluator trained on other feature parts is refused with a clear message
+    # an evaluator trained on other feature parts scores the model on its own features
     assert main(["train-evaluator", *TINY, f"data.root={root}", "data.feature_parts=[mfcc]",
                  f"run.dir={tmp_path / 'ev2'}"]) == 0
+    assert main(["eval", "--ckpt", str(ckpt), "--evaluator", str(tmp_path / "ev2" / "evaluator.ckpt"), "--repeats", "2",
+                 "--out", str(tmp_path / "e2"), "eval.swap_test=false", "eval.reference_rows=false"]) == 0
+    # an evaluator of another dataset is refused, naming what differs and the fix
+    other = tmp_path / "other"
+    write_fake_sam(other, n_train=4, n_val=1, n_test=2, seconds=8.5, sr=16000, seed=5)
+    assert main(["train-evaluator", *TINY, f"data.root={other}", f"run.dir={tmp_path / 'ev3'}"]) == 0
     capsys.readouterr()
-    rc = main(["eval", "--ckpt", str(ckpt), "--evaluator", str(tmp_path / "ev2" / "evaluator.ckpt"),
-               "--out", str(tmp_path / "e2")])
+    rc = main(["eval", "--ckpt", str(ckpt), "--evaluator", str(tmp_path / "ev3" / "evaluator.ckpt"),
+               "--out", str(tmp_path / "e3")])
     assert rc != 0
     err = capsys.readouterr().err
-    assert "feature" in err.lower() and "mospa train-evaluator" in err
+    assert "fingerprint" in err.lower() and "mospa train-evaluator" in err
+    assert not (tmp_path / "e3" / "eval.json").exists()
 
 
 @pytest.mark.slow

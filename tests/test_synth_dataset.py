@@ -135,8 +135,9 @@ def test_data_module_loads_it_and_check_accepts_it(synth, capsys):
 def test_demo_end_to_end_small(tmp_path, capsys):
     """`mospa demo` at a tiny size: data, features, check, previews, training, samples."""
     out = tmp_path / "demo"
-    rc = main(["demo", "--out", str(out), "data.synth.sequences=12", "trainer.max_epochs=2",
-               "model.latent_dim=32", "model.num_heads=2", "model.ff_dim=64", "logger.wandb.enabled=false"])
+    rc = main(["demo", "--out", str(out), "data.synth.sequences=20", "trainer.max_epochs=2",
+               "model.latent_dim=32", "model.num_heads=2", "model.ff_dim=64", "logger.wandb.enabled=false",
+               "evaluator.max_epochs=2", "eval.repeats=2"])
     assert rc == 0
     text = capsys.readouterr().out
     assert "Demo finished" in text
@@ -145,3 +146,4 @@ def test_demo_end_to_end_small(tmp_path, capsys):
     samples = list((out / "samples").glob("*.npz"))
     assert samples and np.load(samples[0])["motion"].shape == (240, 300)
     assert (out / "config.yaml").is_file()
+    assert "| model |" in text and (out / "eval" / "eval.json").is_file()

@@ -179,6 +179,28 @@ def test_sample_short_and_long_clips(trained, tmp_path):
     assert z["sound_source"][0, 0] == pytest.approx(-1) and z["sound_source"][-1, 0] == pytest.approx(1, abs=0.02)
 
 
+def test_sample_folder_mode(trained, tmp_path):
+    from mospa.cli import main
+
+    sr = 30720
+    clips = tmp_path / "clips"
+    clips.mkdir()
+    t = np.arange(int(2 * sr)) / sr
+    for name, f in (("a", 300.0), ("b", 500.0)):
+        y = (0.2 * np.sin(2 * np.pi * f * t)).astype(np.float32)
+        sf.write(clips / f"{name}_l.wav", y, sr)
+        sf.write(clips / f"{name}_r.wav", 0.5 * y, sr)
+    np.save(clips / "b_ssl.npy", np.tile([[-1.0, 0.0, 0.5]], (4, 1)).astype(np.float32))
+    out = tmp_path / "out"
+    assert main(["sample", "--ckpt", str(trained), "--input-dir", str(clips), "--steps", "2", "--out", str(out)]) != 0
+    assert main(["sample", "--ckpt", str(trained), "--input-dir", str(clips), "--source", "0,0,2", "--steps", "2",
+                 "--out", str(out)]) == 0
+    a, b = np.load(out / "a.npz"), np.load(out / "b.npz")
+    assert a["motion"].shape == b["motion"].shape == (60, 300)
+    np.testing.assert_allclose(a["sound_source"][0], [0, 0, 2])
+    assert (out / "config.yaml").is_file()
+
+
 def test_sample_errors(trained, tmp_path, capsys):
     from mospa.cli import main
 

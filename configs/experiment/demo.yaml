@@ -3,6 +3,9 @@ defaults:
   - evaluator: demo
 data:
   batch_size: 16
+  # Diffusion on standardised motion: at this budget (90 steps) the reconstruction error of
+  # sampled validation clips is ~0.13 m with it and ~0.8 m without.
+  normalize_motion: true
   feature_parts: [mfcc, mfcc_delta, chroma_stft, onset, beats, rms, active]
 model:
   latent_dim: 128

@@ -8,35 +8,7 @@ and ``eval.json`` is in its folder; running the same command again skips done ru
 the others with ``train.resume=last`` (so a killed run continues from its checkpoint) and
 retries a crash up to ``--retries`` times. One failing run never stops the others.
 
-The argparse block for ``mospa.cli`` (the ``sweep`` command group)::
-
-    def cmd_sweep_run(args):
-        from mospa.sweeps import sweep_run_command
-
-        return sweep_run_command(
-            args.file, workers=args.workers, gpus=args.gpus, shard=args.shard, dry_run=args.dry_run,
-            out=args.out, retries=args.retries, seed=args.seed, overrides=args.overrides,
-        )
-
-
-    def cmd_sweep_report(args):
-        from mospa.sweeps import sweep_report_command
-
-        return sweep_report_command(args.dir)
-
-    # in build_parser():
-    sweep = sub.add_parser("sweep", help="run a wandb-format sweep offline, report its results").add_subparsers(dest="sub", metavar="SUB")
-    sp = add(sweep, "run", cmd_sweep_run, "run every point of a sweep file (grid or random) here, resumably")
-    sp.add_argument("file", help="sweep file in wandb's format (e.g. sweeps/ablation_paper.yaml)")
-    sp.add_argument("--workers", type=int, help="runs at once (default: one per --gpus entry, else 1)")
-    sp.add_argument("--gpus", help="comma-separated GPU ids; worker k runs with CUDA_VISIBLE_DEVICES=gpus[k %% len]")
-    sp.add_argument("--shard", help="i/n: run only every n-th point starting at the i-th (split a sweep over n machines)")
-    sp.add_argument("--dry-run", action="store_true", help="print each run's id, state and overrides; run nothing")
-    sp.add_argument("--out", help="folder for sweeps (default runs/sweeps); runs go to OUT/<sweep name>/<run id>")
-    sp.add_argument("--retries", type=int, help="re-launches of a crashed run per invocation, resuming it (default 1)")
-    sp.add_argument("--seed", type=int, default=0, help="seed of a random sweep's draws (with the sweep name; default 0)")
-    sp = add(sweep, "report", cmd_sweep_report, "gather a sweep's eval.json files into report.md, report.csv and plots")
-    sp.add_argument("dir", help="the sweep folder (e.g. runs/sweeps/ablation_paper)")
+The command line is ``mospa sweep run`` / ``mospa sweep report`` in :mod:`mospa.cli`.
 
 Extra ``key=value`` words after the flags (``args.overrides``) go to every run, after the
 sweep's own parameters: machine-specific settings such as ``data.root=/data/SAM``. They are
