@@ -370,7 +370,7 @@ def smplx_files(tmp_path_factory):
 
 @pytest.mark.parametrize("which,num_betas", [("small", 10), ("big", 300)])
 def test_fk_matches_smplx(smplx_files, which, num_betas):
-    smplx = pytest.importorskip("smplx")
+    import smplx
     path = smplx_files[which]
     batch = 6
     g = torch.Generator().manual_seed(11)

@@ -143,7 +143,7 @@ def test_choose_reaction_follows_the_table():
 
 
 def test_choose_reaction_accepts_sound_classes_and_is_deterministic():
-    sounds = pytest.importorskip("mospa.synth.sounds")
+    from mospa.synth import sounds
     for name, sc in sounds.SOUND_CLASSES.items():
         a = _choices(sc, 2.0, 0.5, azimuth=30, n=20)
         b = _choices(sc.tags, 2.0, 0.5, azimuth=30, n=20)
