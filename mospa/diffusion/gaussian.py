@@ -412,46 +412,12 @@ class GaussianDiffusion:
 
     # ------------------------------------------------------------------ sampling
 
-    def sample(
-        self,
-        model_fn: Callable[..., Tensor],
-        shape: tuple[int, ...],
-        *,
-        cond: Mapping[str, Any] | None = None,
-        steps: int | None = None,
-        sampler: Literal["ddpm", "ddim"] = "ddpm",
-        eta: float = 0.0,
-        guidance: float = 1.0,
-        guidance_keys: tuple[str, ...] | None = None,
-        generator: torch.Generator | None = None,
-        noise: Tensor | None = None,
-        clip: float | None = None,
-        step_callback: Callable[[Tensor, int, Tensor], Tensor | None] | None = None,
-        progress: bool = False,
-        device: torch.device | str | None = None,
-        dtype: torch.dtype = torch.float32,
-    ) -> Tensor:
-        """Generate samples; see `mospa.diffusion.sampling.sample` for the full contract."""
+    def sample(self, model_fn: Callable[..., Tensor], shape: tuple[int, ...], **kwargs: Any) -> Tensor:
+        """Generate samples; the keyword arguments and the contract are those of
+        :func:`mospa.diffusion.sampling.sample`."""
         from mospa.diffusion.sampling import sample
 
-        return sample(
-            self,
-            model_fn,
-            shape,
-            cond=cond,
-            steps=steps,
-            sampler=sampler,
-            eta=eta,
-            guidance=guidance,
-            guidance_keys=guidance_keys,
-            generator=generator,
-            noise=noise,
-            clip=clip,
-            step_callback=step_callback,
-            progress=progress,
-            device=device,
-            dtype=dtype,
-        )
+        return sample(self, model_fn, shape, **kwargs)
 
     def __repr__(self) -> str:
         return (
