@@ -7,6 +7,7 @@ defaults:
   - model: mospa
   - diffusion: default
   - loss: default
+  - optim: default
   - trainer: cpu
   - logger: default
   - evaluator: default

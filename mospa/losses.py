@@ -53,11 +53,11 @@ _EPS = 1e-12
 
 
 # ---------------------------------------------------------------------- helpers
-def _check_names(names: Iterable[str], where: str) -> None:
+def _check_names(names: Iterable[str], where: str, valid: Sequence[str] = LOSS_TERMS) -> None:
     for name in names:
-        if name not in LOSS_TERMS:
+        if name not in valid:
             raise ValueError(
-                f"{where}: unknown loss term {name!r}; valid terms: {', '.join(LOSS_TERMS)}"
+                f"{where}: unknown loss term {name!r}; valid terms: {', '.join(valid)}"
             )
 
 
@@ -264,20 +264,22 @@ def _weight(value: Any, where: str) -> float:
 
 
 def weights_at_epoch(
-    base: Mapping[str, float], schedule: Sequence[Any] | None, epoch: int
+    base: Mapping[str, float], schedule: Sequence[Any] | None, epoch: int,
+    terms: Sequence[str] = LOSS_TERMS,
 ) -> dict[str, float]:
     """Loss weights at `epoch`, a pure function of it.
 
     Start from `base`; apply every schedule entry ({epoch: int, weights: {term: w}}) whose
     epoch <= the current epoch, in epoch order (entries with equal epochs in list order), so
     later entries override earlier ones. Every entry is validated whether or not it applies.
+    ``terms``: the valid names (MOSPA's by default; a baseline passes its own).
     """
-    _check_names(base, "loss weights")
+    _check_names(base, "loss weights", terms)
     out = {name: _weight(v, f"loss weights[{name!r}]") for name, v in base.items()}
     entries = []
     for i, entry in enumerate(schedule or ()):
         at, weights = _entry_fields(entry, i)
-        _check_names(weights, f"loss schedule entry {i} (epoch {at})")
+        _check_names(weights, f"loss schedule entry {i} (epoch {at})", terms)
         entries.append((at, i, {k: _weight(v, f"loss schedule entry {i}[{k!r}]")
                                 for k, v in weights.items()}))
     for at, _, weights in sorted(entries, key=lambda e: (e[0], e[1])):
@@ -292,14 +294,15 @@ def active_terms(weights: Mapping[str, float]) -> tuple[str, ...]:
     return tuple(name for name in LOSS_TERMS if float(weights.get(name, 0.0)) != 0.0)
 
 
-def total_loss(losses: Mapping[str, Tensor], weights: Mapping[str, float]) -> Tensor:
+def total_loss(losses: Mapping[str, Tensor], weights: Mapping[str, float],
+               terms: Sequence[str] = LOSS_TERMS) -> Tensor:
     """sum over computed terms of weights[name] * losses[name].
 
     Every computed term needs a weight; a term with a nonzero weight that was not computed
     is an error (a zero-weight one is fine: it need not be computed).
     """
-    _check_names(losses, "total_loss losses")
-    _check_names(weights, "total_loss weights")
+    _check_names(losses, "total_loss losses", terms)
+    _check_names(weights, "total_loss weights", terms)
     if not losses:
         raise ValueError("total_loss: no loss terms given")
     missing = [name for name in losses if name not in weights]

@@ -30,7 +30,7 @@ class SamplingError(ValueError):
 
 def load_checkpoint(path: str | Path, device: str | torch.device = "cpu"):
     """A trained module rebuilt from the checkpoint's own config, in eval mode."""
-    from mospa.training.module import MotionDiffusionModule
+    from mospa.training.module import build_module
 
     path = Path(path)
     if not path.is_file():
@@ -42,7 +42,10 @@ def load_checkpoint(path: str | Path, device: str | torch.device = "cpu"):
             f"{path} has no saved mospa config (hyper_parameters.cfg); it was not written by "
             f"'mospa train', so the model cannot be rebuilt"
         )
-    module = MotionDiffusionModule(hp["cfg"], audio_dim=hp["audio_dim"])
+    try:
+        module = build_module(hp["cfg"], audio_dim=hp["audio_dim"])
+    except (ValueError, ImportError) as e:
+        raise SamplingError(f"{path}: cannot rebuild its model ({e})") from None
     missing, unexpected = module.load_state_dict(ck["state_dict"], strict=False)
     if missing or unexpected:
         raise SamplingError(
@@ -121,6 +124,11 @@ def generate_long(module, audio: np.ndarray, ssl: np.ndarray, genre: int, frames
 
     dev = module.device
     window = module.seq_len
+    if frames > window and not getattr(module, "SUPPORTS_LONG", True):
+        raise SamplingError(
+            f"model.name={module.cfg.model.name} generates one {window}-frame window; clips longer than "
+            f"{window} frames ({frames} asked) need a model that continues by inpainting (mospa, edge, popdg)"
+        )
     overlap = window // 2
     gen = torch.Generator(device=dev).manual_seed(int(seed))
 
@@ -145,7 +153,7 @@ def generate_long(module, audio: np.ndarray, ssl: np.ndarray, genre: int, frames
         known[0, :overlap] = motion[-overlap:]
         mask = torch.zeros(1, window, 1, dtype=torch.bool)
         mask[0, :overlap] = True
-        cb = Inpaint(module.diffusion, mask.to(dev), module.normalize(known.to(dev)), generator=gen)
+        cb = Inpaint(module.diffusion, mask.to(dev), module.to_model_space(known.to(dev)), generator=gen)
         seg = module.generate(cond(start), generator=gen, steps=steps, guidance=guidance, sampler=sampler,
                               step_callback=cb)[0].cpu()
         motion = torch.cat([motion, seg[overlap:]], dim=0)

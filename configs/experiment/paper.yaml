@@ -1,22 +1,15 @@
-# The paper's setting: 512 latent, 8 heads, 4 layers, 1000 steps, batch 128, 6000 epochs,
-# AdamW 1e-4 cosine to 1e-5, traj/rot weights raised to 3 from epoch 5000.
+# The paper's setting: batch 128, 6000 epochs, seed 1024; with model=mospa (the default) the
+# 512-wide, 8-head, 4-layer denoiser, 1000 diffusion steps, AdamW 1e-4 cosine to 1e-5 and
+# traj/rot weights raised to 3 from epoch 5000. With model=edge|popdg|lodge|bailando the
+# model file's own loss, diffusion and optimiser recipe replaces MOSPA's (its defaults list
+# beats this one's), at the same batch and epoch budget.
 defaults:
   - model: mospa
   - diffusion: default
   - loss: paper
+  - optim: paper
 data:
   batch_size: 128
-model:
-  latent_dim: 512
-  num_heads: 8
-  num_layers: 4
-diffusion:
-  steps: 1000
-  sample_steps: 1000
-optim:
-  lr: 1.0e-4
-  lr_min: 1.0e-5
-  weight_decay: 0.0
 trainer:
   max_epochs: 6000
 train:

@@ -6,7 +6,9 @@ Layers, later wins:
 2. ``configs/config.yaml``: its ``defaults`` list picks one file per group;
 3. each chosen group file ``configs/<group>/<name>.yaml`` (placed under ``<group>``);
 4. the chosen ``configs/experiment/<name>.yaml``, a small override of the whole tree whose own
-   ``defaults`` list may pick other group files;
+   ``defaults`` list may pick other group files; an ordinary group file may also carry a
+   ``defaults`` list (``configs/model/edge.yaml`` picks ``loss: edge``, ``diffusion: edge``,
+   ``optim: edge``): its picks beat the experiment's and lose to the command line's;
 5. the chosen ``configs/ablation/<name>.yaml``: like an experiment, merged at the root (after it),
    one row of the paper's ablation tables as a small change of the experiment;
 6. ``key=value`` overrides from the command line (``group=name`` picks a group file).
@@ -194,6 +196,25 @@ def compose(overrides: Sequence[str] = (), root: Path | None = None) -> DictConf
             choices[g] = n
         root_layers.append((path, body))
     choices.update(cli_choices)
+    # A chosen group file may pick other groups through its own 'defaults' list (a model file
+    # brings its loss, diffusion and optim recipe): those picks beat the experiment's, and
+    # lose to the command line's. One level only: files picked this way do not pick again.
+    bodies: dict[str, tuple[Path, dict]] = {}
+    picked: dict[str, str | None] = {}
+    for group, name in list(choices.items()):
+        if group in ROOT_GROUPS or name is None or group not in known:
+            continue
+        path = root / group / f"{name}.yaml"
+        body = _load_yaml(path)
+        for g, n in _defaults_list(body, path):
+            if g in ROOT_GROUPS or g == group:
+                raise ConfigError(f"{path}: 'defaults' cannot pick '{g}' (only other ordinary groups)")
+            if g not in known:
+                raise ConfigError(f"{path}: 'defaults' names group '{g}', but configs/{g}/ does not exist")
+            if g not in cli_choices:
+                picked[g] = n
+        bodies[group] = (path, body)
+    choices.update(picked)
 
     cfg: DictConfig = OmegaConf.structured(RootConfig)
     cfg = _merge(cfg, top, str(top_path))
@@ -203,7 +224,16 @@ def compose(overrides: Sequence[str] = (), root: Path | None = None) -> DictConf
         if group not in known:
             raise ConfigError(f"{top_path}: 'defaults' names group '{group}', but configs/{group}/ does not exist")
         path = root / group / f"{name}.yaml"
-        cfg = _merge(cfg, {group: _load_yaml(path)}, str(path))
+        if group in bodies and bodies[group][0] == path:
+            body = bodies[group][1]
+        else:
+            body = _load_yaml(path)
+            if _defaults_list(body, path):
+                raise ConfigError(
+                    f"{path}: its 'defaults' list is ignored when another group file picks it; "
+                    f"choose it on the command line ({group}={name}) or drop its defaults"
+                )
+        cfg = _merge(cfg, {group: body}, str(path))
     for path, body in root_layers:
         cfg = _merge(cfg, body, str(path))
     for tok in dotlist:

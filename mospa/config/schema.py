@@ -62,6 +62,99 @@ class BodyConfig:
 
 
 @dataclass
+class StageConfig:
+    """One training stage of a multi-stage method (see mospa.baselines.base)."""
+
+    name: str = "main"
+    # Share of trainer.max_epochs (shares are normalised over the stages; each stage >= 1 epoch).
+    fraction: float = 1.0
+    # Learning rate of this stage's optimiser; null = optim.lr.
+    lr: Optional[float] = None
+
+
+@dataclass
+class EdgeConfig:
+    """EDGE (CVPR 2023); also the denoiser of LODGE's two stages."""
+
+    # Self-attention layers of the condition encoder (over audio, SSL and genre tokens).
+    cond_layers: int = 2
+    rotary_theta: float = 10000.0
+    # A frame's foot joint counts as in contact when its FK speed is below this (m per frame).
+    contact_speed: float = 0.01
+    # Foot-skate term: the model's own predicted contact above this marks a planted foot.
+    contact_threshold: float = 0.95
+
+
+@dataclass
+class PopdgConfig:
+    """POPDG (CVPR 2024)."""
+
+    music_layers: int = 2
+    # Channel attention of the music encoder: heads over the frame axis (T % heads == 0).
+    channel_heads: int = 5
+    # Space-augmentation attention across the joints of a frame.
+    space_heads: int = 4
+    joint_dim: int = 32
+    learned_variance: bool = True
+    contact_speed: float = 0.01
+    contact_threshold: float = 0.95
+
+
+@dataclass
+class LodgeConfig:
+    """LODGE (CVPR 2024): global primitives at motion beats, then local inpainting."""
+
+    primitive_frames: int = 8
+    # Beat primitives per clip (fixed slots; the global target is (num_primitives + 2) windows).
+    num_primitives: int = 4
+    # Training jitter of each beat window, up to this many frames either way (LODGE: 2).
+    beat_jitter: int = 2
+    beat_sigma: float = 5.0
+    beat_margin: int = 12
+    hard_frames: int = 4
+    # Soft cues are replaced while t > soft_until; soft = 1 applies them fully.
+    soft_until: int = 50
+    soft: float = 1.0
+    mirror_cues: bool = True
+    style_noise_dim: int = 256
+    discriminator: bool = False
+    disc_layers: int = 2
+    cond_layers: int = 2
+    contact_speed: float = 0.01
+    contact_threshold: float = 0.95
+
+
+@dataclass
+class BailandoConfig:
+    """Bailando (CVPR 2022): two body-half VQ-VAEs, a three-stream GPT, actor-critic."""
+
+    codebook_size: int = 512
+    code_dim: int = 512
+    vq_width: int = 512
+    vq_depth: int = 3
+    downsample: int = 8
+    # (The commitment weight 0.02 is loss.weights.vq_commit.) EMA decay of the codebooks;
+    # codes whose EMA count falls below dead_code_threshold are re-sampled from encoder outputs.
+    codebook_decay: float = 0.99
+    dead_code_threshold: float = 1.0
+    # Width of the lower half's root-velocity decoder head (Bailando's second VQ stage).
+    root_width: int = 128
+    # GPT: model.latent_dim wide, model.num_heads heads, model.dropout, these many base and
+    # head layers; context = data.window / downsample tokens.
+    base_layers: int = 6
+    head_layers: int = 6
+    # Actor-critic: tokens acted on (greedy = argmax, as Bailando; or multinomial), and the
+    # reward = reward_beat * beat term + reward_face * facing term (mospa.baselines.bailando).
+    ac_sampling: str = "greedy"
+    reward_beat: float = 1.0
+    reward_face: float = 1.0
+    # Gaussian sigma (frames) of the joint-speed smoothing for kinematic beats.
+    beat_sigma: float = 2.0
+    # Positions -> 300-d: Adam refinement steps after the analytic IK (0 = analytic only).
+    ik_iters: int = 0
+
+
+@dataclass
 class ModelConfig:
     """The denoiser. ``name`` picks the architecture; the rest are its sizes and switches."""
 
@@ -79,6 +172,13 @@ class ModelConfig:
     use_ssl: bool = True
     # per_frame (unit vector each frame), none (metres), release_time (the release's defect).
     ssl_norm: str = "per_frame"
+    # Training stages, run in order (multi-stage baselines: LODGE, Bailando); empty = one stage.
+    stages: List["StageConfig"] = field(default_factory=list)
+    # Per-method settings; only the section of model.name is read.
+    edge: "EdgeConfig" = field(default_factory=lambda: EdgeConfig())
+    popdg: "PopdgConfig" = field(default_factory=lambda: PopdgConfig())
+    lodge: "LodgeConfig" = field(default_factory=lambda: LodgeConfig())
+    bailando: "BailandoConfig" = field(default_factory=lambda: BailandoConfig())
 
 
 @dataclass
@@ -90,12 +190,17 @@ class DiffusionConfig:
     sample_steps: int = 1000
     sampler: str = "ddpm"
     ddim_eta: float = 0.0
+    # fixed_small, fixed_large, or learned_range (the network emits variance channels; POPDG).
+    variance: str = "fixed_small"
     # Classifier-free guidance scale at sampling; 1.0 = off.
     guidance: float = 1.0
     # Clamp predicted x0 to [-clip, clip] while sampling; null = no clipping (the release).
     clip: Optional[float] = None
     # Per-condition dropout probability in training (the release drops audio only, p = 0.1).
     cond_drop: Dict[str, float] = field(default_factory=lambda: {"audio": 0.1, "ssl": 0.0, "genre": 0.0})
+    # Drop all conditions of a sample together (one draw at cond_drop.audio's probability):
+    # EDGE's whole-condition dropout. False: each condition independently (the release).
+    cond_drop_together: bool = False
 
 
 @dataclass
@@ -107,10 +212,10 @@ class LossScheduleEntry:
 @dataclass
 class LossConfig:
     # Terms computed at all; a term not listed is off whatever its weight.
-    terms: List[str] = field(default_factory=lambda: ["data", "geo", "foot", "traj", "rot"])
-    weights: Dict[str, float] = field(
-        default_factory=lambda: {"data": 1.0, "geo": 1.0, "foot": 1.0, "traj": 1.0, "rot": 1.0}
-    )
+    # (Empty here: every loss group file lists its own, so a model's terms never mix with
+    # another's; configs/loss/default.yaml holds MOSPA's.)
+    terms: List[str] = field(default_factory=list)
+    weights: Dict[str, float] = field(default_factory=dict)
     # From each entry's epoch on, its weights replace the base ones (pure function of the epoch).
     schedule: List[LossScheduleEntry] = field(default_factory=list)
     # Ground-truth foot speed (metres per 30-fps frame) under which a foot counts as planted.
@@ -119,8 +224,12 @@ class LossConfig:
 
 @dataclass
 class OptimConfig:
+    # adamw (MOSPA), adam (Bailando) or adan (EDGE, POPDG, LODGE; mospa.optim.Adan).
+    name: str = "adamw"
     lr: float = 1e-4
     weight_decay: float = 0.0
+    # Two betas for adam/adamw, three for adan (decay convention: EDGE's (0.02, 0.08, 0.01) is
+    # (0.98, 0.92, 0.99) here).
     betas: List[float] = field(default_factory=lambda: [0.9, 0.999])
     # Cosine annealing from lr to lr_min over the run (trainer.max_epochs).
     lr_min: float = 1e-5
@@ -143,6 +252,13 @@ class TrainConfig:
     # also give val/FID and val/R@1 (with the same metric classes as mospa eval).
     evaluator: Optional[str] = None
     save_every_n_epochs: int = 1
+    # Every N epochs (0 = never): render the first media_clips validation clips, generated next
+    # to their ground truth with the sound source, into run.dir/media/epoch_NNNN/ and log them to
+    # wandb as media/val_clip_<i> (mospa.media.callback).
+    media_every_n_epochs: int = 0
+    media_clips: int = 2
+    media_fps: int = 30
+    media_size: List[int] = field(default_factory=lambda: [480, 360])
 
 
 @dataclass

@@ -83,6 +83,9 @@ class EMA(nn.Module):
 
 
 class MotionDiffusionModule(L.LightningModule):
+    # Loss term names this model computes (loss.terms must be among them).
+    TERMS: tuple[str, ...] = LOSS_TERMS
+
     def __init__(self, cfg: Mapping[str, Any] | DictConfig, audio_dim: int, stats: Mapping[str, Any] | None = None):
         super().__init__()
         if isinstance(cfg, DictConfig):
@@ -92,14 +95,13 @@ class MotionDiffusionModule(L.LightningModule):
         self.cfg = OmegaConf.create(cfg)
         self.audio_dim = int(audio_dim)
         self.seq_len = int(self.cfg.data.window)
-        self.net = build_network(self.cfg.model, self.audio_dim, self.seq_len)
-        self.ema = EMA(self.net, self.cfg.optim.ema_decay)
-        d = self.cfg.diffusion
-        self.diffusion = GaussianDiffusion.from_schedule(d.schedule, d.steps, predict=d.predict)
         self.skeleton = build_skeleton_for_losses(self.cfg.body)
-        unknown = [t for t in self.cfg.loss.terms if t not in LOSS_TERMS]
+        unknown = [t for t in self.cfg.loss.terms if t not in self.TERMS]
         if unknown:
-            raise ValueError(f"loss.terms has unknown term(s) {unknown}; valid: {', '.join(LOSS_TERMS)}")
+            raise ValueError(
+                f"loss.terms has unknown term(s) {unknown} for model.name={self.cfg.model.name}; "
+                f"valid: {', '.join(self.TERMS)}"
+            )
         # Motion statistics (when data.normalize_motion): saved with the weights.
         self.register_buffer("motion_mean", torch.zeros(300), persistent=True)
         self.register_buffer("motion_std", torch.ones(300), persistent=True)
@@ -107,6 +109,7 @@ class MotionDiffusionModule(L.LightningModule):
         if stats is not None:
             self.motion_mean.copy_(torch.as_tensor(stats["mean"], dtype=torch.float32))
             self.motion_std.copy_(torch.as_tensor(stats["std"], dtype=torch.float32))
+        self._build()
         # Optional evaluator for val/FID and val/R@1 (kept out of the state dict: a plain list).
         self._evaluator: list = []
         if self.cfg.train.get("evaluator"):
@@ -118,7 +121,35 @@ class MotionDiffusionModule(L.LightningModule):
             self.val_fid = FrechetDistance(ev.embedding_dim)
             self.val_rprec = RPrecision(top_k=1, pool_size=min(32, max(2, int(self.cfg.train.sample_clips))), repeats=4)
 
+    def _build(self) -> None:
+        """The MOSPA denoiser, its EMA copy and the diffusion (baselines build their own)."""
+        self.net = build_network(self.cfg.model, self.audio_dim, self.seq_len)
+        self.ema = EMA(self.net, self.cfg.optim.ema_decay)
+        self.diffusion = self.make_diffusion(variance="fixed_small")
+
     # ------------------------------------------------------------ helpers
+    def make_diffusion(self, variance: str | None = None) -> GaussianDiffusion:
+        d = self.cfg.diffusion
+        return GaussianDiffusion.from_schedule(
+            d.schedule, d.steps, predict=d.predict, variance=variance or d.variance
+        )
+
+    def drop_masks(self, batch_size: int, device) -> dict[str, Tensor] | None:
+        """Training-time condition dropout (diffusion.cond_drop / cond_drop_together)."""
+        d = self.cfg.diffusion
+        probs = {k: float(v) for k, v in d.cond_drop.items() if float(v) > 0}
+        if not probs:
+            return None
+        if d.cond_drop_together:
+            p = float(d.cond_drop.get("audio", max(probs.values())))
+            one = condition_dropout_masks(batch_size, {"all": p}, device=device)["all"]
+            return {k: one for k in CONDITIONS}
+        return condition_dropout_masks(batch_size, probs, device=device)
+
+    def to_model_space(self, motion: Tensor) -> Tensor:
+        """300-d motion in metres -> the space the diffusion samples in (for inpainting)."""
+        return self.normalize(motion)
+
     def denormalize(self, x: Tensor) -> Tensor:
         return x * self.motion_std.to(x.dtype) + self.motion_mean.to(x.dtype) if self.normalized else x
 
@@ -146,8 +177,8 @@ class MotionDiffusionModule(L.LightningModule):
         epoch = self.current_epoch if epoch is None else epoch
         base = dict(self.cfg.loss.weights)
         schedule = OmegaConf.to_container(self.cfg.loss.schedule, resolve=True) if self.cfg.loss.schedule else []
-        w = weights_at_epoch(base, schedule, epoch)
-        return {k: (w.get(k, 0.0) if k in self.cfg.loss.terms else 0.0) for k in LOSS_TERMS}
+        w = weights_at_epoch(base, schedule, epoch, self.TERMS)
+        return {k: (float(w.get(k, 0.0)) if k in self.cfg.loss.terms else 0.0) for k in self.TERMS}
 
     def _noise_for(self, batch, x0: Tensor, generator: torch.Generator | None, per_sample_seed: bool):
         """Timesteps and noise: random in training; fixed per clip id in validation."""
@@ -171,18 +202,15 @@ class MotionDiffusionModule(L.LightningModule):
         # on batching or on how clips are spread over DDP processes.
         t, noise = self._noise_for(batch, x0, None, per_sample_seed=not train)
         xt = self.diffusion.q_sample(x0, t, noise)
-        mask = None
-        if train:
-            probs = {k: float(v) for k, v in self.cfg.diffusion.cond_drop.items() if float(v) > 0}
-            mask = condition_dropout_masks(b, probs, device=x0.device) if probs else None
+        mask = self.drop_masks(b, x0.device) if train else None
         pred = net(xt, t, batch["audio"], batch["ssl"], batch["genre"], drop=mask)
         weights = self.loss_weights()
-        terms = [k for k in LOSS_TERMS if weights[k] > 0]
+        terms = [k for k in self.TERMS if weights[k] > 0]
         losses = compute_losses(
             pred.float(), x0.float(), self.skeleton, terms, self.cfg.loss.foot_threshold,
             denormalize=self.denormalize if self.normalized else None,
         )
-        total = total_loss(losses, {k: weights[k] for k in losses})
+        total = total_loss(losses, {k: weights[k] for k in losses}, self.TERMS)
         return total, losses, weights
 
     # ------------------------------------------------------------ exact resume
@@ -220,7 +248,7 @@ class MotionDiffusionModule(L.LightningModule):
             )
         b = batch["motion"].shape[0]
         self.log("train/loss", total, on_step=True, on_epoch=True, prog_bar=True, batch_size=b, sync_dist=True)
-        for k in LOSS_TERMS:
+        for k in self.TERMS:
             if k in losses:
                 self.log(f"train/{k}", losses[k], on_step=False, on_epoch=True, batch_size=b, sync_dist=True)
             self.log(f"loss_weight/{k}", float(weights[k]), on_step=False, on_epoch=True, batch_size=b, sync_dist=True)
@@ -289,9 +317,22 @@ class MotionDiffusionModule(L.LightningModule):
         return self.denormalize(x)
 
     def configure_optimizers(self):
+        from mospa.optim import build_optimizer
+
         o = self.cfg.optim
-        opt = torch.optim.AdamW(self.net.parameters(), lr=o.lr, weight_decay=o.weight_decay, betas=tuple(o.betas))
+        opt = build_optimizer(self.net.parameters(), o, lr=o.lr)
         total = self.trainer.estimated_stepping_batches if self.trainer is not None else 1
         total = int(total) if total and math.isfinite(total) else 1
         sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(1, total), eta_min=o.lr_min)
         return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step"}}
+
+
+def build_module(cfg, audio_dim: int, stats: Mapping[str, Any] | None = None) -> L.LightningModule:
+    """The training module of ``model.name``: MOSPA here, a baseline from mospa.baselines."""
+    cfg_model = cfg["model"] if not isinstance(cfg, DictConfig) else cfg.model
+    name = cfg_model["name"]
+    if name == "mospa":
+        return MotionDiffusionModule(cfg, audio_dim=audio_dim, stats=stats)
+    from mospa.baselines import module_class
+
+    return module_class(name)(cfg, audio_dim=audio_dim, stats=stats)

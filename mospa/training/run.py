@@ -188,6 +188,11 @@ def build_callbacks(cfg: DictConfig, run_dir: Path) -> list:
 
         # A live bar on a terminal; one line per epoch in logs and CI, where a bar is noise.
         cbs.append(RichProgressBar(leave=True) if sys.stdout.isatty() else EpochSummary())
+    if int(cfg.train.get("media_every_n_epochs") or 0) > 0:
+        # Videos of a few fixed validation clips, in run_dir/media/ and in wandb (off by default).
+        from mospa.media.callback import MediaCallback
+
+        cbs.append(MediaCallback.from_config(cfg, run_dir))
     return cbs
 
 
@@ -221,7 +226,7 @@ def train(cfg: DictConfig, datamodule=None, callbacks: list | None = None) -> Pa
 
     from mospa.config import save_config
     from mospa.data.datamodule import SAMDataModule
-    from mospa.training.module import MotionDiffusionModule
+    from mospa.training.module import build_module
 
     run_dir = resolve_run_dir(cfg)
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -246,7 +251,27 @@ def train(cfg: DictConfig, datamodule=None, callbacks: list | None = None) -> Pa
         dm.setup("fit")
         stats = {"mean": dm.stats.mean, "std": dm.stats.std_floored}
 
-    model = MotionDiffusionModule(cfg, audio_dim=dm.audio_dim, stats=stats)
+    model = build_module(cfg, audio_dim=dm.audio_dim, stats=stats)
+    if hasattr(model, "prepare_from_data") and ckpt is None:
+        # Baselines fit their normalisers on the training split (restored from the checkpoint
+        # when resuming). Deterministic, so every DDP process computes the same.
+        from mospa.baselines.base import train_motion_windows
+
+        if not dm.datasets:
+            if not _is_child_process():
+                dm.prepare_data()
+            dm.setup("fit")
+        model.prepare_from_data(train_motion_windows(dm))
+    trainer_kw = _trainer_kwargs(cfg)
+    if not model.automatic_optimization:
+        # Manual optimisation (multi-stage baselines): the module clips gradients itself.
+        trainer_kw.pop("gradient_clip_val", None)
+        if int(trainer_kw.get("accumulate_grad_batches", 1)) != 1:
+            raise TrainingError(
+                f"model.name={cfg.model.name} optimises manually (one optimiser per stage); "
+                f"trainer.accumulate_grad_batches must be 1, got {trainer_kw['accumulate_grad_batches']}"
+            )
+        trainer_kw.pop("accumulate_grad_batches", None)
     run_name = cfg.run.name or run_dir.name
     if not _is_child_process():
         save_config(cfg, run_dir)
@@ -255,7 +280,7 @@ def train(cfg: DictConfig, datamodule=None, callbacks: list | None = None) -> Pa
         default_root_dir=str(run_dir),
         logger=loggers or False,
         callbacks=build_callbacks(cfg, run_dir) + list(callbacks or []),
-        **_trainer_kwargs(cfg),
+        **trainer_kw,
     )
     try:
         if trainer.is_global_zero:
@@ -264,6 +289,7 @@ def train(cfg: DictConfig, datamodule=None, callbacks: list | None = None) -> Pa
                 "dataset_root": str(dm.root),
                 "dataset_fingerprint": dm.fingerprint,
                 "audio_dim": dm.audio_dim,
+                "model": cfg.model.name,
                 "parameters": sum(p.numel() for p in model.net.parameters()),
                 "resumed_from": ckpt,
                 "world_size": trainer.world_size,

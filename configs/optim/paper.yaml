@@ -1,0 +1,8 @@
+# MOSPA's paper setting: AdamW 1e-4, cosine to 1e-5, no weight decay.
+name: adamw
+lr: 1.0e-4
+lr_min: 1.0e-5
+weight_decay: 0.0
+betas: [0.9, 0.999]
+ema_decay: 0.995
+use_ema: true
