@@ -113,7 +113,7 @@ def test_root_group_defaults_list_and_order(tmp_path):
     assert compose(["experiment=e", "ablation=x", "data=a"], root=root).data.batch_size == 4
 
 
-@pytest.mark.parametrize("name", ["ablation_paper.yaml", "hparams.yaml", "smoke.yaml"])
+@pytest.mark.parametrize("name", ["ablation_paper.yaml", "hparams.yaml", "smoke.yaml", "baselines.yaml"])
 def test_every_point_of_every_sweep_file_composes(name, tmp_path):
     """Each run's overrides, plus what the runner adds, is a valid mospa config (keys exist)."""
     sweep = load(SWEEPS / name)
@@ -497,6 +497,34 @@ def test_report_lists_missing_runs_and_ablation_rows(tmp_path, capsys):
     assert all(f"`{r.id}` missing" in missing for r in runs[3:]) and "ablation=no_tempogram" in missing
     assert sweep_report_command(tmp_path / "nope") == 2
     assert sweep_report_command(tmp_path) == 2 and "ablation_paper" in capsys.readouterr().err
+
+
+def test_baselines_sweep_is_table_2(tmp_path):
+    """One run per method; the report shows the method and the paper's Table-2 FID beside it."""
+    sweep = load(SWEEPS / "baselines.yaml")
+    runs = expand(sweep)
+    assert [r.params["model"] for r in runs] == ["edge", "popdg", "lodge", "bailando", "mospa"]
+    for r in runs:
+        cfg = compose([f"{k}={v}" for k, v in run_args(sweep, r, tmp_path / r.id, resume=True)])
+        assert cfg.model.name == r.params["model"] and cfg.choices["experiment"] == "demo"
+    # a user's experiment=paper after the file's values wins (the runner appends overrides)
+    paper = compose([f"{k}={v}" for k, v in run_args(sweep, runs[0], tmp_path / "p", resume=True)] + ["experiment=paper"])
+    assert paper.model.latent_dim == 512 and paper.model.num_layers == 8 and paper.data.batch_size == 128
+    d = tmp_path / "baselines"
+    d.mkdir()
+    (d / "sweep.json").write_text(json.dumps({"name": "baselines", "runs": [r.to_json() for r in runs]}))
+    for i, r in enumerate(runs):
+        (d / r.id).mkdir()
+        (d / r.id / "status.json").write_text(json.dumps({"state": "done", "params": r.params}))
+        (d / r.id / "eval.json").write_text(json.dumps({"protocol": "p", "rows": [
+            {"method": "model", "metrics": {"FID": {"mean": 10.0 - i, "ci": 0.5}}},
+            {"method": "real", "metrics": {"FID": {"mean": 0.0, "ci": 0.0}}}]}))
+    assert sweep_report_command(d) == 0
+    md = (d / "report.md").read_text()
+    assert "| run | model | paper FID | FID |" in md
+    assert f"| {runs[2].id} | lodge | 102.289 | 8.000 ± 0.500 |" in md
+    assert f"| {runs[4].id} | mospa | 7.981 | **6.000 ± 0.500** |" in md
+    assert (d / "plots" / "FID.png").is_file()
 
 
 # ------------------------------------------------------------------ the Docker image

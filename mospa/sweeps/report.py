@@ -45,6 +45,13 @@ PAPER_ABLATION_FID = {
     "no_genre": 10.930, "no_mfcc": 9.070, "no_tempogram": 10.786,
 }
 
+# The paper's Table 2 (SAM test set), for the baselines sweep's rows (setting ``model``).
+PAPER_TABLE2_FID = {
+    "edge": 13.993, "popdg": 20.967, "lodge": 102.289, "bailando": 168.396, "mospa": 7.981,
+}
+# Which setting a sweep's rows are named by, and the paper's FID of each row.
+PAPER_FID_BY_SETTING = {"ablation": PAPER_ABLATION_FID, "model": PAPER_TABLE2_FID}
+
 _REAL_LIKE = ("diversity", "apd", "multimodality")
 _HIGHER = ("r@", "r_precision", "r-precision", "top", "agree", "accuracy", "opposite")
 _LOWER = ("fid", "mpjpe", "skat", "pfc", "penetr", "float", "facing", "error", "dist", "diff")
@@ -232,8 +239,12 @@ def _setting_cells(report: Report, e: Entry) -> list[str]:
     return [format_value(e.params[k]) if k in e.params else "" for k in report.settings]
 
 
-def _paper_column(report: Report) -> bool:
-    return "ablation" in report.settings
+def _paper_column(report: Report) -> str | None:
+    """The setting whose rows have a paper FID (ablation rows, or Table 2's methods)."""
+    for key in PAPER_FID_BY_SETTING:
+        if key in report.settings:
+            return key
+    return None
 
 
 def to_markdown(report: Report) -> str:
@@ -253,8 +264,8 @@ def to_markdown(report: Report) -> str:
             continue
         cells = [e.id + ("" if e.in_manifest else " †")] + _setting_cells(report, e)
         if paper:
-            row = e.params.get("ablation")
-            cells.append(_fmt(PAPER_ABLATION_FID[row]) if row in PAPER_ABLATION_FID else "")
+            row, table = e.params.get(paper), PAPER_FID_BY_SETTING[paper]
+            cells.append(_fmt(table[row]) if row in table else "")
         for m in report.metrics:
             c = _cell(e.metrics.get(m))
             cells.append(f"**{c}**" if e.id in report.best.get(m, ()) else c)
@@ -378,8 +389,9 @@ def write_plots(report: Report) -> list[Path]:
             best = [(x, y) for (x, y, (_, _, i)) in zip(xs, ys, pts) if i in report.best.get(m, ())]
             if best:
                 ax.plot([b[0] for b in best], [b[1] for b in best], "*", color="C3", markersize=12, label="best")
-            if key == "ablation" and m == "FID" and labels is not None:
-                paper = [(i, PAPER_ABLATION_FID[c]) for i, c in enumerate(labels) if c in PAPER_ABLATION_FID]
+            if key in PAPER_FID_BY_SETTING and m == "FID" and labels is not None:
+                table = PAPER_FID_BY_SETTING[key]
+                paper = [(i, table[c]) for i, c in enumerate(labels) if c in table]
                 if paper:
                     ax.plot([p[0] for p in paper], [p[1] for p in paper], "x", color="0.3", label="paper")
             if m in report.real:
@@ -442,4 +454,5 @@ def sweep_report_command(dir: str | Path) -> int:
     return 0 if any(e.ok for e in report.entries) else 1
 
 
-__all__: Sequence[str] = ("gather", "make_report", "metric_goal", "sweep_report_command", "PAPER_ABLATION_FID")
+__all__: Sequence[str] = ("gather", "make_report", "metric_goal", "sweep_report_command", "PAPER_ABLATION_FID",
+                               "PAPER_TABLE2_FID")
