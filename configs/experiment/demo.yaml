@@ -7,6 +7,8 @@ data:
   # sampled validation clips is ~0.13 m with it and ~0.8 m without.
   normalize_motion: true
   feature_parts: [mfcc, mfcc_delta, chroma_stft, onset, beats, rms, active]
+# The reduced size applies to every model= choice (the baselines' own knobs below are read
+# only by that model).
 model:
   latent_dim: 128
   num_layers: 2
@@ -14,6 +16,8 @@ model:
   ff_dim: 256
   audio_hidden: 256
   dropout: 0.1
+  lodge: {style_noise_dim: 64, num_primitives: 3}
+  bailando: {base_layers: 2, head_layers: 2, vq_width: 64, code_dim: 64, codebook_size: 64, root_width: 32}
 diffusion:
   steps: 1000
   sample_steps: 4
