@@ -7,7 +7,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 DEMO_OUT ?= outputs/demo
 
-.PHONY: venv test test-fast bench demo clean
+.PHONY: venv chromium test test-fast bench demo clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -18,7 +18,14 @@ $(STAMP): pyproject.toml
 
 venv: $(STAMP)
 
-test: venv
+# The report's test opens it in a headless Chromium: installed with apt where there is apt and
+# root; anywhere else nothing is installed and that one test is skipped.
+chromium:
+	@command -v chromium >/dev/null || (command -v apt-get >/dev/null && [ "$$(id -u)" = 0 ] && \
+	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium) || \
+	  echo "chromium not installed: the browser test of mospa report will be skipped"
+
+test: venv chromium
 	$(BIN)/python -m pytest -q
 
 # The fast subset: everything but the end-to-end runs marked slow.

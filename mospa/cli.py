@@ -120,10 +120,46 @@ def cmd_sweep_report(args):
     return sweep_report_command(args.dir)
 
 
+def cmd_render(args):
+    from mospa.media import MediaError
+    from mospa.media.render import render_command
+
+    if args.overrides:
+        raise CLIError(f"mospa render takes no config overrides (got {' '.join(args.overrides)})")
+    try:
+        return render_command(args)
+    except MediaError as e:
+        raise CLIError(str(e)) from None
+
+
+def cmd_export(args):
+    from mospa.media import MediaError
+    from mospa.media.export import export_command
+
+    if args.overrides:
+        raise CLIError(f"mospa export takes no config overrides (got {' '.join(args.overrides)})")
+    try:
+        return export_command(args)
+    except MediaError as e:
+        raise CLIError(str(e)) from None
+
+
 def cmd_demo(args):
     from mospa.demo import demo_command
 
     return demo_command(args.out, overrides=list(args.overrides))
+
+
+def cmd_report(args):
+    from mospa.report import ReportError, report_command
+
+    if args.overrides:
+        raise CLIError(f"mospa report takes no config overrides (got {' '.join(args.overrides)})")
+    try:
+        return report_command(args.dir, args.out, media=args.media or (), evals=args.eval or (),
+                              title=args.title, max_media=args.max_media)
+    except ReportError as e:
+        raise CLIError(str(e)) from None
 
 
 # ---------------------------------------------------------------- parser
@@ -188,6 +224,26 @@ def build_parser() -> argparse.ArgumentParser:
 
     add(sub, "run", cmd_run, "train, then evaluate the best checkpoint (the entry sweeps call)")
 
+    sp = add(sub, "render", cmd_render, "a video (MP4, or GIF) of a motion file: skeleton, path, sound source")
+    sp.add_argument("input", help="SAM-style .npz (poses, trans, ...), mospa sample output, or 300-d motion .npz/.npy")
+    sp.add_argument("--gt", help="ground-truth motion file, drawn beside the input with the same camera")
+    sp.add_argument("--out", required=True, help="output .mp4 (or .gif)")
+    sp.add_argument("--audio", help="the two ears to mux in and size the source marker: L.wav,R.wav")
+    sp.add_argument("--audio-dir", help="folder holding {id}_l.wav and {id}_r.wav for the input's id")
+    sp.add_argument("--caption", help="caption text (default: genre, scene class and clip id when known)")
+    sp.add_argument("--fps", type=int, default=30, help="video frame rate (default 30; the motion is resampled)")
+    sp.add_argument("--size", default="640x480", help="one panel's WIDTHxHEIGHT in pixels (default 640x480)")
+    sp.add_argument("--smplx-model", help="SMPL-X model file for FK of poses (default: the built-in skeleton)")
+    sp.add_argument("--src-fps", type=float, help="frame rate of the file's poses if it does not say (SAM: 120)")
+
+    sp = add(sub, "export", cmd_export, "a motion file as BVH, SMPL-X npz (Blender add-on / AMASS) or JSON joints")
+    sp.add_argument("input", help="SAM-style .npz (poses, trans, ...), mospa sample output, or 300-d motion .npz/.npy")
+    sp.add_argument("--format", required=True, choices=["bvh", "smplx", "json"], help="output format")
+    sp.add_argument("--out", required=True, help="output file (.bvh, .npz or .json)")
+    sp.add_argument("--units", choices=["m", "cm"], default="m", help="BVH offsets and positions in m (default) or cm")
+    sp.add_argument("--smplx-model", help="SMPL-X model file for the rest skeleton (default: the built-in skeleton)")
+    sp.add_argument("--src-fps", type=float, help="frame rate of the file's poses if it does not say (SAM: 120)")
+
     sweep = sub.add_parser("sweep", help="run a wandb-format sweep offline, report its results").add_subparsers(
         dest="sub", metavar="SUB")
     sp = add(sweep, "run", cmd_sweep_run, "run every point of a sweep file (grid or random) here, resumably")
@@ -201,6 +257,17 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--seed", type=int, default=0, help="seed of a random sweep's draws (with the sweep name)")
     sp = add(sweep, "report", cmd_sweep_report, "gather a sweep's eval.json files into report.md, report.csv, plots")
     sp.add_argument("dir", help="the sweep folder (e.g. runs/sweeps/ablation_paper)")
+
+    sp = add(sub, "report", cmd_report,
+             "one self-contained HTML page (config, curves, eval tables, clips) of a run or sweep folder")
+    sp.add_argument("dir", help="a run folder (mospa train/run), a sweep folder (mospa sweep run) or an eval folder")
+    sp.add_argument("--out", help="output .html (default DIR/report.html)")
+    sp.add_argument("--media", action="append", metavar="PATH",
+                    help="a video, GIF, picture or folder of them to add (repeatable)")
+    sp.add_argument("--eval", action="append", metavar="DIR", help="an eval folder (eval.json) to add (repeatable)")
+    sp.add_argument("--title", help="page title (default: the folder's kind and name)")
+    sp.add_argument("--max-media", type=int, default=24,
+                    help="at most this many clips, the latest epochs kept (default 24; 0 = all)")
 
     sp = add(sub, "demo", cmd_demo, "run the main job end to end on the built-in synthetic data")
     sp.add_argument("--out", default="outputs/demo", help="output folder")

@@ -5,9 +5,12 @@
 3. write a preview image per genre: skeleton frames of one clip with its source marked;
 4. train the demo-size model (``experiment=demo``);
 5. sample a few test clips with the trained model (SAM-style npz plus a preview each);
-6. train a small evaluator (cached per dataset) and print the evaluation table.
+6. train a small evaluator (cached per dataset) and print the evaluation table;
+7. render videos of two sample clips (generated next to the ground truth, with the sound source
+   and the clip's audio) and write ``report.html``, one self-contained page of it all
+   (``mospa report``).
 
-Everything goes under one folder, printed at the end.
+Everything goes under one folder, printed at the end; the report's path is the last line.
 """
 
 from __future__ import annotations
@@ -67,7 +70,9 @@ def genre_previews(root: Path, out: Path, cfg) -> list[Path]:
     return paths
 
 
-def sample_test_clips(run_dir: Path, dm, out: Path, k: int = 3) -> list[Path]:
+def sample_test_clips(run_dir: Path, dm, out: Path, k: int = 3, keep: dict | None = None) -> list[Path]:
+    """Generate ``k`` test clips; ``keep`` (a dict) receives the items, the generated motion and
+    the module, for the videos of step 7."""
     import torch
 
     from mospa.config.schema import GENRES
@@ -80,6 +85,8 @@ def sample_test_clips(run_dir: Path, dm, out: Path, k: int = 3) -> list[Path]:
     batch = {key: torch.stack([it[key] for it in items]) for key in ("audio", "ssl", "genre", "motion")}
     gen = torch.Generator().manual_seed(0)
     motion = module.generate(batch, generator=gen).numpy()
+    if keep is not None:
+        keep.update(items=items, batch=batch, motion=motion, module=module)
     paths = []
     from mospa.data.motion import vector_to_sam
 
@@ -96,6 +103,35 @@ def sample_test_clips(run_dir: Path, dm, out: Path, k: int = 3) -> list[Path]:
         src = source_to_world(it["ssl"].numpy(), root_rot, joints[:, 0])
         save_preview(out / f"{it['id']}.png", joints, src, f"generated {it['id']} ({GENRES[g]})")
         paths.append(p)
+    return paths
+
+
+def render_sample_videos(kept: dict, dm, out: Path, k: int = 2, size: tuple[int, int] = (400, 300)) -> list[Path]:
+    """Videos of the first ``k`` sampled test clips next to their ground truth, with the sound
+    source (placed by the ground-truth root, as in training's media) and the clip's audio."""
+    import json
+
+    import torch
+
+    from mospa.config.schema import GENRES
+    from mospa.media.callback import CAPTIONS_FILE, clip_arrays, window_audio
+    from mospa.media.render import render_clip
+    from mospa.utils.io import write_text_atomic
+
+    items, batch, module = kept["items"][:k], kept["batch"], kept["module"]
+    pred = torch.as_tensor(kept["motion"][:k])
+    gt = module.denormalize(batch["motion"][:k])
+    paths, captions = [], {}
+    for it, arr in zip(items, clip_arrays(pred, gt, batch["ssl"][:k])):
+        frames = arr["joints"].shape[0]
+        sound = window_audio(dm, str(it["id"]), int(it["start"]), frames)
+        caption = f"test clip {it['id']} ({GENRES[int(it['genre'])]}), demo model"
+        p = render_clip(arr["joints"], out / f"{it['id']}.mp4", gt_joints=arr["gt_joints"],
+                        source_world=arr["source_world"], audio=None if sound is None else sound[0],
+                        sample_rate=None if sound is None else sound[1], caption=caption, size=size)
+        paths.append(Path(p))
+        captions[Path(p).name] = caption
+    write_text_atomic(out / CAPTIONS_FILE, json.dumps(captions, indent=2))
     return paths
 
 
@@ -135,7 +171,8 @@ def demo_command(out: str | Path, overrides: list[str] | None = None) -> int:
 
     t = _step(5, "sample test clips")
     dm.setup("test")
-    samples = sample_test_clips(run_dir, dm, out / "samples")
+    kept: dict = {}
+    samples = sample_test_clips(run_dir, dm, out / "samples", keep=kept)
     for p in samples:
         print(f"   {p}")
     print(f"   {time.perf_counter() - t:.1f} s")
@@ -150,10 +187,22 @@ def demo_command(out: str | Path, overrides: list[str] | None = None) -> int:
     print(_table_markdown(result))
     print(f"   {time.perf_counter() - t:.1f} s")
 
+    t = _step(7, "videos of two sample clips, and the report")
+    from mospa.report import build_report
+
+    videos = render_sample_videos(kept, dm, out / "videos")
+    for p in videos:
+        print(f"   {p}")
+    report = build_report(run_dir, out / "report.html", evals=[out / "eval"], media=[out / "videos", out / "previews"],
+                          title="mospa demo")
+    print(f"   {time.perf_counter() - t:.1f} s")
+
     print(f"\nDemo finished in {time.perf_counter() - t_all:.0f} s. Outputs under {out}:")
     print(f"  data      {root}")
     print(f"  previews  {out / 'previews'}")
     print(f"  training  {run_dir} (metrics.csv, checkpoints/, wandb/)")
     print(f"  samples   {out / 'samples'}")
     print(f"  eval      {out / 'eval'} (eval.json, eval.md, eval.csv)")
+    print(f"  videos    {out / 'videos'}")
+    print(f"  report    {report}")
     return 0
