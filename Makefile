@@ -36,6 +36,7 @@ bench: venv
 	$(BIN)/python benchmarks/features.py
 	$(BIN)/python benchmarks/train_step.py
 	$(BIN)/python benchmarks/eval.py
+	$(BIN)/python benchmarks/render.py
 
 demo: venv
 	$(BIN)/mospa demo --out $(DEMO_OUT)
