@@ -8,6 +8,7 @@ import math
 import pytest
 import torch
 
+from helpers import one_thread  # noqa: F401 (autouse fixture: one intra-op thread)
 from mospa.body.joints import NUM_JOINTS
 from mospa.body.skeleton import Skeleton
 from mospa.data.motion import (
@@ -36,15 +37,6 @@ from mospa.models.bailando import (
 )
 
 SK = Skeleton.default()
-
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    # The test machine's cores are shared: one intra-op thread is much faster than many.
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
 
 
 def fk_clips(b: int, t: int, seed: int = 0, scale: float = 0.4) -> torch.Tensor:

@@ -9,6 +9,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
+from helpers import one_thread  # noqa: F401 (autouse fixture: one intra-op thread)
 from mospa.models import (
     MOSPADenoiser,
     SinusoidalPositionalEncoding,
@@ -19,16 +20,6 @@ from mospa.models import (
 
 A = 20  # small audio width for most tests
 SMALL = dict(latent_dim=64, num_layers=2, num_heads=4, ff_dim=128, audio_hidden=32, seq_len=240)
-
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    # These models are tiny: a second intra-op thread only adds synchronisation, and on a
-    # busy machine OpenMP spinning makes it many times slower.
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
 
 
 def _model(**kw) -> MOSPADenoiser:

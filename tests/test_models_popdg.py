@@ -7,6 +7,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
+from helpers import denoiser_inputs, one_thread, other_conditions  # noqa: F401 (autouse fixture)
 from mospa.diffusion.gaussian import GaussianDiffusion
 from mospa.diffusion.schedule import make_betas
 from mospa.models.popdg import CHAIN, AlignmentModule, POPDGDenoiser, SpaceAttention, chain_average
@@ -16,38 +17,17 @@ TINY = dict(motion_dim=M, audio_dim=A, seq_len=T, latent_dim=32, ff_dim=64, num_
             num_heads=4, dropout=0.0, music_layers=2, channel_heads=5, space_heads=2, joint_dim=8)
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 def _model(**kw) -> POPDGDenoiser:
     torch.manual_seed(0)
     return POPDGDenoiser(**{**TINY, **kw})
 
 
 def _inputs(b=3, n=T, seed=1):
-    g = torch.Generator().manual_seed(seed)
-    return dict(
-        x_t=torch.randn(b, n, M, generator=g),
-        t=torch.randint(0, 1000, (b,), generator=g),
-        audio=torch.randn(b, n, A, generator=g),
-        ssl=torch.randn(b, n, 3, generator=g) * 2.0,
-        genre=torch.arange(b) % 3,
-    )
+    return denoiser_inputs(b, n, M, A, seed)
 
 
 def _other_conditions(x, seed=7):
-    g = torch.Generator().manual_seed(seed)
-    b, n = x["x_t"].shape[:2]
-    return dict(
-        audio=torch.randn(b, n, A, generator=g),
-        ssl=torch.randn(b, n, 3, generator=g) * 3.0,
-        genre=(x["genre"] + 1) % 3,
-    )
+    return other_conditions(x, A, seed)
 
 
 # ---------------------------------------------------------------------- shapes, checks

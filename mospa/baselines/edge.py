@@ -24,7 +24,21 @@ from mospa.baselines.base import BaselineModule
 from mospa.baselines.representation import EDGE_TERMS, MinMaxNormalizer, Representation, edge_losses
 
 
-class EDGEModule(BaselineModule):
+class NormalizedLayoutMixin:
+    """For modules with ``self.rep`` (a Representation) and ``self.normalizer``: fitting the
+    normaliser on train windows and the maps between 300-d motion and the sampling space."""
+
+    def prepare_from_data(self, motion: Tensor) -> None:
+        self.normalizer.fit(self.rep.encode(motion.float()))
+
+    def to_model_space(self, motion: Tensor) -> Tensor:
+        return self.normalizer.normalize(self.rep.encode(motion.float()))
+
+    def from_model_space(self, x: Tensor) -> Tensor:
+        return self.rep.decode(self.normalizer.denormalize(x), self.skeleton)
+
+
+class EDGEModule(NormalizedLayoutMixin, BaselineModule):
     TERMS = EDGE_TERMS
     LAYOUT = "edge"
     SUPPORTS_LONG = True
@@ -49,16 +63,6 @@ class EDGEModule(BaselineModule):
             dropout=m.dropout, cond_layers=m.edge.cond_layers, use_ssl=m.use_ssl, use_genre=m.use_genre,
             rotary_theta=m.edge.rotary_theta,
         )
-
-    # ------------------------------------------------------------ data
-    def prepare_from_data(self, motion: Tensor) -> None:
-        self.normalizer.fit(self.rep.encode(motion.float()))
-
-    def to_model_space(self, motion: Tensor) -> Tensor:
-        return self.normalizer.normalize(self.rep.encode(motion.float()))
-
-    def from_model_space(self, x: Tensor) -> Tensor:
-        return self.rep.decode(self.normalizer.denormalize(x), self.skeleton)
 
     # ------------------------------------------------------------ training
     def stage_losses(self, stage: str, batch: Mapping[str, Any], train: bool) -> dict[str, Tensor]:
@@ -126,4 +130,4 @@ class POPDGModule(EDGEModule):
         )
 
 
-__all__ = ["EDGEModule", "POPDGModule"]
+__all__ = ["EDGEModule", "NormalizedLayoutMixin", "POPDGModule"]

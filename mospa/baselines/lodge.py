@@ -362,6 +362,7 @@ def hinge_g_loss(fake: Tensor) -> Tensor:
 
 # ====================================================================== the module
 from mospa.baselines.base import BaselineModule  # noqa: E402
+from mospa.baselines.edge import NormalizedLayoutMixin  # noqa: E402
 from mospa.baselines.representation import EDGE_TERMS, MinMaxNormalizer, Representation, edge_losses  # noqa: E402
 
 STAGE_NAMES = ("global", "local")
@@ -377,7 +378,7 @@ def _seeded_normal(batch: Mapping[str, Any], shape: tuple[int, ...], salt: str, 
     return torch.stack(out).to(device)
 
 
-class LODGEModule(BaselineModule):
+class LODGEModule(NormalizedLayoutMixin, BaselineModule):
     """LODGE: the global primitive diffusion, then the local diffusion cued by its primitives
     (see the module docstring)."""
 
@@ -427,15 +428,6 @@ class LODGEModule(BaselineModule):
         return [p for n in names for p in self.net[n].parameters()]
 
     # ------------------------------------------------------------ data
-    def prepare_from_data(self, motion: Tensor) -> None:
-        self.normalizer.fit(self.rep.encode(motion.float()))
-
-    def to_model_space(self, motion: Tensor) -> Tensor:
-        return self.normalizer.normalize(self.rep.encode(motion.float()))
-
-    def from_model_space(self, x: Tensor) -> Tensor:
-        return self.rep.decode(self.normalizer.denormalize(x), self.skeleton)
-
     def global_target(self, motion: Tensor, jitter: int = 0) -> tuple[Tensor, Tensor]:
         """(B, T, 300) metres -> (normalised primitives + position channel (B, (K + 2) W, 158),
         window starts (B, K + 2))."""

@@ -1,0 +1,39 @@
+"""Helpers shared by the network tests (imported by name; pytest picks the fixture up)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    """Tiny networks on a shared 2-core machine: one intra-op thread is much faster (a second
+    one only adds synchronisation, and OpenMP spinning on a busy machine makes it worse)."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def denoiser_inputs(b: int, n: int, motion_dim: int, audio_dim: int, seed: int = 1) -> dict:
+    """Seeded (x_t, t, audio, ssl, genre) for a denoiser's forward."""
+    g = torch.Generator().manual_seed(seed)
+    return dict(
+        x_t=torch.randn(b, n, motion_dim, generator=g),
+        t=torch.randint(0, 1000, (b,), generator=g),
+        audio=torch.randn(b, n, audio_dim, generator=g),
+        ssl=torch.randn(b, n, 3, generator=g) * 2.0,
+        genre=torch.arange(b) % 3,
+    )
+
+
+def other_conditions(x: dict, audio_dim: int, seed: int = 7) -> dict:
+    """Different audio, SSL and genre for the same batch (to test what a drop removes)."""
+    g = torch.Generator().manual_seed(seed)
+    b, n = x["x_t"].shape[:2]
+    return dict(
+        audio=torch.randn(b, n, audio_dim, generator=g),
+        ssl=torch.randn(b, n, 3, generator=g) * 3.0,
+        genre=(x["genre"] + 1) % 3,
+    )
