@@ -120,28 +120,27 @@ def cmd_sweep_report(args):
     return sweep_report_command(args.dir)
 
 
-def cmd_render(args):
+def _media_command(name: str, args):
+    """render / export: no config overrides; a MediaError becomes the CLI's error line."""
+    import importlib
+
     from mospa.media import MediaError
-    from mospa.media.render import render_command
 
     if args.overrides:
-        raise CLIError(f"mospa render takes no config overrides (got {' '.join(args.overrides)})")
+        raise CLIError(f"mospa {name} takes no config overrides (got {' '.join(args.overrides)})")
+    run = getattr(importlib.import_module(f"mospa.media.{name}"), f"{name}_command")
     try:
-        return render_command(args)
+        return run(args)
     except MediaError as e:
         raise CLIError(str(e)) from None
+
+
+def cmd_render(args):
+    return _media_command("render", args)
 
 
 def cmd_export(args):
-    from mospa.media import MediaError
-    from mospa.media.export import export_command
-
-    if args.overrides:
-        raise CLIError(f"mospa export takes no config overrides (got {' '.join(args.overrides)})")
-    try:
-        return export_command(args)
-    except MediaError as e:
-        raise CLIError(str(e)) from None
+    return _media_command("export", args)
 
 
 def cmd_demo(args):

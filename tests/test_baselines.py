@@ -248,3 +248,12 @@ def test_edge_family_trains_resumes_and_samples_through_the_cli_path(sam, tmp_pa
     torch.testing.assert_close(m3.normalizer.lo, m.normalizer.lo)
     ck3 = torch.load(ck, map_location="cpu", weights_only=False)
     assert ck3["epoch"] == 2
+
+
+def test_a_non_finite_loss_names_the_stage_clips_and_terms():
+    m = _three()
+    batch = {"id": ["clip7"]}
+    m.check_finite(torch.tensor(1.0), {"x": torch.tensor(1.0)}, batch, 0)  # finite: nothing
+    with pytest.raises(FloatingPointError, match=r"in stage 'a'.*clip7.*x=nan.*model.stages"):
+        m.check_finite(torch.tensor(float("nan")), {"x": torch.tensor(float("nan"))}, batch, 3,
+                       where=" in stage 'a'", lr_hint="optim.lr or the stage's lr (model.stages)")

@@ -233,14 +233,8 @@ class BaselineModule(MotionDiffusionModule):
         scheds = scheds if isinstance(scheds, list) else [scheds]
         opt = opts[i]
         total, losses, weights = self._losses(self.net, batch, train=True)
-        if not torch.isfinite(total):
-            ids = list(batch.get("id", []))
-            raise FloatingPointError(
-                f"non-finite training loss ({total.item()}) in stage '{stage}' at epoch {self.current_epoch}, "
-                f"global step {self.global_step}, batch {batch_idx}; clip ids {ids}. Terms: "
-                + ", ".join(f"{k}={v.item():.4g}" for k, v in losses.items())
-                + ". Lower optim.lr or the stage's lr, set trainer.gradient_clip_val, or check these clips."
-            )
+        self.check_finite(total, losses, batch, batch_idx, where=f" in stage '{stage}'",
+                          lr_hint="optim.lr or the stage's lr (model.stages)")
         self.zero_grad(set_to_none=True)
         if total.requires_grad:
             self.manual_backward(total)

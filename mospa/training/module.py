@@ -236,16 +236,22 @@ class MotionDiffusionModule(L.LightningModule):
                 torch.cuda.set_rng_state_all(rng["cuda"])
 
     # ------------------------------------------------------------ Lightning hooks
+    def check_finite(self, total: Tensor, losses: Mapping[str, Tensor], batch, batch_idx: int,
+                     where: str = "", lr_hint: str = "optim.lr") -> None:
+        """Stop with the clip ids and every term when the training loss is not finite."""
+        if torch.isfinite(total):
+            return
+        ids = list(batch.get("id", []))
+        raise FloatingPointError(
+            f"non-finite training loss ({total.item()}){where} at epoch {self.current_epoch}, global step "
+            f"{self.global_step}, batch {batch_idx}; clip ids {ids}. Terms: "
+            + ", ".join(f"{k}={v.item():.4g}" for k, v in losses.items())
+            + f". Lower {lr_hint}, set trainer.gradient_clip_val, or check these clips' data."
+        )
+
     def training_step(self, batch, batch_idx):
         total, losses, weights = self._losses(self.net, batch)
-        if not torch.isfinite(total):
-            ids = list(batch.get("id", []))
-            raise FloatingPointError(
-                f"non-finite training loss ({total.item()}) at epoch {self.current_epoch}, global step "
-                f"{self.global_step}, batch {batch_idx}; clip ids {ids}. Terms: "
-                + ", ".join(f"{k}={v.item():.4g}" for k, v in losses.items())
-                + ". Lower optim.lr, set trainer.gradient_clip_val, or check these clips' data."
-            )
+        self.check_finite(total, losses, batch, batch_idx)
         b = batch["motion"].shape[0]
         self.log("train/loss", total, on_step=True, on_epoch=True, prog_bar=True, batch_size=b, sync_dist=True)
         for k in self.TERMS:
