@@ -61,9 +61,11 @@ def test_motion_beats_match_scipy_and_drop_the_margins():
 
 def test_select_beats_subsamples_and_fills():
     assert L.select_beats([20, 40, 60, 80, 100, 120, 140, 160], 4, 240) == [20, 60, 100, 140]
-    filled = L.select_beats([100], 3, 240, window=8)
-    assert len(filled) == 3 and filled == sorted(filled) and 100 in filled
-    assert L.select_beats([], 2, 240, window=8) == [124, 66] or sorted(L.select_beats([], 2, 240)) == L.select_beats([], 2, 240)
+    # fewer beats than slots: midpoints of the widest gap between the anchors 8, beats, 232
+    # ([8, 100, 232] -> 166 into the 132-frame gap -> 54 into the 92-frame gap)
+    assert L.select_beats([100], 3, 240, window=8) == [54, 100, 166]
+    # no beats: 120 first, then the first of the two equal 112-frame gaps
+    assert L.select_beats([], 2, 240, window=8) == [64, 120]
 
 
 def test_beat_centres_from_joints_follow_speed_minima():
