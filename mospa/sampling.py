@@ -127,7 +127,8 @@ def generate_long(module, audio: np.ndarray, ssl: np.ndarray, genre: int, frames
     if frames > window and not getattr(module, "SUPPORTS_LONG", True):
         raise SamplingError(
             f"model.name={module.cfg.model.name} generates one {window}-frame window; clips longer than "
-            f"{window} frames ({frames} asked) need a model that continues by inpainting (mospa, edge, popdg)"
+            f"{window} frames ({frames} asked) need a model that continues by inpainting (mospa, edge, popdg); "
+            f"cut the audio to {window / module.cfg.data.fps:.0f} s for this one"
         )
     overlap = window // 2
     gen = torch.Generator(device=dev).manual_seed(int(seed))

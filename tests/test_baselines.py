@@ -257,3 +257,19 @@ def test_a_non_finite_loss_names_the_stage_clips_and_terms():
     with pytest.raises(FloatingPointError, match=r"in stage 'a'.*clip7.*x=nan.*model.stages"):
         m.check_finite(torch.tensor(float("nan")), {"x": torch.tensor(float("nan"))}, batch, 3,
                        where=" in stage 'a'", lr_hint="optim.lr or the stage's lr (model.stages)")
+
+
+def test_one_window_models_refuse_long_clips_and_edge_continues_them():
+    import numpy as np
+
+    from mospa.sampling import SamplingError, generate_long
+
+    lodge = build_module(compose([*TINY, "model=lodge", "data.window=48", "model.lodge.num_primitives=1"]), audio_dim=12)
+    audio, ssl = np.zeros((60, 12), np.float32), np.ones((60, 3), np.float32)
+    with pytest.raises(SamplingError, match="lodge generates one 48-frame window.*cut the audio"):
+        generate_long(lodge, audio, ssl, genre=1, frames=60)
+    edge = build_module(compose([*TINY, "model=edge"]), audio_dim=12).eval()
+    edge.prepare_from_data(motion_batch()["motion"])
+    out = generate_long(edge, np.random.default_rng(0).normal(size=(70, 12)).astype(np.float32), ssl[:1].repeat(70, 0),
+                        genre=1, frames=70)
+    assert out.shape == (70, 300) and np.isfinite(out).all()
