@@ -393,7 +393,14 @@ def write_plots(report: Report) -> list[Path]:
                 table = PAPER_FID_BY_SETTING[key]
                 paper = [(i, table[c]) for i, c in enumerate(labels) if c in table]
                 if paper:
-                    ax.plot([p[0] for p in paper], [p[1] for p in paper], "x", color="0.3", label="paper")
+                    # On their own axis: the paper's numbers are on SAM with the full budget, so
+                    # they share the ordering question, not the scale, with a demo-size sweep.
+                    ax2 = ax.twinx()
+                    ax2.plot([p[0] for p in paper], [p[1] for p in paper], "x", color="0.3", label="paper (SAM)")
+                    ax2.set_ylabel("paper FID (SAM)", color="0.3", fontsize=8)
+                    ax2.tick_params(axis="y", labelsize=7, colors="0.3")
+                    ax2.set_ylim(0, 1.25 * max(p[1] for p in paper))
+                    ax2.legend(fontsize=7, loc="upper left")
             if m in report.real:
                 ax.axhline(report.real[m][0], color="0.4", linestyle="--", linewidth=1, label="real motion")
             if labels is not None:
