@@ -37,6 +37,7 @@ bench: venv
 	$(BIN)/python benchmarks/train_step.py
 	$(BIN)/python benchmarks/eval.py
 	$(BIN)/python benchmarks/render.py
+	$(BIN)/python benchmarks/baselines.py
 
 demo: venv
 	$(BIN)/mospa demo --out $(DEMO_OUT)
