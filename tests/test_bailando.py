@@ -425,3 +425,40 @@ def test_trainer_runs_all_three_stages_and_checkpoint_reloads(tmp_path_factory):
     b = fake_batch(b=1, audio_dim=m.audio_dim)
     out = m.generate({k: b[k] for k in ("audio", "ssl", "genre")})
     assert out.shape == (1, 240, 300) and torch.isfinite(out).all()
+
+
+def test_a_run_killed_inside_a_stage_resumes_exactly(tmp_path_factory):
+    """Killed after epoch 1 (the gpt stage of vqvae / gpt / actor_critic over 3 epochs), resumed
+    with train.resume=last: it continues in the right stage with that stage's optimiser, and
+    ends with the weights and codebooks of an uninterrupted run."""
+    import lightning as L
+    from fakesam import write_fake_sam
+
+    from mospa.config import compose
+    from mospa.training.run import train
+
+    class Killed(RuntimeError):
+        pass
+
+    class KillAfter(L.Callback):
+        def on_train_epoch_end(self, trainer, pl_module):
+            if trainer.current_epoch == 1:
+                raise Killed("killed after epoch 1")
+
+    root = tmp_path_factory.mktemp("sam")
+    write_fake_sam(root, n_train=2, n_val=1, n_test=1, seconds=8.5, sr=16000)
+    base = tmp_path_factory.mktemp("resume")
+    det = ["trainer.deterministic=true", "train.sample_clips=0"]
+    train(compose([*TINY, *det, f"data.root={root}", f"run.dir={base / 'straight'}"]))
+    with pytest.raises(Killed):
+        train(compose([*TINY, *det, f"data.root={root}", f"run.dir={base / 'split'}"]), callbacks=[KillAfter()])
+    train(compose([*TINY, *det, f"data.root={root}", f"run.dir={base / 'split'}", "train.resume=last"]))
+    a = torch.load(base / "straight" / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=False)
+    b = torch.load(base / "split" / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=False)
+    assert a["epoch"] == b["epoch"] == 2
+    assert len(b["optimizer_states"]) == 3
+    for k in a["state_dict"]:
+        torch.testing.assert_close(a["state_dict"][k], b["state_dict"][k], rtol=0, atol=1e-6, msg=k)
+    with open(base / "split" / "metrics.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert sorted({int(r["epoch"]) for r in rows if r.get("train/stage")}) == [0, 1, 2]
