@@ -107,7 +107,7 @@ def main() -> None:
     rows.append(("Lightning fit", n / t_light, t_light / t_plain))
     print(f"\nTraining step, model size '{args.size}', batch {args.batch}, {args.steps} timed steps, "
           f"{torch.get_num_threads()} threads\n")
-    print(f"| loop | samples/s | time vs plain |\n|---|---|---|")
+    print("| loop | samples/s | time vs plain |\n|---|---|---|")
     for name, sps, ratio in rows:
         print(f"| {name} | {sps:.2f} | {ratio:.3f}x |")
 

@@ -21,7 +21,6 @@ import math
 from typing import Any, Iterable
 
 import torch
-from torch import Tensor
 
 OPTIMIZERS = ("adamw", "adam", "adan")
 

@@ -227,7 +227,6 @@ TRAIN = [
 
 @pytest.mark.parametrize("name", ["edge", "popdg"])
 def test_edge_family_trains_resumes_and_samples_through_the_cli_path(sam, tmp_path, name):
-    from mospa.evaluation import evaluate  # noqa: F401  (same import path as mospa eval)
     from mospa.sampling import load_checkpoint
     from mospa.training.run import train
 

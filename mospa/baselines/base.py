@@ -203,7 +203,7 @@ class BaselineModule(MotionDiffusionModule):
 
     # ------------------------------------------------------------ optimisation
     def configure_optimizers(self):
-        from mospa.optim import build_optimizer, cosine_factor
+        from mospa.optim import build_optimizer
 
         o = self.cfg.optim
         floor = float(o.lr_min) / float(o.lr) if float(o.lr) > 0 else 1.0

@@ -60,9 +60,8 @@ train in order (`model.stages`), each with its own optimiser over its own networ
 
 from __future__ import annotations
 
-import math
 import zlib
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any, Mapping, Sequence
 
 import torch
 import torch.nn.functional as F

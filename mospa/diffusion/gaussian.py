@@ -34,7 +34,7 @@ likelihood does not apply). It can be negative.
 from __future__ import annotations
 
 import math
-from typing import Any, Callable, Literal, Mapping, NamedTuple
+from typing import Any, Callable, Literal, NamedTuple
 
 import numpy as np
 import torch

@@ -949,7 +949,7 @@ def _react_look_around(ctx: _Context, plan: _Plan) -> None:
 
 
 def _react_dance(ctx: _Context, plan: _Plan) -> None:
-    t, s, a = ctx.t, ctx.speed, ctx.amp
+    t, a = ctx.t, ctx.amp
     tr = ctx.t_react
     end = _look_and_turn(ctx, plan, tr, 1.0, track=False)
     phase, period = ctx.beat_phase(tr)
