@@ -272,3 +272,36 @@ def test_one_window_models_refuse_long_clips_and_edge_continues_them():
     out = generate_long(edge, np.random.default_rng(0).normal(size=(70, 12)).astype(np.float32), ssl[:1].repeat(70, 0),
                         genre=1, frames=70)
     assert out.shape == (70, 300) and np.isfinite(out).all()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name,extra", [
+    ("lodge", ["model.lodge.num_primitives=2", "model.lodge.style_noise_dim=8"]),
+    ("bailando", ["model.bailando.codebook_size=8", "model.bailando.code_dim=8", "model.bailando.vq_width=8",
+                  "model.bailando.root_width=4", "model.bailando.base_layers=1", "model.bailando.head_layers=1",
+                  "data.feature_parts=[onset,beats,rms,active]"]),
+])
+def test_staged_baselines_train_under_ddp(sam, tmp_path, name, extra):
+    """trainer=ddp_sim (two gloo processes): a stage leaves the other stages' networks without
+    gradients, which DDP accepts only when told (mospa sets find_unused_parameters)."""
+    import csv
+    import json
+    import os
+    import subprocess
+    import sys
+
+    run = tmp_path / "ddp"
+    args = [*TRAIN, f"model={name}", f"data.root={sam}", f"run.dir={run}", "trainer=ddp_sim",
+            "trainer.max_epochs=3", "logger.wandb.enabled=false", *extra]
+    r = subprocess.run([sys.executable, "-m", "mospa.cli", "train", *args], capture_output=True, text=True,
+                       env=dict(os.environ), cwd=tmp_path)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert json.loads((run / "run.json").read_text())["world_size"] == 2
+    with open(run / "metrics.csv") as fh:
+        stages = {float(row["train/stage"]) for row in csv.DictReader(fh) if row.get("train/stage")}
+    assert stages == set(range(len(module_class(name).STAGES)))
+    from mospa.sampling import load_checkpoint
+
+    m = load_checkpoint(run / "checkpoints" / "last.ckpt")
+    b = {"audio": torch.randn(1, 240, m.audio_dim), "ssl": torch.randn(1, 240, 3), "genre": torch.tensor([0])}
+    assert torch.isfinite(m.generate(b, generator=torch.Generator().manual_seed(0))).all()

@@ -272,6 +272,11 @@ def train(cfg: DictConfig, datamodule=None, callbacks: list | None = None) -> Pa
                 f"trainer.accumulate_grad_batches must be 1, got {trainer_kw['accumulate_grad_batches']}"
             )
         trainer_kw.pop("accumulate_grad_batches", None)
+        # A stage trains some networks and leaves the others without gradients: DDP must be
+        # told to expect unused parameters.
+        strategy = trainer_kw.get("strategy")
+        if strategy in ("ddp", "ddp_spawn", "ddp_fork", "ddp_notebook"):
+            trainer_kw["strategy"] = f"{strategy}_find_unused_parameters_true"
     run_name = cfg.run.name or run_dir.name
     if not _is_child_process():
         save_config(cfg, run_dir)
