@@ -41,7 +41,7 @@ def cmd_config_groups(args):
 # ---------------------------------------------------------------- data
 def cmd_data_features(args):
     from mospa.config import config_beside, save_config
-    from mospa.data.audio import features_command
+    from mospa.data.audio import features_command, recipe_options
 
     cfg = _config(args)
     if bool(args.stereo) == bool(args.left or args.right):
@@ -49,7 +49,8 @@ def cmd_data_features(args):
     if not args.stereo and not (args.left and args.right):
         raise CLIError("--left and --right are both needed (one mono file per ear)")
     parts = args.parts.split(",") if args.parts else list(cfg.data.feature_parts)
-    feats = features_command(left=args.left, right=args.right, stereo=args.stereo, out=args.out, parts=parts)
+    feats = features_command(left=args.left, right=args.right, stereo=args.stereo, out=args.out, parts=parts,
+                             **recipe_options(cfg.data))
     save_config(cfg, config_beside(args.out))
     print(f"wrote {args.out}: {feats.shape[0]} frames x {feats.shape[1]} dims")
 

@@ -103,8 +103,10 @@ def genre_index(genre: str | int) -> int:
     raise SamplingError(f"unknown genre {genre!r}; choose one of {', '.join(GENRES)}")
 
 
-def clip_features(ears: np.ndarray, parts: Sequence[str], window: int, fps: int = 30) -> tuple[np.ndarray, int]:
-    """Features of a (2, n) clip at 30720 Hz, padded with silence to at least one window."""
+def clip_features(ears: np.ndarray, parts: Sequence[str], window: int, fps: int = 30,
+                  recipe: dict | None = None) -> tuple[np.ndarray, int]:
+    """Features of a (2, n) clip at 30720 Hz, padded with silence to at least one window.
+    ``recipe``: the feature recipe options (``recipe_options(cfg.data)``); None = defaults."""
     from mospa.data.audio import SAMPLE_RATE, extract_features
 
     n = ears.shape[1]
@@ -112,7 +114,7 @@ def clip_features(ears: np.ndarray, parts: Sequence[str], window: int, fps: int 
     need = int(np.ceil(window * SAMPLE_RATE / fps)) + 1
     if n < need:
         ears = np.pad(ears, ((0, 0), (0, need - n)))
-    feats = extract_features(ears[0], ears[1], SAMPLE_RATE, parts=list(parts), fps=fps)
+    feats = extract_features(ears[0], ears[1], SAMPLE_RATE, parts=list(parts), fps=fps, **(recipe or {}))
     return feats, min(frames, len(feats))
 
 
@@ -187,7 +189,7 @@ def write_motion_npz(path: str | Path, motion: np.ndarray, ssl: np.ndarray, genr
 
 def sample_command(args) -> int:
     from mospa.config import config_beside, save_config
-    from mospa.data.audio import load_ears, load_stereo
+    from mospa.data.audio import load_ears, load_stereo, recipe_options
 
     if not args.ckpt:
         raise SamplingError("--ckpt is required")
@@ -220,7 +222,8 @@ def sample_command(args) -> int:
     from mospa.utils.progress import track
 
     for clip, ears, out, ssl_file in track(jobs, description="sampling clips"):
-        feats, frames = clip_features(ears, list(cfg.data.feature_parts), module.seq_len)
+        feats, frames = clip_features(ears, list(cfg.data.feature_parts), module.seq_len,
+                                      recipe=recipe_options(cfg.data))
         ssl = load_source(args.source if not ssl_file else None, ssl_file, len(feats))
         motion = generate_long(module, feats, ssl, g, frames, steps=args.steps, guidance=args.guidance,
                                sampler=args.sampler, seed=args.seed)

@@ -1,5 +1,6 @@
-"""The audio feature recipe: the fast extractor against the plain librosa reference, the
-layout helpers and the loaders.
+"""The audio feature recipe: the fast extractor against the plain librosa reference and
+against the release's extractor (rebuilt here call by call), the recipe options, the layout
+helpers and the loaders.
 
 The reference runs HPSS with scipy's n-d median filter (about 0.35 s per ear for these
 2.5-s clips), so its results are computed once per module. librosa's numba code (the beat
@@ -14,6 +15,7 @@ from pathlib import Path
 import librosa
 import numpy as np
 import pytest
+import scipy.signal
 import soundfile as sf
 
 from mospa.data import audio as A
@@ -81,22 +83,68 @@ def _signals() -> dict[str, tuple[np.ndarray, np.ndarray]]:
 SIGNALS = _signals()
 
 
-@pytest.fixture(scope="module")
-def reference():
-    """name -> both ears' reference features at 120 fps, (frames, 2272)."""
+def _both_ears(ear_fn, names=SIGNALS) -> dict[str, np.ndarray]:
+    """name -> ``[left | right]`` of a per-ear function at 120 fps, trimmed to the shorter."""
     memo: dict[int, np.ndarray] = {}
 
     def ear(y: np.ndarray) -> np.ndarray:
         if id(y) not in memo:
-            memo[id(y)] = A.reference_ear_features(y, SR)
+            memo[id(y)] = ear_fn(y)
         return memo[id(y)]
 
     out = {}
-    for name, (left, right) in SIGNALS.items():
-        lf, rf = ear(left), ear(right)
+    for name in names:
+        lf, rf = (ear(y) for y in SIGNALS[name])
         n = min(len(lf), len(rf))
         out[name] = np.concatenate([lf[:n], rf[:n]], axis=1)
     return out
+
+
+def _release_ear(y: np.ndarray) -> np.ndarray:
+    """One ear as the release's extractor computes it, one librosa call per part, with the
+    callable ``scipy.signal.windows.hann`` wherever the release passes its window. Written
+    out here, independently of mospa.data.audio, as the oracle of the default recipe."""
+    hann = scipy.signal.windows.hann
+    kw = dict(n_fft=2048, hop_length=256, window=hann)
+    mel = librosa.feature.melspectrogram(y=y, sr=SR, **kw)
+    mfcc = librosa.feature.mfcc(S=librosa.power_to_db(mel, ref=np.max))
+    mfcc_delta = librosa.feature.delta(mfcc, width=3)
+    harm, perc = librosa.effects.hpss(y, **kw)
+    chroma_cqt = librosa.feature.chroma_cqt(y=harm, sr=SR, n_octaves=7, hop_length=256)
+    chroma_stft = librosa.feature.chroma_stft(y=harm, sr=SR, **kw)
+    onset = librosa.onset.onset_strength(y=perc, sr=SR, aggregate=np.median, **kw)
+    tempogram = librosa.feature.tempogram(
+        onset_envelope=onset, sr=SR, hop_length=256, win_length=int(8.9 * SR / 256), window=hann
+    )
+    _, beat_frames = librosa.beat.beat_track(onset_envelope=onset, sr=SR, hop_length=256)
+    beats = np.zeros(len(onset))
+    beats[beat_frames] = 1
+    magnitude, _ = librosa.magphase(librosa.stft(y=y, **kw))
+    rms = librosa.feature.rms(S=magnitude, frame_length=2048, hop_length=256)
+    rows = [mfcc, mfcc_delta, chroma_cqt, chroma_stft, onset[None], tempogram, beats[None],
+            rms, rms > 0.01]
+    n = min(r.shape[-1] for r in rows)
+    return np.concatenate([r[:, :n] for r in rows]).T.astype(np.float32)
+
+
+RELEASE_SIGNALS = ("clicks", "noise", "different")
+
+
+@pytest.fixture(scope="module")
+def reference():
+    """name -> both ears' reference features at 120 fps, (frames, 2272), default window."""
+    return _both_ears(lambda y: A.reference_ear_features(y, SR))
+
+
+@pytest.fixture(scope="module")
+def reference_periodic():
+    return _both_ears(lambda y: A.reference_ear_features(y, SR, window="periodic"))
+
+
+@pytest.fixture(scope="module")
+def release():
+    """name -> the release's features at 30 fps: every 4th 120-fps frame of every part."""
+    return {k: v[::4] for k, v in _both_ears(_release_ear, RELEASE_SIGNALS).items()}
 
 
 @pytest.fixture(scope="module")
@@ -127,15 +175,55 @@ def test_fast_equals_reference(name, reference, fast):
     # the dataset's 30 fps: every 4th frame from frame 0, on both sides
     at30 = A.extract_features(*SIGNALS[name])
     assert at30.shape == ((n_frames + 3) // 4, 2272)
-    _assert_parts_close(at30, A.to_fps(reference[name], 30, A.FEATURE_PARTS), f"{name} @30fps")
+    _assert_parts_close(at30, A.to_fps(reference[name], 30), f"{name} @30fps")
 
 
-def test_fast_is_bit_identical(reference, fast):
+@pytest.mark.parametrize("name", RELEASE_SIGNALS)
+def test_default_recipe_equals_the_release(name, release):
+    """The defaults (symmetric window, plain decimation of every part, beats included) give
+    the release's numbers: within float32 rounding (the tolerances), in fact bit for bit."""
+    got = A.extract_features(*SIGNALS[name])
+    _assert_parts_close(got, release[name], f"{name} vs release")
+    np.testing.assert_array_equal(got, release[name])
+
+
+def test_periodic_window_is_not_the_release(release):
+    """The check above can fail: librosa's default (periodic) window misses the release's
+    MFCC delta and onset by far more than the tolerances."""
+    got = A.extract_features(*SIGNALS["different"], window="periodic")
+    want = release["different"]
+    slices = A.part_slices()
+    for part in ("mfcc_delta", "onset"):
+        diff = max(np.abs(got[:, s] - want[:, s]).max() for s in slices[part])
+        assert diff > 10 * TOLERANCE[part], part
+
+
+@pytest.mark.parametrize("window", list(A.WINDOWS))
+def test_fast_is_bit_identical(window, reference, reference_periodic, fast):
     """Stronger than the tolerances: the fast path performs librosa's own float operations in
-    the same order, so the bits agree. A failure here with the tolerance tests passing means
-    a replica drifted from librosa (e.g. after a librosa upgrade) and needs a look."""
+    the same order, so the bits agree, under either window. A failure here with the tolerance
+    tests passing means a replica drifted from librosa (e.g. after a librosa upgrade)."""
     for name in ("different", "clicks"):
-        np.testing.assert_array_equal(fast[name], reference[name])
+        if window == "symmetric":
+            got, want = fast[name], reference[name]
+        else:
+            got = A.extract_features(*SIGNALS[name], fps=120, window="periodic")
+            want = reference_periodic[name]
+        np.testing.assert_array_equal(got, want)
+    # the two windows do give different numbers (the option is not a no-op)
+    assert not np.array_equal(reference["different"], reference_periodic["different"])
+
+
+def test_hpss_ignores_its_window_argument():
+    """librosa.effects.hpss takes ``window`` and does not use it, so the release's HPSS ran
+    with librosa's default window and the fast path does the same. If a librosa release
+    starts honouring it, this fails and the fast path's HPSS window needs the option."""
+    y = SIGNALS["different"][0]
+    kw = dict(n_fft=A.N_FFT, hop_length=A.HOP)
+    sym = librosa.effects.hpss(y, window=scipy.signal.windows.hann, **kw)
+    per = librosa.effects.hpss(y, **kw)
+    np.testing.assert_array_equal(sym[0], per[0])
+    np.testing.assert_array_equal(sym[1], per[1])
 
 
 def test_signals_exercise_every_part(reference):
@@ -414,16 +502,113 @@ def test_features_command_writes_atomically(tmp_path, fast):
         A.features_command(lp, None, None, out, None)
 
 
-def test_beats_survive_downsampling():
-    """A beat on any of the four 120-fps frames of a 30-fps frame is kept (max-pooled)."""
+def test_beat_pool_max_keeps_every_beat():
+    """beat_pool="max": a beat on any of the four 120-fps frames of a 30-fps frame is kept;
+    the default (the release) decimates the beats like every other part."""
     parts = ("onset", "beats")
     x = np.zeros((16, A.feature_dims(parts)), np.float32)
     sl = A.part_slices(parts)["beats"]
     x[5, sl[0]] = 1.0  # left-ear beat on 120-fps frame 5 -> 30-fps frame 1
     x[14, sl[1]] = 1.0  # right-ear beat on frame 14 -> 30-fps frame 3
+    x[8, sl[1]] = 1.0  # right-ear beat on frame 8, a multiple of 4: kept either way
     x[6, 0] = 7.0  # onset column: plain decimation, frame 6 is dropped
-    y = A.to_fps(x, 30, parts)
+    y = A.to_fps(x, 30, parts, beat_pool="max")
     assert y[:, sl[0]].ravel().tolist() == [0, 1, 0, 0]
-    assert y[:, sl[1]].ravel().tolist() == [0, 0, 0, 1]
+    assert y[:, sl[1]].ravel().tolist() == [0, 0, 1, 1]
     assert y[:, 0].tolist() == [0, 0, 0, 0]
-    np.testing.assert_array_equal(A.to_fps(x, 30)[:, sl[0]].ravel(), [0, 0, 0, 0])
+    for plain in (A.to_fps(x, 30), A.to_fps(x, 30, parts)):
+        np.testing.assert_array_equal(plain, x[::4])
+        assert plain[:, sl[1]].ravel().tolist() == [0, 0, 1, 0]
+    with pytest.raises(ValueError, match="parts"):
+        A.to_fps(x, 30, beat_pool="max")
+
+
+def test_beat_pool_on_tracked_beats(fast):
+    """On the beat tracker's own beats: the default keeps those on a multiple of 4 (so some
+    are lost), max keeps them all, and no other column depends on the option."""
+    beats = A.part_slices()["beats"]
+    other = np.ones(A.feature_dims(), bool)
+    for ear_cols in beats:
+        other[ear_cols] = False
+    for name in ("clicks", "different"):
+        at120 = fast[name]
+        plain = A.extract_features(*SIGNALS[name])
+        pooled = A.extract_features(*SIGNALS[name], beat_pool="max")
+        np.testing.assert_array_equal(plain, at120[::4])
+        np.testing.assert_array_equal(pooled, A.to_fps(at120, 30, A.FEATURE_PARTS, "max"))
+        np.testing.assert_array_equal(plain[:, other], pooled[:, other])
+        for ear_cols in beats:
+            assert int(pooled[:, ear_cols].sum()) == int(at120[:, ear_cols].sum()) > 0
+    # the click train's beats all fall on 120-fps frames 4k + 1: the release loses every one
+    clicks = A.extract_features(*SIGNALS["clicks"])
+    assert not any(clicks[:, cols].any() for cols in beats)
+
+
+def test_unknown_recipe_options_are_rejected():
+    tone = SIGNALS["tone"]
+    with pytest.raises(ValueError, match="symmetric"):
+        A.extract_features(*tone, window="hamming")
+    with pytest.raises(ValueError, match="decimate"):
+        A.extract_features(*tone, beat_pool="mean")
+    with pytest.raises(ValueError, match="periodic"):
+        A.reference_ear_features(tone[0], window="hann")
+
+
+def test_recipe_options_from_the_config():
+    from omegaconf import OmegaConf
+
+    from mospa.config.schema import DataConfig
+
+    cfg = OmegaConf.structured(DataConfig)
+    assert A.recipe_options(cfg) == {"window": "symmetric", "beat_pool": "decimate"}
+    assert A.recipe_options(None) == A.recipe_options(cfg)
+    cfg.features.window, cfg.features.beat_pool = "periodic", "max"
+    assert A.recipe_options(cfg) == {"window": "periodic", "beat_pool": "max"}
+    cfg.features.beat_pool = "sum"
+    with pytest.raises(ValueError, match="beat_pool"):
+        A.recipe_options(cfg)
+
+
+def test_cache_key_changes_with_the_options(tmp_path):
+    from mospa.data.cache import cache_key
+    from mospa.data.layout import SequenceFiles
+
+    left, right = SIGNALS["noise"]
+    seq = SequenceFiles(
+        id="s", split="train", left=_write(tmp_path / "s_l.wav", left, subtype="FLOAT"),
+        right=_write(tmp_path / "s_r.wav", right, subtype="FLOAT"), motion=tmp_path / "s.npz",
+        audio_id="s", genre=0,
+    )
+    parts = list(A.FEATURE_PARTS)
+    keys = {
+        (w, b): cache_key(seq, parts, 30, window=w, beat_pool=b)
+        for w in A.WINDOWS for b in A.BEAT_POOLS
+    }
+    assert len(set(keys.values())) == 4
+    assert cache_key(seq, parts, 30) == keys[("symmetric", "decimate")]
+    with pytest.raises(ValueError):
+        cache_key(seq, parts, 30, window="rect")
+
+
+def test_evaluator_records_the_options():
+    """The evaluator's recorded recipe holds the options, and an evaluator made under other
+    options is refused with the key to set."""
+    from types import SimpleNamespace
+
+    from omegaconf import OmegaConf
+
+    from mospa.config.schema import DataConfig
+    from mospa.evaluator.module import EvaluatorError, check_compatible, data_meta
+
+    cfg = OmegaConf.structured(DataConfig)
+    dm = SimpleNamespace(data_cfg=cfg, audio_dim=2272, fingerprint="f", root="r")
+    meta = data_meta(dm)
+    assert (meta["feature_window"], meta["beat_pool"]) == ("symmetric", "decimate")
+    assert meta["recipe_version"] == A.RECIPE_VERSION
+    assert check_compatible(dict(meta), dm) == meta
+    cfg.features.window = "periodic"
+    with pytest.raises(EvaluatorError, match=r"data\.features\.window"):
+        check_compatible(dict(meta), dm)
+    cfg.features.window, cfg.features.beat_pool = "symmetric", "max"
+    with pytest.raises(EvaluatorError, match=r"data\.features\.beat_pool"):
+        check_compatible(dict(meta), dm)

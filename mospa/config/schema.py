@@ -27,12 +27,25 @@ class SynthConfig:
 
 
 @dataclass
+class FeaturesConfig:
+    """Options of the audio feature recipe (mospa.data.audio); each enters the cache key."""
+
+    # symmetric: scipy.signal.windows.hann passed to librosa, as the release does; periodic:
+    # librosa's default "hann".
+    window: str = "symmetric"
+    # How the beat one-hot goes from 120 to 30 fps: decimate (every 4th frame like every part,
+    # the release) or max (max-pooled over each 4 frames, so no beat is lost).
+    beat_pool: str = "decimate"
+
+
+@dataclass
 class DataConfig:
     # A folder in the released SAM layout; null means the built-in synthetic set (data.synth).
     root: Optional[str] = None
     # Feature cache; null means <root>/cache.
     cache_dir: Optional[str] = None
     feature_parts: List[str] = field(default_factory=lambda: list(FEATURE_PARTS))
+    features: FeaturesConfig = field(default_factory=FeaturesConfig)
     # Last digit of a SAM id -> genre name. The release never says which digit is which.
     genre_map: Dict[str, str] = field(default_factory=lambda: {"0": "dull", "1": "neutral", "2": "sensitive"})
     src_fps: int = 120

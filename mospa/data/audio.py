@@ -1,7 +1,7 @@
 """The audio feature recipe: binaural audio -> per-frame features (the single source of truth).
 
-Per ear, 1136 dims at 120 frames a second (sr 30720 Hz, n_fft 2048, hop 256, Hann window,
-librosa's defaults otherwise: ``center=True`` with zero padding). Parts, in this order:
+Per ear, 1136 dims at 120 frames a second (sr 30720 Hz, n_fft 2048, hop 256, librosa's
+defaults otherwise: ``center=True`` with zero padding). Parts, in this order:
 
 ==============  ====  ==========================================================================
 part            dims  how
@@ -21,18 +21,34 @@ Both ears are concatenated, ``[left 1136 | right 1136]`` = 2272 dims; frames are
 the shortest part; no normalisation. The dataset works at 30 fps: :func:`to_fps` keeps every
 4th 120-fps frame starting at frame 0.
 
+Two recipe options (``data.features`` in the config; both enter the feature cache key and the
+evaluator's recorded recipe). The defaults are the release's extractor:
+
+* ``window`` (:data:`WINDOWS`): ``"symmetric"`` passes the callable
+  ``scipy.signal.windows.hann`` to every librosa call that takes a window, as the release
+  does (mel, HPSS, chroma_stft, onset, the tempogram and the STFT of RMS); librosa calls it
+  as ``hann(n)``, the symmetric window. ``"periodic"`` is librosa's default ``"hann"``
+  string. Either way, what runs at librosa's default in the release stays there: the CQT
+  filters and the tuning estimate inside ``chroma_cqt`` and the beat tracker's own tempo
+  estimate (the release gives them no window), and HPSS (``librosa.effects.hpss`` accepts a
+  window but does not pass it on, in librosa 0.11).
+* ``beat_pool`` (:data:`BEAT_POOLS`): ``"decimate"`` keeps every 4th frame of the beat
+  one-hot like every other part (the release; about 3 of 4 beats are lost at 30 fps);
+  ``"max"`` max-pools the beat column over each group of 4 frames, so every beat survives.
+
 Two implementations of the same numbers live here:
 
 * :func:`reference_ear_features` is the plain per-call librosa recipe, as a user would write
   it (every call computes its own STFT / HPSS). It is the baseline and the test oracle.
-* :func:`extract_features` is the fast path, about 4x faster on one thread. It computes one
+* :func:`extract_features` is the fast path, about 5x faster on one thread. It computes one
   STFT per ear and derives the mel spectrogram (``|S|^2``), the RMS (``|S|``) and HPSS
   from it, inverts the harmonic / percussive STFTs only once each, and replaces the slow
   steps by exact equivalents: HPSS's two 31-wide median filters run through scipy's 1-D rank
   filter (10x faster than the n-d one librosa calls), both soft masks share one pass over
   cache-sized blocks of frames, the tempograms autocorrelate contiguous blocks of windows,
   the tuning estimates only visit the bins ``piptrack`` can keep, the chroma_cqt tuning
-  reuses every second frame of the harmonic STFT, and the CQT filter bank is built once per
+  reuses every second frame of the harmonic STFT (periodic window; with the symmetric one it
+  takes its own hop-512 STFT, as librosa does), and the CQT filter bank is built once per
   tuning value and cached (``_cqt_filter_bank``). Every shortcut was checked against the
   reference and kept only when the values are equal: on the test signals the two paths are
   bit-for-bit identical (``tests/test_audio_features.py``).
@@ -51,8 +67,8 @@ Two implementations of the same numbers live here:
     filter) and threads across ears (the rank filter holds the GIL; the FFT-bound steps
     gained nothing on two cores).
 
-Beats are a one-hot at 120 fps; :func:`to_fps` keeps every 4th frame, so at 30 fps a beat
-survives only when its 120-fps frame index is a multiple of 4 (as in the release).
+Beats are a one-hot at 120 fps; by default :func:`to_fps` keeps every 4th frame, so at 30 fps
+a beat survives only when its 120-fps frame index is a multiple of 4 (as in the release).
 """
 
 from __future__ import annotations
@@ -80,6 +96,7 @@ except ImportError:  # pragma: no cover - a librosa without it falls back to est
 __all__ = [
     "ACTIVE_THRESHOLD",
     "AudioError",
+    "BEAT_POOLS",
     "EAR_DIMS",
     "FEATURE_FPS",
     "FEATURE_PARTS",
@@ -89,6 +106,8 @@ __all__ = [
     "RECIPE_VERSION",
     "SAMPLE_RATE",
     "TEMPOGRAM_WIN",
+    "WINDOWS",
+    "check_options",
     "extract_features",
     "feature_dims",
     "features_command",
@@ -97,6 +116,7 @@ __all__ = [
     "load_stereo",
     "normalize_parts",
     "part_slices",
+    "recipe_options",
     "reference_ear_features",
     "to_fps",
 ]
@@ -105,8 +125,9 @@ __all__ = [
 # The recipe's constants
 # --------------------------------------------------------------------------------------------
 
-#: Bump whenever anything below changes the numbers (feature caches key on it).
-RECIPE_VERSION = "mospa-audio-1136-v1"
+#: Bump whenever anything below changes the numbers (feature caches key on it, beside the
+#: options). v2: the release's defaults (symmetric window, plain decimation of the beats).
+RECIPE_VERSION = "mospa-audio-1136-v2"
 
 SAMPLE_RATE = 30720
 N_FFT = 2048
@@ -146,6 +167,14 @@ _HARMONIC_PARTS = frozenset({"chroma_cqt", "chroma_stft"})
 _ONSET_PARTS = frozenset({"onset", "tempogram", "beats"})
 _MEL_PARTS = frozenset({"mfcc", "mfcc_delta"})
 _RMS_PARTS = frozenset({"rms", "active"})
+
+#: ``window`` option -> what librosa is given: the release's callable (symmetric), or
+#: librosa's own default string (periodic). The first entry is the default.
+WINDOWS: Mapping[str, object] = types.MappingProxyType(
+    {"symmetric": scipy.signal.windows.hann, "periodic": "hann"}
+)
+#: ``beat_pool`` option: how the beat one-hot goes from 120 to 30 fps. The first is the default.
+BEAT_POOLS = ("decimate", "max")
 
 
 class AudioError(ValueError):
@@ -209,18 +238,50 @@ def part_slices(
     return out
 
 
-def to_fps(features: np.ndarray, fps: int = 30, parts: str | Iterable[str] | None = None) -> np.ndarray:
-    """Downsample 120-fps feature frames (axis 0) to ``fps``: keep every (120 // fps)-th frame
-    starting at frame 0. ``fps`` must divide 120; ``fps=120`` returns the input.
+def check_options(window: str | None = None, beat_pool: str | None = None) -> None:
+    """Raise ``ValueError`` naming the valid choices for an unknown recipe option."""
+    if window is not None and window not in WINDOWS:
+        raise ValueError(f"unknown feature window {window!r}; choose one of {list(WINDOWS)}")
+    if beat_pool is not None and beat_pool not in BEAT_POOLS:
+        raise ValueError(f"unknown beat_pool {beat_pool!r}; choose one of {list(BEAT_POOLS)}")
 
-    When ``parts`` (the parts the columns hold, as laid out by :func:`extract_features`) is
-    given, the ``beats`` columns are max-pooled over each group of frames instead: a beat on
-    any of the four 120-fps frames survives at 30 fps. Plain decimation (the release) keeps
-    only the beats that fall on a multiple of four, about a quarter of them.
+
+def recipe_options(data_cfg=None) -> dict[str, str]:
+    """The recipe options of a data config (``data_cfg.features``), validated, as keyword
+    arguments for :func:`extract_features` and the cache: ``{"window": ..., "beat_pool": ...}``.
+    A config without ``features`` (or ``None``) gives the defaults."""
+    features = getattr(data_cfg, "features", None)
+    out = {
+        "window": str(getattr(features, "window", next(iter(WINDOWS)))),
+        "beat_pool": str(getattr(features, "beat_pool", BEAT_POOLS[0])),
+    }
+    check_options(**out)
+    return out
+
+
+def to_fps(
+    features: np.ndarray,
+    fps: int = 30,
+    parts: str | Iterable[str] | None = None,
+    beat_pool: str = "decimate",
+) -> np.ndarray:
+    """Downsample 120-fps feature frames (axis 0) to ``fps``: keep every (120 // fps)-th frame
+    starting at frame 0, every part alike (``beat_pool="decimate"``, the release: only the
+    beats that fall on a multiple of four survive, about a quarter of them). ``fps`` must
+    divide 120; ``fps=120`` returns the input.
+
+    With ``beat_pool="max"`` the ``beats`` columns are max-pooled over each group of frames
+    instead, so a beat on any of the four 120-fps frames survives at 30 fps; ``parts`` (the
+    parts the columns hold, as laid out by :func:`extract_features`) must then be given.
     """
     step = _frame_step(fps)
+    check_options(beat_pool=beat_pool)
     out = features[::step]
-    if parts is None or step == 1 or "beats" not in normalize_parts(parts):
+    if beat_pool == "decimate" or step == 1:
+        return out
+    if parts is None:
+        raise ValueError("to_fps(beat_pool='max') needs the parts the columns hold")
+    if "beats" not in normalize_parts(parts):
         return out
     out = np.array(out, copy=True)
     n = features.shape[0]
@@ -257,20 +318,26 @@ def _check_signal(y: np.ndarray, sr: int, what: str) -> np.ndarray:
     return y
 
 
-def reference_ear_features(y: np.ndarray, sr: int = SAMPLE_RATE) -> np.ndarray:
+def reference_ear_features(
+    y: np.ndarray, sr: int = SAMPLE_RATE, window: str = "symmetric"
+) -> np.ndarray:
     """One ear's full 1136-d features at 120 fps, (frames, 1136) float32, the plain way.
 
-    Every librosa call gets the waveform and computes what it needs itself. ``y`` is cast to
-    float32 first (as :func:`load_ears` returns it), so the STFTs are complex64.
+    Every librosa call gets the waveform and computes what it needs itself; the ones the
+    release gives its window get ``WINDOWS[window]`` (not ``chroma_cqt`` or ``beat_track``;
+    ``effects.hpss`` takes it and, in librosa 0.11, does not use it).
+    ``y`` is cast to float32 first (as :func:`load_ears` returns it), so the STFTs are
+    complex64.
     """
     y = _check_signal(y, sr, "reference_ear_features")
-    stft = dict(n_fft=N_FFT, hop_length=HOP)
+    check_options(window=window)
+    stft = dict(n_fft=N_FFT, hop_length=HOP, window=WINDOWS[window])
 
     mel = librosa.feature.melspectrogram(y=y, sr=sr, **stft)
     mfcc = librosa.feature.mfcc(S=librosa.power_to_db(mel, ref=np.max), n_mfcc=N_MFCC)
     mfcc_delta = librosa.feature.delta(mfcc, width=DELTA_WIDTH)
 
-    y_harm, y_perc = librosa.effects.hpss(y, **stft)
+    y_harm, y_perc = librosa.effects.hpss(y, **stft)  # librosa ignores its window (periodic)
     chroma_cqt = librosa.feature.chroma_cqt(
         y=y_harm, sr=sr, hop_length=HOP, n_octaves=CQT_OCTAVES
     )
@@ -278,7 +345,8 @@ def reference_ear_features(y: np.ndarray, sr: int = SAMPLE_RATE) -> np.ndarray:
 
     onset = librosa.onset.onset_strength(y=y_perc, sr=sr, aggregate=np.median, **stft)
     tempogram = librosa.feature.tempogram(
-        onset_envelope=onset, sr=sr, hop_length=HOP, win_length=TEMPOGRAM_WIN
+        onset_envelope=onset, sr=sr, hop_length=HOP, win_length=TEMPOGRAM_WIN,
+        window=WINDOWS[window],
     )
     _, beat_frames = librosa.beat.beat_track(onset_envelope=onset, sr=sr, hop_length=HOP)
     beats = np.zeros_like(onset)
@@ -375,8 +443,11 @@ def _hpss_spectra(
     return harm, perc
 
 
-def _tempogram(onset: np.ndarray, win_length: int, block: int = 64) -> np.ndarray:
-    """``librosa.feature.tempogram(onset_envelope=onset, win_length=...)``, same values.
+def _tempogram(
+    onset: np.ndarray, win_length: int, window: object = "hann", block: int = 64
+) -> np.ndarray:
+    """``librosa.feature.tempogram(onset_envelope=onset, win_length=..., window=...)``, same
+    values (``window`` as librosa takes it: a name or a callable).
 
     librosa runs its autocorrelation FFT down the frame axis of one big (win, frames) array;
     here the windows are rows, taken ``block`` frames at a time so the working arrays stay in
@@ -389,7 +460,7 @@ def _tempogram(onset: np.ndarray, win_length: int, block: int = 64) -> np.ndarra
         onset, [(0, 0)] * (onset.ndim - 1) + [(half, half)], mode="linear_ramp", end_values=[0, 0]
     )
     frames = np.lib.stride_tricks.sliding_window_view(padded, win_length, axis=-1)
-    window = scipy.signal.get_window("hann", win_length, fftbins=True)
+    window = librosa.filters.get_window(window, win_length, fftbins=True)
     n_pad = scipy.fft.next_fast_len(2 * win_length - 1, real=True)
     out = np.empty(onset.shape[:-1] + (n_frames, win_length))
     for lead in np.ndindex(onset.shape[:-1]):
@@ -439,20 +510,21 @@ def _estimate_tuning(S: np.ndarray, sr: float, bins_per_octave: int) -> float:
     )
 
 
-def _stft(y: np.ndarray) -> np.ndarray:
-    """``librosa.stft`` of a (n,) or (ears, n) signal; one call per ear into a shared output
-    (librosa's multichannel path gives the same values but is slower).
+def _stft(y: np.ndarray, window: object = "hann") -> np.ndarray:
+    """``librosa.stft`` of a (n,) or (ears, n) signal with ``window`` (as librosa takes it);
+    one call per ear into a shared output (librosa's multichannel path gives the same values
+    but is slower).
 
     Each ear's (freq, time) block is Fortran-ordered, exactly as ``librosa.stft`` returns
     it for one ear: sums over frequency (RMS, the mel and chroma products) then add in the
     same order as in the reference and give the same bits.
     """
     if y.ndim == 1:
-        return librosa.stft(y, n_fft=N_FFT, hop_length=HOP)
+        return librosa.stft(y, n_fft=N_FFT, hop_length=HOP, window=window)
     n_frames = 1 + y.shape[-1] // HOP
     out = np.empty((len(y), n_frames, 1 + N_FFT // 2), dtype=np.complex64).transpose(0, 2, 1)
     for e in range(len(y)):
-        librosa.stft(y[e], n_fft=N_FFT, hop_length=HOP, out=out[e])
+        librosa.stft(y[e], n_fft=N_FFT, hop_length=HOP, window=window, out=out[e])
     return out
 
 
@@ -467,14 +539,21 @@ def _istft(spec: np.ndarray, length: int) -> np.ndarray:
 
 
 def _ears_features(
-    ears: np.ndarray, sr: int, names: tuple[str, ...]
+    ears: np.ndarray, sr: int, names: tuple[str, ...], window: str = "symmetric"
 ) -> list[dict[str, np.ndarray]]:
     """The selected parts for a (2, n) float32 stack: one dict name -> (dims, frames) per ear."""
     n_ears, n_samples = ears.shape
     want = set(names)
+    win = WINDOWS[window]
     out: list[dict[str, np.ndarray]] = [{} for _ in range(n_ears)]
-    spec = _stft(ears)  # the one STFT of each ear everything below derives from
-    magnitude = np.abs(spec)
+    harmonic, percussive = bool(want & _HARMONIC_PARTS), bool(want & _ONSET_PARTS)
+    # librosa.effects.hpss takes a window argument but does not use it (librosa 0.11):
+    # HPSS always runs on the default (periodic) window's STFT. With that window one STFT
+    # of each ear serves everything; with the symmetric one mel/RMS get their own.
+    spec = magnitude = None
+    if want & (_MEL_PARTS | _RMS_PARTS) or (window == "periodic" and (harmonic or percussive)):
+        spec = _stft(ears, win)
+        magnitude = np.abs(spec)
 
     if want & _MEL_PARTS:
         for e in range(n_ears):
@@ -490,11 +569,13 @@ def _ears_features(
             out[e]["rms"] = rms
             out[e]["active"] = (rms > ACTIVE_THRESHOLD).astype(np.float32)
 
-    harmonic, percussive = bool(want & _HARMONIC_PARTS), bool(want & _ONSET_PARTS)
     if not (harmonic or percussive):
         return out
+    if window != "periodic" or spec is None:
+        spec = _stft(ears)
+        magnitude = np.abs(spec)
 
-    # HPSS on the shared STFT, as librosa.decompose.hpss does it, with the fast median filter.
+    # HPSS as librosa.effects.hpss does it (periodic window), with the fast median filter.
     harm_med = _median_filter(magnitude, HPSS_KERNEL, axis=-1)  # across time
     perc_med = _median_filter(magnitude, HPSS_KERNEL, axis=-2)  # across frequency
     spec_harm, spec_perc = _hpss_spectra(spec, harm_med, perc_med, harmonic, percussive)
@@ -503,9 +584,11 @@ def _ears_features(
     if harmonic:
         y_harm = _istft(spec_harm, n_samples)
         del spec_harm
-        magnitude_harm = np.abs(_stft(y_harm))
+        magnitude_harm = np.abs(_stft(y_harm, win))
         if "chroma_cqt" in want:
-            _chroma_cqt(y_harm, magnitude_harm, sr, out)
+            # chroma_cqt's own tuning estimate looks at |stft| with librosa's default window
+            tuning_frames = magnitude_harm[..., ::2] if window == "periodic" else None
+            _chroma_cqt(y_harm, tuning_frames, sr, out)
         if "chroma_stft" in want:
             power_harm = magnitude_harm**2
             for e in range(n_ears):
@@ -519,7 +602,7 @@ def _ears_features(
     if percussive:
         y_perc = _istft(spec_perc, n_samples)
         del spec_perc
-        power_perc = np.abs(_stft(y_perc)) ** 2
+        power_perc = np.abs(_stft(y_perc, win)) ** 2
         onsets = []
         for e in range(n_ears):
             mel_db = librosa.power_to_db(
@@ -535,10 +618,11 @@ def _ears_features(
             for e in range(n_ears):
                 out[e]["onset"] = onset[e][None]
         if "tempogram" in want:
-            tempogram = _tempogram(onset, TEMPOGRAM_WIN)
+            tempogram = _tempogram(onset, TEMPOGRAM_WIN, win)
             for e in range(n_ears):
                 out[e]["tempogram"] = tempogram[e]
         if "beats" in want:
+            # beat_track's tempo estimate: librosa's default window whatever the option
             tempo_grams = _tempogram(onset, BEAT_TEMPO_WIN) if onset.any() else None
             for e in range(n_ears):
                 beats = np.zeros_like(onset[e])
@@ -657,16 +741,24 @@ def _cqt_magnitude(y: np.ndarray, sr: float, tuning: float) -> np.ndarray:
 
 
 def _chroma_cqt(
-    y_harm: np.ndarray, magnitude_harm: np.ndarray, sr: int, out: list[dict[str, np.ndarray]]
+    y_harm: np.ndarray,
+    tuning_frames: np.ndarray | None,
+    sr: int,
+    out: list[dict[str, np.ndarray]],
 ) -> None:
     """chroma_cqt of each ear's harmonic waveform.
 
     ``chroma_cqt(y=...)`` estimates the tuning from ``|stft(y)|`` at librosa's default hop of
-    512 (``n_fft // 4``). With ``center=True`` those frames are every second frame of the
-    hop-256 STFT we already have, so the estimate is taken from that, with the same values.
+    512 (``n_fft // 4``) and default (periodic) window. With ``center=True`` those frames are
+    every second frame of a hop-256 periodic-window STFT: pass them as ``tuning_frames``
+    (ears, freq, frames) when the caller has one; ``None`` computes the hop-512 STFT here.
     """
+    if tuning_frames is None:
+        tuning_frames = np.abs(
+            np.stack([librosa.stft(y, n_fft=N_FFT, hop_length=2 * HOP) for y in y_harm])
+        )
     for e in range(y_harm.shape[0]):
-        tuning = _estimate_tuning(magnitude_harm[e][:, ::2], sr, CQT_BINS_PER_OCTAVE)
+        tuning = _estimate_tuning(tuning_frames[e], sr, CQT_BINS_PER_OCTAVE)
         out[e]["chroma_cqt"] = librosa.feature.chroma_cqt(
             C=_cqt_magnitude(y_harm[e], sr, tuning),
             sr=sr,
@@ -681,14 +773,18 @@ def extract_features(
     sr: int = SAMPLE_RATE,
     parts: str | Iterable[str] | None = None,
     fps: int = 30,
+    window: str = "symmetric",
+    beat_pool: str = "decimate",
 ) -> np.ndarray:
     """Features of both ears, (frames, feature_dims(parts)) float32, ``[left | right]``.
 
-    Same values as :func:`reference_ear_features` on each ear, concatenated, trimmed to the
-    shorter part and passed through :func:`to_fps`; only the selected ``parts`` (canonical
-    order whatever order they are given in) are computed. ``left`` and ``right`` are mono
-    signals of equal length at ``sr`` (which must be :data:`SAMPLE_RATE`), cast to float32.
+    Same values as :func:`reference_ear_features` (with ``window``) on each ear,
+    concatenated, trimmed to the shorter part and passed through :func:`to_fps` (with
+    ``beat_pool``); only the selected ``parts`` (canonical order whatever order they are
+    given in) are computed. ``left`` and ``right`` are mono signals of equal length at ``sr``
+    (which must be :data:`SAMPLE_RATE`), cast to float32. The defaults are the release's.
     """
+    check_options(window, beat_pool)
     names = normalize_parts(parts)
     left = _check_signal(left, sr, "left ear")
     right = _check_signal(right, sr, "right ear")
@@ -698,11 +794,11 @@ def extract_features(
             "load them with load_ears, which trims small differences"
         )
     _frame_step(fps)  # validate fps before the work
-    per_ear = _ears_features(np.stack([left, right]), sr, names)
+    per_ear = _ears_features(np.stack([left, right]), sr, names, window)
     n_frames = min(p.shape[-1] for ear in per_ear for p in ear.values())
     columns = [ear[name][:, :n_frames] for ear in per_ear for name in names]
     features = np.concatenate(columns, axis=0).T  # (frames at 120 fps, dims)
-    return np.ascontiguousarray(to_fps(features, fps, names), dtype=np.float32)
+    return np.ascontiguousarray(to_fps(features, fps, names, beat_pool), dtype=np.float32)
 
 
 # --------------------------------------------------------------------------------------------
@@ -773,10 +869,14 @@ def features_from_files(
     right: str | os.PathLike,
     parts: str | Iterable[str] | None = None,
     fps: int = 30,
+    window: str = "symmetric",
+    beat_pool: str = "decimate",
 ) -> np.ndarray:
     """:func:`load_ears` then :func:`extract_features`."""
     ears = load_ears(left, right)
-    return extract_features(ears[0], ears[1], SAMPLE_RATE, parts=parts, fps=fps)
+    return extract_features(
+        ears[0], ears[1], SAMPLE_RATE, parts=parts, fps=fps, window=window, beat_pool=beat_pool
+    )
 
 
 def features_command(
@@ -786,6 +886,8 @@ def features_command(
     out: str | os.PathLike,
     parts: str | Iterable[str] | None = None,
     fps: int = 30,
+    window: str = "symmetric",
+    beat_pool: str = "decimate",
 ) -> np.ndarray:
     """What ``mospa features`` does: features of one recording written to ``out`` (.npy).
 
@@ -801,7 +903,9 @@ def features_command(
         ears = load_ears(left, right)
     else:
         raise ValueError("give both left and right ear files, or one stereo file")
-    features = extract_features(ears[0], ears[1], SAMPLE_RATE, parts=parts, fps=fps)
+    features = extract_features(
+        ears[0], ears[1], SAMPLE_RATE, parts=parts, fps=fps, window=window, beat_pool=beat_pool
+    )
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)

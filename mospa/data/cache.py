@@ -1,4 +1,5 @@
-"""The feature cache: one ``.npy`` per sequence, keyed by audio content, recipe version and parts.
+"""The feature cache: one ``.npy`` per sequence, keyed by audio content, recipe version, recipe
+options (``data.features``: window, beat pooling), parts and frame rate.
 
 A file is written under a temporary name and renamed, so a killed extraction never leaves a
 half-written entry under the real name. An entry that cannot be read, has the wrong width or
@@ -24,14 +25,22 @@ def _file_digest(path: Path, h) -> None:
             h.update(chunk)
 
 
-def cache_key(seq: SequenceFiles, parts: Sequence[str], fps: int) -> str:
-    from mospa.data.audio import RECIPE_VERSION, normalize_parts
+def cache_key(
+    seq: SequenceFiles,
+    parts: Sequence[str],
+    fps: int,
+    window: str = "symmetric",
+    beat_pool: str = "decimate",
+) -> str:
+    from mospa.data.audio import RECIPE_VERSION, check_options, normalize_parts
 
     parts = normalize_parts(parts)
+    check_options(window, beat_pool)
     h = hashlib.blake2b(digest_size=12)
     _file_digest(seq.left, h)
     _file_digest(seq.right, h)
     h.update(f"|{RECIPE_VERSION}|{','.join(parts)}|{fps}".encode())
+    h.update(f"|window={window}|beat_pool={beat_pool}".encode())
     return h.hexdigest()
 
 
@@ -62,11 +71,13 @@ def _one_blas_thread() -> None:
     threadpool_limits(1)
 
 
-def _extract(job: tuple[str, str, str, tuple[str, ...], int]) -> str:
-    left, right, out, parts, fps = job
+def _extract(job: tuple[str, str, str, tuple[str, ...], int, str, str]) -> str:
+    left, right, out, parts, fps, window, beat_pool = job
     from mospa.data.audio import features_from_files
 
-    feats = features_from_files(left, right, parts=list(parts), fps=fps)
+    feats = features_from_files(
+        left, right, parts=list(parts), fps=fps, window=window, beat_pool=beat_pool
+    )
     save_npy_atomic(out, np.ascontiguousarray(feats, dtype=np.float32))
     return out
 
@@ -78,6 +89,8 @@ def build_feature_cache(
     fps: int,
     workers: int = 1,
     progress: bool = True,
+    window: str = "symmetric",
+    beat_pool: str = "decimate",
 ) -> dict[str, Path]:
     """Make sure every sequence has a valid cache entry; returns id -> path."""
     from mospa.data.audio import feature_dims
@@ -86,10 +99,11 @@ def build_feature_cache(
     paths: dict[str, Path] = {}
     jobs = []
     for seq in sequences:
-        path = cache_path(cache_dir, seq, cache_key(seq, parts, fps))
+        path = cache_path(cache_dir, seq, cache_key(seq, parts, fps, window, beat_pool))
         paths[seq.id] = path
         if load_entry(path, dims) is None:
-            jobs.append((str(seq.left), str(seq.right), str(path), tuple(parts), int(fps)))
+            jobs.append((str(seq.left), str(seq.right), str(path), tuple(parts), int(fps),
+                         window, beat_pool))
     if not jobs:
         return paths
     Path(cache_dir, "features").mkdir(parents=True, exist_ok=True)

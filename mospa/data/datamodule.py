@@ -24,6 +24,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset
 
+from mospa.data.audio import recipe_options
 from mospa.data.cache import build_feature_cache, cache_key, cache_path, load_entry
 from mospa.data.layout import SPLITS, DatasetError, SequenceFiles, check_dataset, fingerprint, index_dataset, load_motion
 
@@ -183,6 +184,7 @@ class SAMDataModule(L.LightningDataModule):
         build_feature_cache(
             seqs, cache_dir(self.data_cfg), list(self.data_cfg.feature_parts), self.data_cfg.fps,
             workers=self.data_cfg.extract_workers, progress=self.progress,
+            **recipe_options(self.data_cfg),
         )
 
     def setup(self, stage: str | None = None) -> None:
@@ -192,10 +194,12 @@ class SAMDataModule(L.LightningDataModule):
         index = self._index()
         parts = list(self.data_cfg.feature_parts)
         dims = self.audio_dim
+        options = recipe_options(self.data_cfg)
         for split in SPLITS:
             loaded = []
             for s in index[split]:
-                path = cache_path(cache_dir(self.data_cfg), s, cache_key(s, parts, self.data_cfg.fps))
+                key = cache_key(s, parts, self.data_cfg.fps, **options)
+                path = cache_path(cache_dir(self.data_cfg), s, key)
                 feats = load_entry(path, dims)
                 if feats is None:
                     raise DatasetError(
@@ -276,6 +280,7 @@ class SAMDataModule(L.LightningDataModule):
             "fingerprint": self.fingerprint,
             "audio_dim": self.audio_dim,
             "feature_parts": list(self.data_cfg.feature_parts),
+            "feature_recipe": recipe_options(self.data_cfg),
             "windows": {k: len(v) for k, v in self.datasets.items()},
             "sequences": {k: len(v) for k, v in self.splits.items()},
         }

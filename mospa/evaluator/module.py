@@ -271,9 +271,12 @@ def load_evaluator(path: str | Path, device: str | torch.device = "cpu") -> Eval
 
 # ---------------------------------------------------------------- compatibility
 # What an evaluator's embeddings depend on, besides its weights; compared by check_compatible.
-COMPAT_KEYS = ("recipe_version", "feature_parts", "audio_dim", "fingerprint", "fps", "canonicalize")
+COMPAT_KEYS = ("recipe_version", "feature_window", "beat_pool", "feature_parts", "audio_dim", "fingerprint",
+               "fps", "canonicalize")
 _WHAT = {
     "recipe_version": "audio feature recipe version",
+    "feature_window": "audio feature window (data.features.window)",
+    "beat_pool": "beat pooling to 30 fps (data.features.beat_pool)",
     "feature_parts": "audio feature parts (data.feature_parts)",
     "audio_dim": "audio feature width",
     "fingerprint": "dataset fingerprint (split membership and file sizes)",
@@ -284,11 +287,14 @@ _WHAT = {
 
 def data_meta(datamodule) -> dict[str, Any]:
     """The :data:`COMPAT_KEYS` of a :class:`~mospa.data.datamodule.SAMDataModule` as it is now."""
-    from mospa.data.audio import RECIPE_VERSION, normalize_parts
+    from mospa.data.audio import RECIPE_VERSION, normalize_parts, recipe_options
 
     c = datamodule.data_cfg
+    options = recipe_options(c)
     return {
         "recipe_version": RECIPE_VERSION,
+        "feature_window": options["window"],
+        "beat_pool": options["beat_pool"],
         "feature_parts": list(normalize_parts(list(c.feature_parts))),
         "audio_dim": int(datamodule.audio_dim),
         "fingerprint": datamodule.fingerprint,
