@@ -1,13 +1,17 @@
-"""Audio features: the plain librosa reference against the fast extractor, on the same clips.
+"""Audio features: the release's per-call librosa recipe against the fast extractor, on the
+same clips, in the same run.
 
     python benchmarks/features.py [--clips N] [--workers W] [--seconds S] [--blas-threads T]
+                                  [--window symmetric|periodic] [--beat-pool decimate|max]
 
 Makes N seeded synthetic 10-s binaural clips (a source of tones, clicks and noise bursts,
 rendered to two ears with a small delay and level difference, plus independent noise per
 ear), warms both extractors up on a separate clip (numba compilation and first-call costs
-excluded), then times the reference (``reference_ear_features`` on each ear) and the fast
-path (``extract_features``) clip by clip in this process, checks that their values agree
-within the tolerances of ``tests/test_audio_features.py``, and measures clips/s with W worker
+excluded), then times the reference (``reference_ear_features`` on each ear: one librosa
+call per part, as the release's extractor; with the default options it *is* the release's
+recipe, symmetric window and every 4th frame of every part) and the fast path
+(``extract_features``) clip by clip in this process, checks that their values agree within
+the tolerances of ``tests/test_audio_features.py``, and measures clips/s with W worker
 processes. The fast path's CQT filter-bank cache is cleared before every timed clip, so the
 numbers do not profit from clips seen earlier (a dataset run would).
 
@@ -32,6 +36,8 @@ def _parse() -> argparse.Namespace:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--blas-threads", type=int, default=1,
                    help="BLAS threads per process (default 1; 0 leaves the library default)")
+    p.add_argument("--window", default="symmetric", help="data.features.window (default symmetric)")
+    p.add_argument("--beat-pool", default="decimate", help="data.features.beat_pool (default decimate)")
     return p.parse_args()
 
 
@@ -79,17 +85,22 @@ def make_clip(seed: int, seconds: float, sr: int = A.SAMPLE_RATE) -> np.ndarray:
     return ears.astype(np.float32)
 
 
+OPTIONS = {"window": "symmetric", "beat_pool": "decimate"}  # set from the arguments in main
+
+
 def reference(ears: np.ndarray) -> np.ndarray:
-    lf, rf = (A.reference_ear_features(ear) for ear in ears)
+    lf, rf = (A.reference_ear_features(ear, window=OPTIONS["window"]) for ear in ears)
     k = min(len(lf), len(rf))
-    return A.to_fps(np.concatenate([lf[:k], rf[:k]], axis=1), 30, A.FEATURE_PARTS)
+    both = np.concatenate([lf[:k], rf[:k]], axis=1)
+    return A.to_fps(both, 30, A.FEATURE_PARTS, OPTIONS["beat_pool"])
 
 
 def fast(ears: np.ndarray) -> np.ndarray:
-    return A.extract_features(ears[0], ears[1])
+    return A.extract_features(ears[0], ears[1], **OPTIONS)
 
 
-def _worker_init() -> None:
+def _worker_init(options: dict) -> None:
+    OPTIONS.update(options)
     warnings.filterwarnings("ignore", message="Trying to estimate tuning")
     A._cqt_filter_bank.cache_clear()  # a forked worker must not inherit the parent's cache
 
@@ -109,7 +120,7 @@ def _run(args: tuple[str, np.ndarray]) -> float:
 
 
 def throughput(kind: str, clips: list[np.ndarray], workers: int) -> float:
-    with ProcessPoolExecutor(workers, initializer=_worker_init) as pool:
+    with ProcessPoolExecutor(workers, initializer=_worker_init, initargs=(dict(OPTIONS),)) as pool:
         list(pool.map(_warm, [kind] * workers))
         start = time.perf_counter()
         list(pool.map(_run, [(kind, c) for c in clips]))
@@ -123,14 +134,19 @@ def _timed(fn, ears: np.ndarray) -> tuple[np.ndarray, float, float]:
 
 
 def main(args: argparse.Namespace) -> None:
+    A.check_options(args.window, args.beat_pool)
+    OPTIONS.update(window=args.window, beat_pool=args.beat_pool)
     warnings.filterwarnings("ignore", message="Trying to estimate tuning")
     clips = [make_clip(args.seed + i, args.seconds) for i in range(args.clips)]
     warm = make_clip(10_000, 3.0)
     reference(warm)
     fast(warm)
 
-    print(f"audio features: {args.clips} clips of {args.seconds:g} s, recipe {A.RECIPE_VERSION}, "
+    print(f"audio features: {args.clips} clips of {args.seconds:g} s, recipe {A.RECIPE_VERSION} "
+          f"(window={args.window}, beat_pool={args.beat_pool}), "
           f"BLAS threads {args.blas_threads or 'default'}, {os.cpu_count()} CPUs")
+    print("reference = the per-call librosa recipe (the release's, with the default options); "
+          "ratio = reference time / fast time")
     print("fast = CQT filter cache cleared before the clip; fast2 = the same clip again (cache "
           "warm, as for repeated sources)")
     head = ("clip", "reference s", "fast s", "ratio", "fast2 s", "ratio", "max |diff|", "values")
