@@ -13,10 +13,12 @@ from mospa.diffusion import (
     Inpaint,
     condition_dropout_masks,
     cosine_betas,
+    guidance_conditions,
     guided,
     linear_betas,
     sample_timesteps,
     space_timesteps,
+    trained_null_conditions,
 )
 
 T = 1000
@@ -307,6 +309,19 @@ def test_guidance_learned_range_keeps_conditional_variance():
     out = guided(fn, 3.0, learned_range=True)(torch.zeros(2, 3, 4), torch.tensor([1, 1]), {"audio": None})
     torch.testing.assert_close(out[..., :4], torch.full((2, 3, 4), 3.0))
     torch.testing.assert_close(out[..., 4:], torch.full((2, 3, 4), 0.5))
+
+
+def test_guidance_only_over_conditions_trained_to_be_dropped():
+    release = {"audio": 0.1, "ssl": 0.0, "genre": 0.0}
+    assert trained_null_conditions(release) == ("audio",)  # SSL and genre were never nulled
+    assert trained_null_conditions({"audio": 0.25, "ssl": 0.0, "genre": 0.0}, together=True) == ("audio", "ssl", "genre")
+    assert trained_null_conditions({"audio": 0.0, "ssl": 0.2, "genre": 0.0}, together=True) == ()  # drawn at audio's p
+    assert guidance_conditions(2.0, release) == ("audio",)
+    never = {"audio": 0.0, "ssl": 0.0, "genre": 0.0}
+    assert guidance_conditions(1.0, never) == ()  # no guidance, no unconditional pass: fine
+    for scale in (0.0, 2.0):
+        with pytest.raises(ValueError, match=r"never trained.*diffusion\.cond_drop\.audio"):
+            guidance_conditions(scale, never)
 
 
 # ------------------------------------------------------------------ condition dropout, timesteps

@@ -110,11 +110,14 @@ class BaselineModule(MotionDiffusionModule):
     def sample_kwargs(self, steps=None, guidance=None, sampler=None) -> dict[str, Any]:
         """Keyword arguments for mospa.diffusion.sampling.sample from cfg.diffusion."""
         d = self.cfg.diffusion
+        guidance = float(d.guidance if guidance is None else guidance)
         return {
             "steps": int(steps or d.sample_steps),
             "sampler": sampler or d.sampler,
             "eta": float(d.ddim_eta),
-            "guidance": float(d.guidance if guidance is None else guidance),
+            "guidance": guidance,
+            # the unconditional pass drops only what training dropped (refused if nothing)
+            "guidance_keys": self.guidance_keys(guidance),
             "clip": d.clip,
         }
 

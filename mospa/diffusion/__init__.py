@@ -16,8 +16,10 @@ from mospa.diffusion.sampling import (
     Inpaint,
     condition_dropout_masks,
     full_drop_mask,
+    guidance_conditions,
     guided,
     sample,
+    trained_null_conditions,
 )
 from mospa.diffusion.schedule import (
     cosine_alpha_bar,
@@ -38,6 +40,7 @@ __all__ = [
     "cosine_betas",
     "full_drop_mask",
     "gaussian_nll",
+    "guidance_conditions",
     "guided",
     "linear_betas",
     "make_betas",
@@ -45,4 +48,5 @@ __all__ = [
     "sample",
     "sample_timesteps",
     "space_timesteps",
+    "trained_null_conditions",
 ]

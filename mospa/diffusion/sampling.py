@@ -11,8 +11,9 @@ The network protocol (every denoiser in mospa follows it):
   e.g. {"audio": (B, F, 2272), "ssl": (B, F, 3), "genre": (B,)};
 - drop_mask: None (use every condition) or {name: BoolTensor (B,)}, True meaning "replace this
   condition by its null / zeroed version for that sample"; names absent from the dict are kept.
-  Training draws these with `condition_dropout_masks`; guidance sets all of them to True for
-  the unconditional pass.
+  Training draws these with `condition_dropout_masks`; guidance sets those of its keys to True
+  for the unconditional pass (a model's callers pass `guidance_conditions`: only what training
+  dropped, since the null of a condition never dropped was never learned).
 - model_out: the prediction with x_t's shape (x0 or eps per the diffusion's `predict`), or
   [prediction, v] along `channel_dim` for "learned_range".
 
@@ -62,6 +63,37 @@ def condition_dropout_masks(
         mask = u < p
         masks[name] = mask.to(device) if device is not None else mask
     return masks
+
+
+def trained_null_conditions(
+    cond_drop: Mapping[str, float], together: bool = False, names: tuple[str, ...] = ("audio", "ssl", "genre"),
+) -> tuple[str, ...]:
+    """The conditions of ``names`` that training replaced by their null with probability > 0
+    (``diffusion.cond_drop``; with ``together`` all of them at cond_drop.audio's probability,
+    as MOSPA's drop masks do): the only ones a model has learned to do without."""
+    probs = {k: float(v) for k, v in cond_drop.items()}
+    if together:
+        p = probs.get("audio", max(probs.values(), default=0.0))
+        return tuple(names) if p > 0 else ()
+    return tuple(k for k in names if probs.get(k, 0.0) > 0)
+
+
+def guidance_conditions(
+    scale: float, cond_drop: Mapping[str, float], together: bool = False,
+    names: tuple[str, ...] = ("audio", "ssl", "genre"),
+) -> tuple[str, ...]:
+    """The conditions classifier-free guidance drops in its unconditional pass: those trained
+    to be dropped (`trained_null_conditions`). A scale other than 1 needs the unconditional
+    pass, so it is refused for a model that never saw a null condition."""
+    keys = trained_null_conditions(cond_drop, together, names)
+    if float(scale) != 1.0 and not keys:
+        raise ValueError(
+            f"diffusion.guidance={float(scale)} needs a model trained with condition dropout, but this one "
+            f"dropped none of {', '.join(names)} (diffusion.cond_drop={dict(cond_drop)}): its unconditional "
+            f"prediction was never trained. Sample with guidance 1.0, or train with diffusion.cond_drop.audio "
+            f"(and .ssl / .genre, or diffusion.cond_drop_together=true) above 0"
+        )
+    return keys
 
 
 def full_drop_mask(keys: tuple[str, ...] | list[str], batch_size: int, device: torch.device | str) -> dict[str, Tensor]:

@@ -21,7 +21,7 @@ from omegaconf import DictConfig, OmegaConf
 from torch import Tensor, nn
 
 from mospa.diffusion import GaussianDiffusion
-from mospa.diffusion.sampling import condition_dropout_masks
+from mospa.diffusion.sampling import condition_dropout_masks, guidance_conditions
 from mospa.diffusion.schedule import sample_timesteps
 from mospa.losses import LOSS_TERMS, compute_losses, total_loss, weights_at_epoch
 
@@ -148,6 +148,12 @@ class MotionDiffusionModule(L.LightningModule):
 
     def to_model_space(self, motion: Tensor) -> Tensor:
         """300-d motion in metres -> the space the diffusion samples in (for inpainting)."""
+    def guidance_keys(self, scale: float) -> tuple[str, ...]:
+        """Conditions the unconditional pass of guidance drops: those training dropped with
+        p > 0 (diffusion.cond_drop); a scale != 1 is refused when there are none."""
+        d = self.cfg.diffusion
+        return guidance_conditions(scale, d.cond_drop, bool(d.cond_drop_together), CONDITIONS)
+
         return self.normalize(motion)
 
     def denormalize(self, x: Tensor) -> Tensor:
@@ -313,7 +319,8 @@ class MotionDiffusionModule(L.LightningModule):
             steps=int(steps or d.sample_steps),
             sampler=sampler or d.sampler,
             eta=float(d.ddim_eta),
-            guidance=float(d.guidance if guidance is None else guidance),
+            guidance=guidance,
+            guidance_keys=self.guidance_keys(guidance),
             generator=generator,
             noise=noise,
             clip=d.clip,
@@ -324,6 +331,7 @@ class MotionDiffusionModule(L.LightningModule):
 
     def configure_optimizers(self):
         from mospa.optim import build_optimizer
+        guidance = float(d.guidance if guidance is None else guidance)
 
         o = self.cfg.optim
         opt = build_optimizer(self.net.parameters(), o, lr=o.lr)
