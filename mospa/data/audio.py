@@ -40,7 +40,7 @@ Two implementations of the same numbers live here:
 
 * :func:`reference_ear_features` is the plain per-call librosa recipe, as a user would write
   it (every call computes its own STFT / HPSS). It is the baseline and the test oracle.
-* :func:`extract_features` is the fast path, about 5x faster on one thread. It computes one
+* :func:`extract_features` is the fast path, about 4x faster on one thread. It computes one
   STFT per ear and derives the mel spectrogram (``|S|^2``), the RMS (``|S|``) and HPSS
   from it, inverts the harmonic / percussive STFTs only once each, and replaces the slow
   steps by exact equivalents: HPSS's two 31-wide median filters run through scipy's 1-D rank
@@ -64,8 +64,9 @@ Two implementations of the same numbers live here:
   - ``power_to_db(ref=np.max)`` and the onset's ``top_db`` clip over both ears together (they
     would take the maximum over both ears); they stay per ear, as do the tuning estimates;
   - not shortcuts but no faster: a numba sorted-window median (slower than scipy's 1-D rank
-    filter) and threads across ears (the rank filter holds the GIL; the FFT-bound steps
-    gained nothing on two cores).
+    filter), bottleneck's C running median ``move_median`` (0.13 s against the rank filter's
+    0.11 s for one 2 x 1025 x 1201 filter, same values) and threads across ears (the rank
+    filter holds the GIL; the FFT-bound steps gained nothing on two cores).
 
 Beats are a one-hot at 120 fps; by default :func:`to_fps` keeps every 4th frame, so at 30 fps
 a beat survives only when its 120-fps frame index is a multiple of 4 (as in the release).
