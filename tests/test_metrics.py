@@ -32,6 +32,7 @@ from mospa.metrics import (
     mirror_audio_features,
     mirror_joints,
     mirror_ssl,
+    estimate_floor,
     ssl_to_world,
     summarize,
 )
@@ -306,8 +307,14 @@ def test_mpjpe_variants_match_numpy():
     aligned = np.stack([[numpy_umeyama(pred[n, t], gt[n, t]) for t in range(5)] for n in range(3)])
     pa = np.linalg.norm(aligned - gt, axis=-1)
     assert float(run("procrustes")["pa_mpjpe"]) == pytest.approx(1000 * pa.mean(), rel=1e-8)
+    # the release's M-MPJPE: every frame's joints centred on that frame's joint mean
+    centred = np.linalg.norm((pred - pred.mean(-2, keepdims=True)) - (gt - gt.mean(-2, keepdims=True)), axis=-1)
+    assert float(run("mean")["m_mpjpe"]) == pytest.approx(1000 * centred.mean(), rel=1e-10)
+    shifted = MPJPE(mode="mean")  # blind to a per-frame translation, unlike MPJPE
+    shifted.update(q + torch.from_numpy(g.normal(size=(3, 5, 1, 3))), q)
+    assert float(shifted.compute()["m_mpjpe"]) < 1e-9
     mean = np.linalg.norm(pred.mean(1) - gt.mean(1), axis=-1)
-    assert float(run("mean")["m_mpjpe"]) == pytest.approx(1000 * mean.mean(), rel=1e-10)
+    assert float(run("time_mean")["t_mpjpe"]) == pytest.approx(1000 * mean.mean(), rel=1e-10)
     with pytest.raises(ValueError):
         MPJPE(mode="nope")
 
@@ -418,6 +425,20 @@ def test_pfc_matches_numpy():
     still = PFC()
     still.update(torch.from_numpy(standing(10)[None]))
     assert float(still.compute()["pfc"]) == 0.0
+
+
+# ---------------------------------------------------------------------- floor
+def test_estimate_floor_is_a_percentile_of_the_lowest_foot():
+    g = rng(13)
+    clips = standing(40)[None].repeat(3, axis=0) + 0.7  # a capture whose ground is not y = 0
+    clips[:, :, list(FOOT_JOINTS), 1] += np.abs(0.1 * g.normal(size=(3, 40, 4)))
+    clips[0, 5, LF, 1] = -3.0  # one outlier frame does not move a low percentile
+    lowest = clips[:, :, list(FOOT_JOINTS), 1].min(-1)
+    for q in (0.0, 5.0, 50.0):
+        assert estimate_floor(torch.from_numpy(clips), q) == pytest.approx(np.percentile(lowest, q), abs=1e-12)
+    assert estimate_floor(torch.from_numpy(clips), 5.0) == pytest.approx(0.71, abs=0.01)
+    with pytest.raises(ValueError, match="percentile"):
+        estimate_floor(torch.from_numpy(clips), 101.0)
 
 
 # ---------------------------------------------------------------------- penetration / floating

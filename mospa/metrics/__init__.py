@@ -2,8 +2,12 @@
 
 - `mospa.metrics.distribution`: evaluator-embedding metrics, `FrechetDistance`,
   `RPrecision` (MOSPA and Guo protocols, + matching score), `Diversity`;
+- `mospa.metrics.scoring`: which vector the metrics judge, `scored_motion` (``fk``: FK of the
+  6D rotations and root, the release's scoring and the default; ``raw``: the network's own
+  position channels);
 - `mospa.metrics.motion`: joint-position metrics, `APD`, `MPJPE` (global, root-relative,
-  Procrustes, mean pose), `FootSkating` (GMD), `PFC` (EDGE), `PenetrationFloating`;
+  Procrustes, the release's M-MPJPE, time-mean pose), `FootSkating` (GMD), `PFC` (EDGE),
+  `PenetrationFloating`, and `estimate_floor` (the ground height of ground-truth motion);
 - `mospa.metrics.spatial`: spatial correctness, `FacingError`, `ApproachAgreement`,
   `SwapConsistency`, and the helpers `ssl_to_world`, `mirror_audio_features`,
   `mirror_ssl`, `mirror_joints`;
@@ -14,7 +18,8 @@ Every `compute()` returns a dict of float64 tensors with unique keys (per-repeat
 """
 
 from mospa.metrics.distribution import Diversity, FrechetDistance, RPrecision
-from mospa.metrics.motion import APD, MPJPE, PFC, FootSkating, PenetrationFloating
+from mospa.metrics.motion import APD, MPJPE, PFC, FootSkating, PenetrationFloating, estimate_floor
+from mospa.metrics.scoring import SCORINGS, scored_motion
 from mospa.metrics.spatial import (
     ApproachAgreement,
     FacingError,
@@ -35,6 +40,9 @@ __all__ = [
     "FootSkating",
     "PFC",
     "PenetrationFloating",
+    "estimate_floor",
+    "SCORINGS",
+    "scored_motion",
     "FacingError",
     "ApproachAgreement",
     "SwapConsistency",

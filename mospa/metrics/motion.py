@@ -1,14 +1,16 @@
 """Metrics on joint positions: APD, MPJPE variants, foot skating, PFC, penetration/floating.
 
 Inputs are world joint positions in metres, (N, T, J, 3) with Y up and the ground at
-``y = ground`` (default 0), or 300-d motion vectors (N, T, 300) (see `mospa.metrics.base`).
+``y = ground`` (default 0; `mospa eval` passes the floor `estimate_floor` finds in the
+ground truth, or ``eval.floor``), or 300-d motion vectors (N, T, 300) (see `mospa.metrics.base`).
 Foot metrics index the joints by name from `mospa.body.joints` (ankles 7/8, feet 10/11).
 
 Returned keys:
 
 - `APD`: ``apd`` (metres, Frobenius norm of a (T x 3J) difference).
-- `MPJPE`: ``mpjpe`` / ``r_mpjpe`` / ``pa_mpjpe`` / ``m_mpjpe`` for mode global /
-  root_relative / procrustes / mean, in mm (``scale`` = 1000 per metre).
+- `MPJPE`: ``mpjpe`` / ``r_mpjpe`` / ``pa_mpjpe`` / ``m_mpjpe`` / ``t_mpjpe`` for mode global /
+  root_relative / procrustes / mean (the release's M-MPJPE) / time_mean, in mm (``scale`` = 1000
+  per metre).
 - `FootSkating`: ``skating_ratio``, ``skating_ratio_avg``, ``skating_ratio_gmd``.
 - `PFC`: ``pfc``.
 - `PenetrationFloating`: ``penetration``, ``floating`` (mm).
@@ -18,6 +20,7 @@ from __future__ import annotations
 
 from typing import Any, Sequence
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import Tensor
@@ -40,6 +43,7 @@ MPJPE_MODES = {
     "root_relative": "r_mpjpe",
     "procrustes": "pa_mpjpe",
     "mean": "m_mpjpe",
+    "time_mean": "t_mpjpe",
 }
 
 
@@ -108,8 +112,9 @@ def joint_errors(pred: Tensor, target: Tensor, mode: str = "global", root: int =
 
     pred, target (N, T, J, 3). global: (N, T, J) ||pred - target||; root_relative: both
     minus their root joint per frame; procrustes: pred similarity-aligned to target per frame;
-    mean: (N, J) error of the clip's time-averaged pose (mospa's definition of M-MPJPE: the
-    release's is unpublished, so this number is not comparable with the paper's).
+    mean: the release's M-MPJPE, (N, T, J) error after centring each frame's joints of pred and
+    of target on that frame's joint mean; time_mean: (N, J) error of the clip's time-averaged
+    pose (mospa's earlier guess at M-MPJPE, not the paper's number).
     """
     if mode not in MPJPE_MODES:
         raise ValueError(f"mode: expected one of {tuple(MPJPE_MODES)}, got {mode!r}")
@@ -120,6 +125,9 @@ def joint_errors(pred: Tensor, target: Tensor, mode: str = "global", root: int =
     elif mode == "procrustes":
         p = procrustes_align(p, q)
     elif mode == "mean":
+        p = p - p.mean(dim=-2, keepdim=True)
+        q = q - q.mean(dim=-2, keepdim=True)
+    elif mode == "time_mean":
         p, q = p.mean(dim=-3), q.mean(dim=-3)
     return (p - q).norm(dim=-1)
 
@@ -129,11 +137,12 @@ class MPJPE(Metric):
 
     mode: "global" (MPJPE), "root_relative" (R-MPJPE, root joint subtracted per frame),
     "procrustes" (PA-MPJPE, per-frame similarity alignment: scale, proper rotation,
-    translation), "mean" (M-MPJPE as mospa defines it: error of the time-averaged pose; see
-    `joint_errors`). scale: output units per input unit (1000: metres -> mm).
+    translation), "mean" (M-MPJPE as the release: each frame's joints centred on their mean),
+    "time_mean" (error of the time-averaged pose); see `joint_errors`. scale: output units per
+    input unit (1000: metres -> mm).
     ``update(pred, target)``, each (B, T, J, 3) or (B, T, 300);
-    ``compute() -> {"mpjpe" | "r_mpjpe" | "pa_mpjpe" | "m_mpjpe": Tensor}`` (the mean over
-    all joints, frames and clips).
+    ``compute() -> {"mpjpe" | "r_mpjpe" | "pa_mpjpe" | "m_mpjpe" | "t_mpjpe": Tensor}`` (the mean
+    over all joints, frames and clips).
     """
 
     is_differentiable = False
@@ -325,6 +334,19 @@ class PFC(Metric):
 
 
 # ---------------------------------------------------------------------- ground contact
+def estimate_floor(joints: Tensor, percentile: float = 5.0, feet: Sequence[int] = FOOT_JOINTS) -> float:
+    """The floor height (metres, Y up) of ground-truth motion: the ``percentile``-th percentile
+    (numpy's linear interpolation) of the per-frame lowest foot joint height, pooled over every
+    frame of every clip of (N, T, 25, 3). The feet joints sit a few cm above the sole, and a
+    capture's ground need not be y = 0: contact thresholds are relative to this height."""
+    if not 0.0 <= float(percentile) <= 100.0:
+        raise ValueError(f"percentile must be in [0, 100], got {percentile}")
+    h = joints[..., list(feet), UP_AXIS].detach().to(torch.float64).amin(dim=-1)
+    if h.numel() == 0:
+        raise ValueError("estimate_floor: no frames")
+    return float(np.percentile(h.cpu().numpy().reshape(-1), float(percentile)))
+
+
 def ground_distances(
     joints: Tensor, tolerance: float = 0.005, ground: float = 0.0
 ) -> tuple[Tensor, Tensor]:
@@ -384,6 +406,7 @@ __all__ = [
     "FootSkating",
     "pfc_per_clip",
     "PFC",
+    "estimate_floor",
     "ground_distances",
     "PenetrationFloating",
 ]
