@@ -17,7 +17,7 @@ from mospa.data.datamodule import SAMDataModule
 from mospa.evaluator import (
     EvaluatorError, build_encoders, check_compatible, contrastive_loss, load_evaluator, pairwise_distances,
 )
-from mospa.evaluator.encoders import unit_direction
+from mospa.evaluator.encoders import TransformerReconDecoder, encoder_config, unit_direction
 from mospa.evaluator.train import train_evaluator
 from mospa.training.run import TrainingError
 
@@ -137,6 +137,38 @@ def test_embedding_is_the_last_layers_forward_and_backward_final_states():
     torch.testing.assert_close(motion(mo), torch.cat([out[:, -1, :h], out[:, 0, h:]], -1))
 
 
+def test_release_protocol_reconstructs_through_a_transformer_decoder_over_the_time_mean():
+    from torch import nn
+
+    from mospa.models.embeddings import sinusoid
+
+    torch.manual_seed(0)
+    cfg = compose(["evaluator=demo", "evaluator.protocol=release", "evaluator.dropout=0", "evaluator.motion_layers=2"])
+    _, motion = build_encoders(cfg.evaluator, audio_dim=10)
+    dec = motion.decoder.eval()
+    assert isinstance(dec, TransformerReconDecoder) and isinstance(dec.decoder, nn.TransformerDecoder)
+    assert len(dec.decoder.layers) == 2 and dec.out.out_features == 300
+    h = torch.randn(2, 15, 64)
+    out = dec(h)
+    assert out.shape == (2, 15, 300)
+    # queries: the time-mean latent plus the positional encoding; memory: the latent sequence
+    query = h.mean(dim=1, keepdim=True) + sinusoid(torch.arange(15), 64)
+    torch.testing.assert_close(out, dec.out(dec.decoder(query, h)))
+    # so the order of the latent frames does not matter (a per-frame Linear would permute with
+    # them), while the output frames still differ (the positions of the queries)
+    torch.testing.assert_close(dec(h[:, torch.randperm(15)]), out, atol=1e-5, rtol=1e-5)
+    assert not torch.allclose(out[:, 0], out[:, 1])
+    assert motion.reconstruct(torch.randn(2, 15, 300)).shape == (2, 15, 300)
+    # protocol=mospa keeps one Linear; the key overrides either default; old files read as linear
+    assert isinstance(build_encoders(compose(["evaluator=demo"]).evaluator, 10)[1].decoder, nn.Linear)
+    over = compose(["evaluator=demo", "evaluator.protocol=release", "evaluator.recon_decoder=linear"]).evaluator
+    assert isinstance(build_encoders(over, 10)[1].decoder, nn.Linear)
+    saved = {k: v for k, v in encoder_config(cfg.evaluator).items() if k != "recon_decoder"}
+    assert encoder_config(saved)["recon_decoder"] == "linear"
+    with pytest.raises(ValueError, match="recon_decoder"):
+        build_encoders(compose(["evaluator=demo", "evaluator.recon_decoder=gru"]).evaluator, 10)
+
+
 # ---------------------------------------------------------------- training
 @pytest.fixture(scope="module")
 def trained(sam, tmp_path_factory):
@@ -178,7 +210,7 @@ def test_evaluator_file_records_what_it_depends_on(trained):
     assert meta["fingerprint"] == dm.fingerprint
     assert meta["encoder"] == {"audio_hidden": 64, "gru_hidden": 64, "gru_layers": 1, "motion_latent": 64,
                                "motion_layers": 1, "motion_heads": 2, "motion_ff": 128, "dropout": 0.1,
-                               "normalize_audio": True}
+                               "normalize_audio": True, "recon_decoder": "linear"}
     tr = meta["training"]
     assert tr["splits"] == ["train", "val"] and tr["train_windows"] == 8 and tr["epochs_trained"] == 20
     assert tr["margin"] == 10.0 and tr["lr"] == 3e-3 and tr["batch_size"] == 4
@@ -251,6 +283,8 @@ def test_release_protocol_trains_on_test_too_through_the_cli(sam, tmp_path, caps
     with pytest.warns(UserWarning, match="biased"):
         ev = load_evaluator(run / "evaluator.ckpt")
     assert ev.protocol == "release"
+    assert ev.meta["encoder"]["recon_decoder"] == "transformer"  # the release's decoder, rebuilt on load
+    assert isinstance(ev.motion.decoder, TransformerReconDecoder)
     tr = ev.meta["training"]
     assert tr["splits"] == ["train", "val", "test"] and tr["train_windows"] == 10
     assert tr["windows"] == {"train": 6, "val": 2, "test": 2}

@@ -18,4 +18,7 @@ motion_ff: 1024
 dropout: 0.1
 # Standardise audio features (train-pool mean/std, kept in the evaluator); the release: false.
 normalize_audio: true
+# Reconstruction decoder: linear | transformer (the release's); null = transformer for
+# protocol=release, linear for protocol=mospa.
+recon_decoder: null
 path: null

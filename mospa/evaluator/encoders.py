@@ -12,11 +12,17 @@ space in which R-precision, FID and Diversity are measured.
   bidirectional GRU (hidden 1024, 4 layers).
 - :class:`MotionEncoder` (release): ``Linear(300 -> motion_latent)`` + sinusoidal positional
   encoding -> Transformer encoder (4 layers, 4 heads, ff 1024, dropout 0.1, post-norm) ->
-  bidirectional GRU (hidden 1024, 4 layers). Its reconstruction decoder is one
-  ``Linear(motion_latent -> 300)`` on the Transformer output (an autoencoder of the front part,
-  trained with an MSE term for the first ``recon_epochs`` epochs). The motion is the 300-d
-  vector of :mod:`mospa.data.motion` as the data module gives it (velocities per 30-fps frame,
-  the one convention of this project), never normalised.
+  bidirectional GRU (hidden 1024, 4 layers). Its reconstruction decoder (an autoencoder of the
+  front part, trained with an MSE term for the first ``recon_epochs`` epochs) is
+  ``evaluator.recon_decoder``: ``transformer``, the release's (:class:`TransformerReconDecoder`:
+  a TransformerDecoder whose queries are the time-mean of the latent sequence plus positional
+  encoding, attending to the latent sequence, then ``Linear(motion_latent -> 300)``), the
+  default of ``protocol=release``; or ``linear``, one ``Linear(motion_latent -> 300)`` per frame,
+  the default of ``protocol=mospa`` (and of evaluator files written before the key). The
+  motion is the 300-d vector of :mod:`mospa.data.motion` as the data module gives it
+  (velocities per 30-fps frame, the one convention of this project), never normalised;
+  `mospa eval` feeds it the scored vector (`mospa.metrics.scoring`: by default FK of the 6D
+  rotations and root).
 
 The embedding of both is the **last GRU layer's** final hidden states, forward then backward,
 concatenated (:func:`bigru_embedding`). The GRUs have no inter-layer dropout (the release
@@ -44,6 +50,18 @@ MAX_FRAMES = 4096
 # values. They are what the evaluator checkpoint records as its encoder config.
 _INT_KEYS = ("audio_hidden", "gru_hidden", "gru_layers", "motion_latent", "motion_layers", "motion_heads", "motion_ff")
 ENCODER_KEYS = (*_INT_KEYS, "dropout", "normalize_audio")
+RECON_DECODERS = ("linear", "transformer")
+
+
+def recon_decoder_of(cfg: Mapping[str, Any]) -> str:
+    """``recon_decoder`` of an evaluator config, its null resolved by ``protocol`` (release ->
+    transformer); a saved encoder config without the key (older files) -> linear."""
+    kind = cfg.get("recon_decoder")
+    if kind is None:
+        kind = "transformer" if cfg.get("protocol") == "release" else "linear"
+    if kind not in RECON_DECODERS:
+        raise ValueError(f"evaluator.recon_decoder must be one of {RECON_DECODERS} or null, got {kind!r}")
+    return str(kind)
 
 
 def encoder_config(cfg: Mapping[str, Any]) -> dict[str, Any]:
@@ -54,6 +72,7 @@ def encoder_config(cfg: Mapping[str, Any]) -> dict[str, Any]:
     out: dict[str, Any] = {k: int(cfg[k]) for k in _INT_KEYS}
     out["dropout"] = float(cfg["dropout"])
     out["normalize_audio"] = bool(cfg["normalize_audio"])
+    out["recon_decoder"] = recon_decoder_of(cfg)
     return out
 
 
@@ -109,6 +128,27 @@ class AudioEncoder(nn.Module):
         return bigru_embedding(h_n)
 
 
+class TransformerReconDecoder(nn.Module):
+    """The release's reconstruction decoder: latent sequence h (B, T, L) -> (B, T, 300).
+
+    queries = mean_t h + positional encoding (B, T, L); a TransformerDecoder (``layers`` post-norm
+    layers, self-attention over the queries, cross-attention to h) then ``Linear(L -> 300)``. The
+    memory carries no positions, so the output is blind to the order of h's frames: the frame
+    order has to come from the positional encoding of the queries.
+    """
+
+    def __init__(self, latent: int, layers: int, heads: int, ff: int, dropout: float):
+        super().__init__()
+        self.pos = SinusoidalPositionalEncoding(latent, MAX_FRAMES, dropout=dropout)
+        layer = nn.TransformerDecoderLayer(latent, heads, dim_feedforward=ff, dropout=dropout, batch_first=True)
+        self.decoder = nn.TransformerDecoder(layer, layers)
+        self.out = nn.Linear(latent, MOTION_DIM)
+
+    def forward(self, h: Tensor) -> Tensor:
+        query = self.pos(h.mean(dim=1, keepdim=True).expand_as(h))
+        return self.out(self.decoder(query, h))
+
+
 class MotionEncoder(nn.Module):
     """motion (B, T, 300) -> (B, 2 * gru_hidden); ``reconstruct`` gives the decoder's (B, T, 300).
 
@@ -118,8 +158,11 @@ class MotionEncoder(nn.Module):
     """
 
     def __init__(self, motion_latent: int = 512, motion_layers: int = 4, motion_heads: int = 4,
-                 motion_ff: int = 1024, dropout: float = 0.1, gru_hidden: int = 1024, gru_layers: int = 4):
+                 motion_ff: int = 1024, dropout: float = 0.1, gru_hidden: int = 1024, gru_layers: int = 4,
+                 recon_decoder: str = "linear"):
         super().__init__()
+        if recon_decoder not in RECON_DECODERS:
+            raise ValueError(f"evaluator.recon_decoder must be one of {RECON_DECODERS}, got {recon_decoder!r}")
         if motion_latent % motion_heads:
             raise ValueError(
                 f"evaluator.motion_latent={motion_latent} must be divisible by evaluator.motion_heads={motion_heads}"
@@ -130,7 +173,8 @@ class MotionEncoder(nn.Module):
             motion_latent, motion_heads, dim_feedforward=motion_ff, dropout=dropout, batch_first=True,
         )
         self.transformer = nn.TransformerEncoder(layer, motion_layers, enable_nested_tensor=False)
-        self.decoder = nn.Linear(motion_latent, MOTION_DIM)
+        self.decoder = (nn.Linear(motion_latent, MOTION_DIM) if recon_decoder == "linear" else
+                        TransformerReconDecoder(motion_latent, motion_layers, motion_heads, motion_ff, dropout))
         self.gru = nn.GRU(motion_latent, gru_hidden, num_layers=gru_layers, batch_first=True, bidirectional=True)
         self.front_frozen = False
 
@@ -185,7 +229,7 @@ def build_encoders(cfg: Mapping[str, Any], audio_dim: int) -> tuple[AudioEncoder
     audio = AudioEncoder(audio_dim, c["audio_hidden"], c["gru_hidden"], c["gru_layers"])
     motion = MotionEncoder(
         c["motion_latent"], c["motion_layers"], c["motion_heads"], c["motion_ff"], c["dropout"],
-        c["gru_hidden"], c["gru_layers"],
+        c["gru_hidden"], c["gru_layers"], c["recon_decoder"],
     )
     return audio, motion
 
@@ -219,6 +263,7 @@ def contrastive_loss(a: Tensor, m: Tensor, margin: float = 10.0) -> Tensor:
 
 
 __all__ = [
-    "AUDIO_EXTRA", "ENCODER_KEYS", "MOTION_DIM", "AudioEncoder", "MotionEncoder", "bigru_embedding",
-    "build_encoders", "contrastive_loss", "encoder_config", "pairwise_distances", "unit_direction",
+    "AUDIO_EXTRA", "ENCODER_KEYS", "MOTION_DIM", "RECON_DECODERS", "AudioEncoder", "MotionEncoder",
+    "TransformerReconDecoder", "bigru_embedding", "build_encoders", "contrastive_loss", "encoder_config",
+    "pairwise_distances", "recon_decoder_of", "unit_direction",
 ]
