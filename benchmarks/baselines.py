@@ -44,7 +44,7 @@ def batches(n: int, batch: int, audio_dim: int, seed: int = 0) -> list[dict]:
 
 def build(name: str, size: str, audio_dim: int, data: list[dict]):
     from mospa.config import compose
-    from mospa.training.module import build_module
+    from mospa.registry import build_module
 
     cfg = compose([f"experiment={size}", f"model={name}", "logger.wandb.enabled=false"])
     module = build_module(cfg, audio_dim=audio_dim)

@@ -26,7 +26,9 @@ DEMO_OVERRIDES = ["experiment=demo"]
 def demo_config(out: Path, overrides: list[str]):
     from mospa.config import compose
 
-    return compose([*DEMO_OVERRIDES, f"data.synth.dir={out / 'data'}", f"run.dir={out / 'train'}", *overrides])
+    # The demo owns out/train: running it again replaces that run (run.overwrite) instead of being refused.
+    return compose([*DEMO_OVERRIDES, f"data.synth.dir={out / 'data'}", f"run.dir={out / 'train'}", "run.overwrite=true",
+                    *overrides])
 
 
 def _step(n: int, text: str) -> float:

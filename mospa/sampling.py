@@ -29,28 +29,40 @@ class SamplingError(ValueError):
 
 
 def load_checkpoint(path: str | Path, device: str | torch.device = "cpu"):
-    """A trained module rebuilt from the checkpoint's own config, in eval mode."""
-    from mospa.training.module import build_module
+    """A trained module rebuilt from the checkpoint's own config, in eval mode.
+
+    A missing, empty, truncated or foreign file, or one whose config or weights this mospa cannot
+    rebuild (another mospa version), is one :class:`SamplingError` naming the file."""
+    from mospa.registry import build_module
+    from mospa.runs import CheckpointError, checkpoint_origin, read_checkpoint
 
     path = Path(path)
-    if not path.is_file():
-        raise SamplingError(f"checkpoint {path} does not exist")
-    ck = torch.load(path, map_location="cpu", weights_only=False)
-    hp = ck.get("hyper_parameters") if isinstance(ck, dict) else None
-    if not hp or "cfg" not in hp or "audio_dim" not in hp:
+    try:
+        ck = read_checkpoint(path)
+    except CheckpointError as e:
+        raise SamplingError(str(e)) from None
+    hp = ck.get("hyper_parameters")
+    if not isinstance(hp, dict) or "cfg" not in hp or "audio_dim" not in hp or "state_dict" not in ck:
         raise SamplingError(
             f"{path} has no saved mospa config (hyper_parameters.cfg); it was not written by "
             f"'mospa train', so the model cannot be rebuilt"
         )
     try:
         module = build_module(hp["cfg"], audio_dim=hp["audio_dim"])
-    except (ValueError, ImportError) as e:
-        raise SamplingError(f"{path}: cannot rebuild its model ({e})") from None
-    missing, unexpected = module.load_state_dict(ck["state_dict"], strict=False)
+    except Exception as e:  # a config this mospa no longer reads: unknown keys, other shapes, ...
+        raise SamplingError(
+            f"{path}: cannot rebuild its model ({str(e).splitlines()[0] if str(e) else type(e).__name__}); "
+            f"it comes from {checkpoint_origin(ck)}"
+        ) from None
+    try:
+        missing, unexpected = module.load_state_dict(ck["state_dict"], strict=False)
+    except RuntimeError as e:  # a tensor of another shape
+        missing, unexpected = [str(e).splitlines()[-1].strip()], []
     if missing or unexpected:
         raise SamplingError(
             f"{path}: weights do not fit the model its config describes "
-            f"(missing {list(missing)[:5]}, unexpected {list(unexpected)[:5]})"
+            f"(missing {list(missing)[:5]}, unexpected {list(unexpected)[:5]}); it comes from "
+            f"{checkpoint_origin(ck)}"
         )
     return module.to(device).eval()
 
@@ -60,8 +72,10 @@ def parse_source(text: str) -> np.ndarray:
         vals = [float(v) for v in text.split(",")]
     except ValueError:
         vals = []
-    if len(vals) != 3:
-        raise SamplingError(f"--source must be x,y,z in metres in the character's local frame, got {text!r}")
+    if len(vals) != 3 or not all(np.isfinite(vals)):
+        raise SamplingError(
+            f"--source must be three finite numbers x,y,z (metres, in the character's local frame), got {text!r}"
+        )
     return np.asarray(vals, np.float32)
 
 
@@ -187,37 +201,97 @@ def write_motion_npz(path: str | Path, motion: np.ndarray, ssl: np.ndarray, genr
     return Path(path)
 
 
+def check_sample_args(args) -> None:
+    """Every flag of ``mospa sample`` that can be judged without the checkpoint or the audio
+    (the step count's upper bound is the checkpoint's; see :func:`check_steps`)."""
+    import math
+
+    from mospa.utils.io import output_problem
+
+    if not args.ckpt:
+        raise SamplingError("--ckpt is required")
+    if args.guidance is not None and not (math.isfinite(args.guidance) and args.guidance >= 0):
+        raise SamplingError(f"--guidance must be a finite number >= 0 (1.0 = no guidance), got {args.guidance}")
+    if args.steps is not None and args.steps < 1:
+        raise SamplingError(
+            f"--steps must be a whole number >= 1 (at most the checkpoint's diffusion.steps), got {args.steps}; "
+            f"leave it out for the checkpoint's diffusion.sample_steps"
+        )
+    if args.source:
+        parse_source(args.source)
+    genre_index(args.genre)
+    if args.device != "cpu":
+        try:
+            dev = torch.device(args.device)
+        except RuntimeError:
+            raise SamplingError(f"--device must be cpu, cuda or cuda:N, got {args.device!r}") from None
+        if dev.type == "cuda" and not torch.cuda.is_available():
+            raise SamplingError(f"--device {args.device}: no CUDA device is available here; use --device cpu")
+    if args.input_dir:
+        folder = Path(args.input_dir)
+        if not folder.is_dir():
+            raise SamplingError(f"--input-dir {folder} is not a folder")
+        if args.left or args.right or args.stereo or args.source_file:
+            raise SamplingError("--input-dir takes its ears (and *_ssl.npy sources) from the folder; "
+                                "leave out --left, --right, --stereo and --source-file")
+        lefts = sorted(folder.glob("*_l.wav"))
+        if not lefts:
+            raise SamplingError(f"{folder}: no *_l.wav / *_r.wav ear pairs found")
+        for left in lefts:
+            clip = left.name[: -len("_l.wav")]
+            if not left.with_name(f"{clip}_r.wav").is_file():
+                raise SamplingError(f"{left}: its right ear {clip}_r.wav is missing in {folder}")
+            if not args.source and not (folder / f"{clip}_ssl.npy").is_file():
+                raise SamplingError(f"{folder}: clip {clip} has no {clip}_ssl.npy; give --source x,y,z for all clips")
+        problem = output_problem(args.out, folder=True)
+    else:
+        if args.stereo and (args.left or args.right):
+            raise SamplingError("give either --left L.wav --right R.wav or --stereo S.wav, not both")
+        if not args.stereo and not (args.left and args.right):
+            raise SamplingError("give --left L.wav --right R.wav, --stereo S.wav, or --input-dir DIR")
+        for flag, wav in (("--stereo", args.stereo), ("--left", args.left), ("--right", args.right)):
+            if wav and not Path(wav).is_file():
+                raise SamplingError(f"{flag} {wav}: audio file not found")
+        if bool(args.source) == bool(args.source_file):
+            raise SamplingError("give exactly one of --source x,y,z or --source-file ssl.npy")
+        if args.source_file and not Path(args.source_file).is_file():
+            raise SamplingError(f"--source-file {args.source_file} does not exist")
+        problem = output_problem(args.out)
+    if problem:
+        raise SamplingError(f"--out {args.out} {problem}")
+
+
+def check_steps(steps: int | None, module) -> None:
+    """``--steps`` within 1 .. the diffusion steps the checkpoint was trained with."""
+    total = int(module.cfg.diffusion.steps)
+    if steps is not None and not 1 <= steps <= total:
+        raise SamplingError(
+            f"--steps {steps}: this checkpoint was trained with diffusion.steps={total}; choose 1..{total} "
+            f"(or leave it out for its diffusion.sample_steps={module.cfg.diffusion.sample_steps})"
+        )
+
+
 def sample_command(args) -> int:
     from mospa.config import config_beside, save_config
     from mospa.data.audio import load_ears, load_stereo, recipe_options
 
-    if not args.ckpt:
-        raise SamplingError("--ckpt is required")
+    check_sample_args(args)
     module = load_checkpoint(args.ckpt, device=args.device)
+    check_steps(args.steps, module)
     cfg = module.cfg
     g = genre_index(args.genre)
     jobs: list[tuple[str, np.ndarray, Path, str | None]] = []
     if args.input_dir:
         folder = Path(args.input_dir)
-        if not folder.is_dir():
-            raise SamplingError(f"--input-dir {folder} is not a folder")
-        lefts = sorted(folder.glob("*_l.wav"))
-        if not lefts:
-            raise SamplingError(f"{folder}: no *_l.wav / *_r.wav ear pairs found")
         out_dir = Path(args.out)
-        for left in lefts:
+        for left in sorted(folder.glob("*_l.wav")):
             clip = left.name[: -len("_l.wav")]
             right = left.with_name(f"{clip}_r.wav")
             ssl_file = folder / f"{clip}_ssl.npy"
             jobs.append((clip, load_ears(left, right), out_dir / f"{clip}.npz",
                          str(ssl_file) if ssl_file.is_file() and not args.source else None))
     else:
-        if args.stereo:
-            ears = load_stereo(args.stereo)
-        elif args.left and args.right:
-            ears = load_ears(args.left, args.right)
-        else:
-            raise SamplingError("give --left L.wav --right R.wav, --stereo S.wav, or --input-dir DIR")
+        ears = load_stereo(args.stereo) if args.stereo else load_ears(args.left, args.right)
         jobs.append(("clip", ears, Path(args.out), args.source_file))
     from mospa.utils.progress import track
 

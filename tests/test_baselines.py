@@ -19,7 +19,7 @@ from mospa.body.skeleton import Skeleton
 from mospa.config import compose
 from mospa.config.compose import ConfigError
 from mospa.data.motion import positions_from_vector, vector_from_rotations
-from mospa.training.module import build_module
+from mospa.registry import build_module
 
 TINY = [
     "experiment=demo",

@@ -282,21 +282,4 @@ def _unique(params: Iterable[nn.Parameter]) -> list[nn.Parameter]:
     return out
 
 
-def train_motion_windows(dm, limit: int = 512) -> Tensor:
-    """Up to ``limit`` train windows (N, T, 300) in metres, evenly spread over the split, for
-    fitting a baseline's normaliser (min/max over a bounded sample keeps memory flat on SAM)."""
-    import numpy as np
-
-    ds = dm.datasets["train"]
-    n = len(ds.windows)
-    if n == 0:
-        raise ValueError(f"{dm.root}: no training windows to fit the normaliser on")
-    pick = np.unique(np.linspace(0, n - 1, num=min(n, limit)).round().astype(int))
-    out = []
-    for i in pick:
-        si, start = ds.windows[int(i)]
-        out.append(np.asarray(ds.sequences[si].motion[start:start + ds.length], dtype=np.float32))
-    return torch.from_numpy(np.stack(out))
-
-
-__all__ = ["BaselineModule", "CONDITIONS", "train_motion_windows"]
+__all__ = ["BaselineModule", "CONDITIONS"]

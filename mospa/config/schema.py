@@ -12,8 +12,7 @@ from dataclasses import dataclass, field
 from typing import Any, Dict, List, Optional
 
 from mospa.data.audio import FEATURE_PARTS
-
-GENRES = ("dull", "neutral", "sensitive")
+from mospa.data.layout import GENRES  # noqa: F401  (the SAM genres are a fact of the data layout)
 
 
 @dataclass
@@ -338,6 +337,12 @@ class EvaluatorConfig:
     # kept only to reproduce its numbers (recorded in the checkpoint, warned about).
     protocol: str = "mospa"
     # Fraction of the training pool's sequences (whole sequences, seeded by run.seed) held out
+    # A run.dir that already holds a run is refused unless train.resume continues it; true
+    # empties that folder first and starts afresh.
+    overwrite: bool = False
+    # Which checkpoint `mospa run` scores: best (by train.monitor on the validation split) or
+    # last (the release scores a fixed late checkpoint; experiment=paper). Recorded in run.json.
+    score_checkpoint: str = "best"
     # to monitor val/loss; 0 = no validation. Held-out sequences are not trained on.
     holdout: float = 0.1
     margin: float = 10.0

@@ -289,3 +289,18 @@ class SAMDataModule(L.LightningDataModule):
         from mospa.utils.io import write_text_atomic
 
         write_text_atomic(path, json.dumps(self.summary(), indent=2))
+
+
+def train_motion_windows(dm: SAMDataModule, limit: int = 512) -> torch.Tensor:
+    """Up to ``limit`` train windows (N, T, 300) in metres, evenly spread over the split, for
+    fitting a baseline's normaliser (min/max over a bounded sample keeps memory flat on SAM)."""
+    ds = dm.datasets["train"]
+    n = len(ds.windows)
+    if n == 0:
+        raise DatasetError(f"{dm.root}: no {ds.length}-frame training window to fit the normaliser on")
+    pick = np.unique(np.linspace(0, n - 1, num=min(n, limit)).round().astype(int))
+    out = []
+    for i in pick:
+        si, start = ds.windows[int(i)]
+        out.append(np.asarray(ds.sequences[si].motion[start:start + ds.length], dtype=np.float32))
+    return torch.from_numpy(np.stack(out))

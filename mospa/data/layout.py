@@ -25,8 +25,8 @@ from typing import Iterable, Mapping
 
 import numpy as np
 
-from mospa.config.schema import GENRES
-
+# The SAM genres, in label order (the genre index of a sequence id); mospa.config.schema re-exports them.
+GENRES = ("dull", "neutral", "sensitive")
 SPLITS = ("train", "val", "test")
 MOTION_KEYS = ("poses", "trans")
 # Motion and audio may differ by a little (the release cuts both to the shorter one); more than

@@ -34,8 +34,7 @@ from torch import Tensor
 from mospa.evaluator.encoders import (
     AudioEncoder, MotionEncoder, build_encoders, contrastive_loss, encoder_config, pairwise_distances,
 )
-from mospa.training.module import MotionDiffusionModule
-from mospa.training.run import TrainingError
+from mospa.runs import TrainingError, restore_rng_state, save_rng_state
 
 FORMAT = "mospa-evaluator"
 FORMAT_VERSION = 1
@@ -128,8 +127,11 @@ class EvaluatorModule(L.LightningModule):
         return torch.optim.Adam(self.parameters(), lr=float(self.ev["lr"]))
 
     # Random states travel in the Lightning checkpoint, as for the diffusion model (exact resume).
-    on_save_checkpoint = MotionDiffusionModule.on_save_checkpoint
-    on_load_checkpoint = MotionDiffusionModule.on_load_checkpoint
+    def on_save_checkpoint(self, checkpoint: dict) -> None:
+        save_rng_state(checkpoint)
+
+    def on_load_checkpoint(self, checkpoint: dict) -> None:
+        restore_rng_state(checkpoint)
 
     def evaluator(self, meta: Mapping[str, Any] | None = None) -> "Evaluator":
         """The trained encoders as an :class:`Evaluator` (the same modules, not copies; moved to CPU)."""

@@ -32,9 +32,9 @@ from omegaconf import DictConfig, OmegaConf
 from torch.utils.data import ConcatDataset, DataLoader, Dataset, Subset
 
 from mospa.evaluator.module import PROTOCOLS, RELEASE_WARNING, EvaluatorModule, data_meta, save_evaluator
-from mospa.training.run import (
-    TrainingError, _finish_wandb, _is_child_process, _trainer_kwargs, build_loggers, find_resume_checkpoint,
-    git_commit, resolve_run_dir,
+from mospa.runs import (
+    CheckpointStamp, TrainingError, build_loggers, claim_run_dir, find_resume_checkpoint, finish_wandb, git_commit,
+    is_child_process, open_run_dir, progress_callbacks, read_checkpoint, resolve_run_dir, trainer_kwargs,
 )
 
 EVALUATOR_FILE = "evaluator.ckpt"
@@ -141,9 +141,7 @@ def _check_settings(cfg: DictConfig) -> None:
 
 def _check_resume(ckpt_path: str, meta: dict[str, Any]) -> int:
     """Refuse to resume from a checkpoint of another evaluator set-up; returns its global step."""
-    import torch
-
-    ck = torch.load(ckpt_path, map_location="cpu", weights_only=False)
+    ck = read_checkpoint(ckpt_path)
     old = (ck.get("hyper_parameters") or {}).get("meta")
     if not old or "encoder" not in old:
         raise TrainingError(f"{ckpt_path} is not a mospa evaluator training checkpoint")
@@ -164,19 +162,12 @@ def _loader(ds: Dataset, batch: int, shuffle: bool, workers: int) -> DataLoader:
 
 
 def _callbacks(cfg: DictConfig, run_dir: Path) -> list:
-    import sys
+    from lightning.pytorch.callbacks import ModelCheckpoint
 
-    from lightning.pytorch.callbacks import ModelCheckpoint, RichProgressBar
-
-    from mospa.training.run import EpochSummary
-
-    cbs: list = [ModelCheckpoint(
+    return [ModelCheckpoint(
         dirpath=str(run_dir / "checkpoints"), filename="epoch-{epoch:04d}", save_top_k=0, save_last=True,
         every_n_epochs=max(1, int(cfg.train.save_every_n_epochs)), auto_insert_metric_name=False,
-    )]
-    if cfg.trainer.enable_progress_bar:
-        cbs.append(RichProgressBar(leave=True) if sys.stdout.isatty() else EpochSummary())
-    return cbs
+    ), CheckpointStamp(), *progress_callbacks(cfg)]
 
 
 def train_evaluator(cfg: DictConfig, datamodule=None, callbacks: list | None = None) -> Path:
@@ -194,7 +185,7 @@ def train_evaluator(cfg: DictConfig, datamodule=None, callbacks: list | None = N
         warnings.warn(RELEASE_WARNING, UserWarning, stacklevel=2)
 
     run_dir = resolve_run_dir(cfg, "evaluator")
-    run_dir.mkdir(parents=True, exist_ok=True)
+    overwrite = claim_run_dir(cfg, run_dir)
     L.seed_everything(int(cfg.run.seed), workers=True, verbose=False)
     if str(cfg.trainer.precision).startswith(("16", "bf16")) or cfg.trainer.accelerator == "gpu":
         torch.set_float32_matmul_precision("high")
@@ -206,7 +197,7 @@ def train_evaluator(cfg: DictConfig, datamodule=None, callbacks: list | None = N
             data_cfg = OmegaConf.merge(cfg.data, {"normalize_motion": False})
         datamodule = SAMDataModule(data_cfg, cfg.body)
     dm = datamodule
-    if not _is_child_process():
+    if not is_child_process():
         dm.prepare_data()
     dm.setup("fit")
     if dm.stats is not None:
@@ -225,10 +216,11 @@ def train_evaluator(cfg: DictConfig, datamodule=None, callbacks: list | None = N
     if ev.normalize_audio:
         mean, std = audio_stats(dm.datasets, splits, set(info["holdout_sequences"]))
         model.audio.set_normalization(torch.from_numpy(mean), torch.from_numpy(std))
-    if not _is_child_process():
+    open_run_dir(run_dir, overwrite)
+    if not is_child_process():
         save_config(cfg, run_dir)
     loggers = build_loggers(cfg, run_dir, cfg.run.name or run_dir.name, resume_step)
-    kw = _trainer_kwargs(cfg)
+    kw = trainer_kwargs(cfg)
     kw["max_epochs"] = int(ev.max_epochs)
     if hold_ds is None:
         kw["limit_val_batches"] = 0
@@ -269,7 +261,7 @@ def train_evaluator(cfg: DictConfig, datamodule=None, callbacks: list | None = N
             save_evaluator(out, model.audio, model.motion, meta)
             print(f"evaluator ({meta['protocol']} protocol, splits {'+'.join(splits)}): {out}", flush=True)
     finally:
-        _finish_wandb()
+        finish_wandb()
     return out
 
 

@@ -10,12 +10,10 @@ from __future__ import annotations
 
 import copy
 import math
-import random
 import zlib
 from typing import Any, Mapping
 
 import lightning as L
-import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 from torch import Tensor, nn
@@ -24,6 +22,7 @@ from mospa.diffusion import GaussianDiffusion
 from mospa.diffusion.sampling import condition_dropout_masks, guidance_conditions
 from mospa.diffusion.schedule import sample_timesteps
 from mospa.losses import LOSS_TERMS, compute_losses, total_loss, weights_at_epoch
+from mospa.runs import restore_rng_state, save_rng_state
 
 CONDITIONS = ("audio", "ssl", "genre")
 
@@ -221,25 +220,10 @@ class MotionDiffusionModule(L.LightningModule):
 
     # ------------------------------------------------------------ exact resume
     def on_save_checkpoint(self, checkpoint: dict) -> None:
-        # Random states, so a resumed run draws the same shuffles, noise and dropout.
-        # (plain types and tensors only, so the checkpoint loads with weights_only=True)
-        kind, keys, pos, has_gauss, gauss = np.random.get_state()
-        checkpoint["mospa_rng"] = {
-            "torch": torch.get_rng_state(),
-            "numpy": [kind, torch.from_numpy(keys.astype(np.int64)), int(pos), int(has_gauss), float(gauss)],
-            "python": random.getstate(),
-            "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None,
-        }
+        save_rng_state(checkpoint)  # so a resumed run draws the same shuffles, noise and dropout
 
     def on_load_checkpoint(self, checkpoint: dict) -> None:
-        rng = checkpoint.get("mospa_rng")
-        if rng:
-            torch.set_rng_state(rng["torch"])
-            kind, keys, pos, has_gauss, gauss = rng["numpy"]
-            np.random.set_state((kind, keys.numpy().astype(np.uint32), pos, has_gauss, gauss))
-            random.setstate(rng["python"])
-            if rng.get("cuda") is not None and torch.cuda.is_available():
-                torch.cuda.set_rng_state_all(rng["cuda"])
+        restore_rng_state(checkpoint)
 
     # ------------------------------------------------------------ Lightning hooks
     def check_finite(self, total: Tensor, losses: Mapping[str, Tensor], batch, batch_idx: int,
@@ -340,13 +324,3 @@ class MotionDiffusionModule(L.LightningModule):
         sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(1, total), eta_min=o.lr_min)
         return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step"}}
 
-
-def build_module(cfg, audio_dim: int, stats: Mapping[str, Any] | None = None) -> L.LightningModule:
-    """The training module of ``model.name``: MOSPA here, a baseline from mospa.baselines."""
-    cfg_model = cfg["model"] if not isinstance(cfg, DictConfig) else cfg.model
-    name = cfg_model["name"]
-    if name == "mospa":
-        return MotionDiffusionModule(cfg, audio_dim=audio_dim, stats=stats)
-    from mospa.baselines import module_class
-
-    return module_class(name)(cfg, audio_dim=audio_dim, stats=stats)

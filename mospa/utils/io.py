@@ -45,3 +45,21 @@ def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
     with atomic_path(path) as tmp:
         tmp.write_text(text)
     return Path(path)
+
+
+def output_problem(path: str | os.PathLike, *, folder: bool = False) -> str | None:
+    """Why ``path`` cannot be written as an output file (``folder=True``: made or filled as an
+    output folder), phrased to follow the path in a message; None when it can."""
+    p = Path(path)
+    if folder and p.exists() and not p.is_dir():
+        return "is a file, not a folder"
+    if not folder and p.is_dir():
+        return "is an existing folder; give a file name"
+    anc = p if folder else p.parent
+    while not anc.exists() and anc != anc.parent:
+        anc = anc.parent
+    if not anc.is_dir():
+        return f"cannot be made: {anc} is a file, not a folder"
+    if not os.access(anc, os.W_OK | os.X_OK):
+        return f"cannot be written: no write permission in {anc}"
+    return None
