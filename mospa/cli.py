@@ -18,6 +18,21 @@ class CLIError(Exception):
     """An error to print without a traceback (the message says what to fix)."""
 
 
+def _at_least(flag: str, value: int | float | None, low: int | float, what: str = "a whole number") -> None:
+    """Refuse ``--flag value`` below ``low`` (None: the flag was left out)."""
+    if value is not None and not value >= low:  # (also refuses NaN)
+        raise CLIError(f"{flag} must be {what} >= {low}, got {value}")
+
+
+def _out(flag: str, path: str | None, folder: bool = False) -> None:
+    """Refuse an output path that is a folder (a file where ``folder``), or cannot be written."""
+    from mospa.utils.io import output_problem
+
+    problem = output_problem(path, folder=folder) if path else None
+    if problem:
+        raise CLIError(f"{flag} {path} {problem}")
+
+
 def _config(args: argparse.Namespace, extra: Sequence[str] = ()):
     from mospa.config import compose
 
@@ -43,6 +58,7 @@ def cmd_data_features(args):
     from mospa.config import config_beside, save_config
     from mospa.data.audio import features_command, recipe_options
 
+    _out("--out", args.out)
     cfg = _config(args)
     if bool(args.stereo) == bool(args.left or args.right):
         raise CLIError("give either --left L.wav --right R.wav, or --stereo S.wav")
@@ -65,6 +81,9 @@ def cmd_data_check(args):
 def cmd_data_synth(args):
     from mospa.synth.generate import synth_command
 
+    _at_least("--sequences", args.sequences, 1)
+    _at_least("--workers", args.workers, 1)
+    _out("--out", args.out, folder=True)
     overrides = [f"data.synth.dir={args.out}"]
     if args.sequences is not None:
         overrides.append(f"data.synth.sequences={args.sequences}")
@@ -97,6 +116,8 @@ def cmd_sample(args):
 def cmd_eval(args):
     from mospa.evaluation import eval_command
 
+    _at_least("--repeats", args.repeats, 1)
+    _out("--out", args.out, folder=True)
     return eval_command(args.ckpt, args.evaluator, args.repeats, args.out, list(args.overrides))
 
 
@@ -109,6 +130,8 @@ def cmd_run(args):
 def cmd_sweep_run(args):
     from mospa.sweeps import sweep_run_command
 
+    _at_least("--workers", args.workers, 1)
+    _at_least("--retries", args.retries, 0)
     return sweep_run_command(
         args.file, workers=args.workers, gpus=args.gpus, shard=args.shard, dry_run=args.dry_run,
         out=args.out, retries=args.retries, seed=args.seed, overrides=args.overrides,
@@ -147,6 +170,7 @@ def cmd_export(args):
 def cmd_demo(args):
     from mospa.demo import demo_command
 
+    _out("--out", args.out, folder=True)
     return demo_command(args.out, overrides=list(args.overrides))
 
 
@@ -155,6 +179,8 @@ def cmd_report(args):
 
     if args.overrides:
         raise CLIError(f"mospa report takes no config overrides (got {' '.join(args.overrides)})")
+    _at_least("--max-media", args.max_media, 0)
+    _out("--out", args.out)
     try:
         return report_command(args.dir, args.out, media=args.media or (), evals=args.eval or (),
                               title=args.title, max_media=args.max_media)
@@ -302,9 +328,9 @@ def _user_errors() -> tuple[type[BaseException], ...]:
     """Exceptions whose message is written for the user (file named, fix said)."""
     errs: list[type[BaseException]] = [FileNotFoundError]
     try:
-        from mospa.training.run import TrainingError
+        from mospa.runs import CheckpointError, TrainingError
 
-        errs.append(TrainingError)
+        errs += [TrainingError, CheckpointError]
         from mospa.sampling import SamplingError
 
         errs.append(SamplingError)

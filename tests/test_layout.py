@@ -61,6 +61,10 @@ def test_flat_poses_are_read(sam):
         ("nan_audio", "NaN or infinite samples"),
         ("missing_motion", ".npz: motion file is missing"),
         ("empty_wav", "empty"),
+        ("truncated_wav", "truncated"),
+        ("random_npz", "motion file is corrupt"),
+        ("truncated_npz", "motion file is corrupt"),
+        ("empty_npz", "motion file is corrupt"),
     ],
 )
 def test_each_problem_is_named(sam, breakage, expect):
@@ -89,9 +93,18 @@ def test_each_problem_is_named(sam, breakage, expect):
         mot.unlink()
     elif breakage == "empty_wav":
         sf.write(left, np.zeros(0, np.float32), sr)
+    elif breakage == "truncated_wav":  # the header still promises the whole clip
+        left.write_bytes(left.read_bytes()[:2000])
+    elif breakage == "random_npz":
+        mot.write_bytes(np.random.default_rng(0).bytes(3000))
+    elif breakage == "truncated_npz":
+        mot.write_bytes(mot.read_bytes()[:500])
+    elif breakage == "empty_npz":
+        mot.write_bytes(b"")
     rep = _check(root)
     assert not rep.ok
     assert any(expect in p for p in rep.problems), rep.problems
+    assert not any("allow_pickle" in p for p in rep.problems), rep.problems
     assert any(sid in p for p in rep.problems)
     with pytest.raises(DatasetError, match=sid):
         rep.raise_if_bad()

@@ -807,11 +807,55 @@ def extract_features(
 # --------------------------------------------------------------------------------------------
 
 
+def wav_truncation(path: str | os.PathLike) -> str | None:
+    """Why a RIFF/WAVE file is cut off (its data chunk is shorter than its header says), or None.
+
+    libsndfile reads such a file as the shorter clip it holds, silently; this reads the header.
+    Files that are not RIFF/WAVE, and streamed headers whose data size is unset (0 or
+    0xFFFFFFFF), are left to libsndfile."""
+    import struct
+
+    path = Path(path)
+    try:
+        size = path.stat().st_size
+        with open(path, "rb") as fh:
+            head = fh.read(12)
+            if len(head) < 12 or head[:4] != b"RIFF" or head[8:12] != b"WAVE":
+                return None
+            rate, block = 0, 0
+            while True:
+                chunk = fh.read(8)
+                if len(chunk) < 8:
+                    return None
+                cid, csize = chunk[:4], struct.unpack("<I", chunk[4:])[0]
+                start = fh.tell()
+                if cid == b"fmt ":
+                    fmt = fh.read(min(csize, 16))
+                    if len(fmt) >= 14:
+                        rate, block = struct.unpack("<I", fmt[4:8])[0], struct.unpack("<H", fmt[12:14])[0]
+                elif cid == b"data":
+                    if csize in (0, 0xFFFFFFFF):
+                        return None
+                    have = size - start
+                    if have >= csize:
+                        return None
+                    if rate and block:
+                        return (f"is truncated: its header promises {csize / block / rate:.3f} s of audio, "
+                                f"the file holds {have / block / rate:.3f} s (cut off while copying or downloading?)")
+                    return f"is truncated: its header promises {csize} bytes of audio, the file holds {have}"
+                fh.seek(start + csize + (csize & 1))
+    except (OSError, struct.error):
+        return None
+
+
 def _read(path: str | os.PathLike, channels: int, target_sr: int) -> np.ndarray:
     """Read ``path`` as float32 (channels, n) at ``target_sr``, with errors naming the file."""
     path = Path(path)
     if not path.is_file():
         raise AudioError(f"{path}: audio file not found")
+    cut = wav_truncation(path)
+    if cut:
+        raise AudioError(f"{path}: {cut}")
     try:
         data, sr = sf.read(str(path), dtype="float32", always_2d=True)
     except Exception as exc:  # soundfile raises its own LibsndfileError / RuntimeError

@@ -156,16 +156,37 @@ def index_dataset(
     return out
 
 
+def _read_npz(path: Path) -> dict[str, np.ndarray]:
+    """The arrays of an npz archive; an empty, truncated, damaged or non-npz file is reported as
+    corrupt (never by numpy's pickle hint: a motion file holds plain arrays only)."""
+    import zipfile
+
+    size = path.stat().st_size
+    if size == 0:
+        raise DatasetError(f"{path}: motion file is corrupt: it is empty (0 bytes); replace it with the dataset's copy")
+    with open(path, "rb") as fh:
+        magic = fh.read(4)
+    if magic != b"PK\x03\x04":
+        raise DatasetError(f"{path}: motion file is corrupt: not an npz archive ({size} bytes); "
+                           f"replace it with the dataset's copy")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return {k: np.asarray(z[k]) for k in z.files}
+    except ValueError as e:
+        if "pickle" in str(e):  # an object array inside: not a SAM motion file
+            raise DatasetError(f"{path}: motion file is corrupt: it holds Python objects, not plain arrays") from None
+        raise DatasetError(f"{path}: motion file is corrupt ({e}); replace it with the dataset's copy") from None
+    except (zipfile.BadZipFile, EOFError, OSError, KeyError) as e:
+        raise DatasetError(f"{path}: motion file is corrupt: truncated or damaged npz ({e or type(e).__name__}); "
+                           f"replace it with the dataset's copy") from None
+
+
 def load_motion(path: Path) -> dict[str, np.ndarray]:
     """Read ``motion/{id}.npz``: poses as (N, 55, 3), trans (N, 3), betas, sound_source."""
     path = Path(path)
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            data = {k: np.asarray(z[k]) for k in z.files}
-    except FileNotFoundError:
-        raise DatasetError(f"{path}: motion file is missing") from None
-    except Exception as e:
-        raise DatasetError(f"{path}: cannot read motion npz ({e})") from None
+    if not path.is_file():
+        raise DatasetError(f"{path}: motion file is missing")
+    data = _read_npz(path)
     missing = [k for k in MOTION_KEYS if k not in data]
     if missing:
         raise DatasetError(f"{path}: missing key(s) {', '.join(missing)}; has {', '.join(sorted(data))}")
@@ -196,6 +217,8 @@ def load_motion(path: Path) -> dict[str, np.ndarray]:
 def _check_ears(seq: SequenceFiles) -> tuple[list[str], float | None]:
     import soundfile as sf
 
+    from mospa.data.audio import wav_truncation
+
     problems: list[str] = []
     infos = []
     for ear, path in (("left", seq.left), ("right", seq.right)):
@@ -211,6 +234,9 @@ def _check_ears(seq: SequenceFiles) -> tuple[list[str], float | None]:
             problems.append(f"{path}: has {info.channels} channels; each ear file must be mono")
         if info.frames == 0:
             problems.append(f"{path}: is empty (0 samples)")
+        cut = wav_truncation(path)
+        if cut:
+            problems.append(f"{path}: {cut}")
         infos.append((path, info))
     if len(infos) == 2:
         (pl, il), (pr, ir) = infos
