@@ -440,19 +440,39 @@ def ensure_evaluator(cfg, dm):
     return ev, dm
 
 
+SCORE_CHECKPOINTS = ("best", "last")
+
+
+def scored_checkpoint(run_dir: Path, rule: str, monitor: str) -> tuple[Path, str]:
+    """The checkpoint ``mospa run`` scores under ``run.score_checkpoint`` (best | last), and why."""
+    folder = Path(run_dir) / "checkpoints"
+    last = folder / "last.ckpt"
+    if rule == "last":
+        return last, "run.score_checkpoint=last: the last epoch's weights, as the release scores a fixed late checkpoint"
+    best = sorted(folder.glob("best-*.ckpt"))
+    if best:
+        return best[-1], f"run.score_checkpoint=best: the best {monitor} on the validation split (train.monitor)"
+    return last, f"run.score_checkpoint=best, but no best-*.ckpt was written (was {monitor} logged?): the last one"
+
+
 def run_command(overrides: list[str]) -> int:
-    """``mospa run``: train, then evaluate the best-by-validation checkpoint into run.dir."""
+    """``mospa run``: train, then evaluate the checkpoint ``run.score_checkpoint`` names into run.dir."""
     from mospa.config import compose
     from mospa.data.datamodule import SAMDataModule
     from mospa.sampling import load_checkpoint
     from mospa.training.run import train
 
     cfg = compose(overrides)
+    if cfg.run.score_checkpoint not in SCORE_CHECKPOINTS:
+        raise EvaluationError(f"run.score_checkpoint={cfg.run.score_checkpoint!r}: expected one of {SCORE_CHECKPOINTS}")
     dm = SAMDataModule(cfg.data, cfg.body)
     run_dir = train(cfg, datamodule=dm)
     dm.prepare_data()
-    best = sorted((run_dir / "checkpoints").glob("best-*.ckpt"))
-    ckpt = best[-1] if best else run_dir / "checkpoints" / "last.ckpt"
+    ckpt, why = scored_checkpoint(run_dir, cfg.run.score_checkpoint, cfg.train.monitor)
+    info_path = run_dir / "run.json"
+    info = json.loads(info_path.read_text()) if info_path.is_file() else {}
+    info["scored_checkpoint"] = {"path": str(ckpt.relative_to(run_dir)), "why": why}
+    info_path.write_text(json.dumps(info, indent=2))
     module = load_checkpoint(ckpt)
     dm.setup("test")
     evaluator, edm = ensure_evaluator(cfg, dm)
@@ -468,7 +488,7 @@ def run_command(overrides: list[str]) -> int:
         if wb is not None:
             wb.finish()
     print(_table_markdown(result))
-    print(f"run folder: {run_dir} (eval.json, eval.md, eval.csv; evaluated {ckpt.name})")
+    print(f"run folder: {run_dir} (eval.json, eval.md, eval.csv; evaluated {ckpt.name}: {why})")
     return 0
 
 

@@ -269,6 +269,11 @@ def weights_at_epoch(
 ) -> dict[str, float]:
     """Loss weights at `epoch`, a pure function of it.
 
+    Epochs count from 1 here, in `epoch` and in the entries alike: the release's convention
+    (its loop tests ``self.epoch >= 5000`` with epoch = 0-based index + 1). A Lightning
+    caller passes ``current_epoch + 1`` (see MotionDiffusionModule.loss_weights), so the
+    paper's entry at 5000 is in force from 0-based epoch 4999 on.
+
     Start from `base`; apply every schedule entry ({epoch: int, weights: {term: w}}) whose
     epoch <= the current epoch, in epoch order (entries with equal epochs in list order), so
     later entries override earlier ones. Every entry is validated whether or not it applies.

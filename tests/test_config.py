@@ -88,3 +88,29 @@ def test_repository_configs_compose():
         for name in names:
             cfg = compose([f"{group}={name}"])
             assert cfg.choices[group] == name
+
+
+def test_config_show_ablation_steps4_trains_at_4_steps(capsys):
+    """The paper's 4-step row is a model trained with 4 diffusion steps (the release's
+    --diffusion_steps), sampled on that same schedule: no respacing."""
+    import yaml
+
+    from mospa.cli import main
+
+    assert main(["config", "show", "ablation=steps4"]) == 0
+    shown = yaml.safe_load(capsys.readouterr().out)
+    assert shown["diffusion"]["steps"] == 4 and shown["diffusion"]["sample_steps"] == 4
+
+
+def test_paper_experiment_is_the_release_protocol():
+    """experiment=paper: raw weights (the EMA kept, not used), the last checkpoint scored, and
+    checkpoints selected on a validation quantity no loss schedule changes."""
+    paper = compose(["experiment=paper"])
+    assert paper.optim.use_ema is False and paper.optim.ema_decay == 0.995
+    assert paper.run.score_checkpoint == "last"
+    assert paper.train.monitor == "val/loss_unweighted"
+    assert compose(["experiment=paper", "optim=paper_ema"]).optim.use_ema is True
+    # outside experiment=paper mospa's own choices stay: EMA weights, the best checkpoint
+    for other in ([], ["experiment=demo"]):
+        cfg = compose(other)
+        assert cfg.optim.use_ema is True and cfg.run.score_checkpoint == "best"

@@ -220,6 +220,8 @@ def test_paper_schedule():
     ones = {name: 1.0 for name in ("data", "geo", "foot", "traj", "rot")}
     raised = {**ones, "traj": 3.0, "rot": 3.0}
     assert L.weights_at_epoch(base, sched, 0) == ones
+    # epochs count from 1 here (the release's `epoch >= 5000`, epoch = index + 1); the module
+    # passes current_epoch + 1 (tests/test_training.py)
     assert L.weights_at_epoch(base, sched, 4999) == ones
     assert L.weights_at_epoch(base, sched, 5000) == raised
     assert L.weights_at_epoch(base, sched, 5999) == raised

@@ -49,7 +49,10 @@ def test_loss_weights_follow_the_paper_schedule(sam):
     cfg = compose([*TINY, f"data.root={sam}", "loss=paper"])
     m = MotionDiffusionModule(cfg, audio_dim=10)
     assert m.loss_weights(0) == {"data": 1, "geo": 1, "foot": 1, "traj": 1, "rot": 1}
-    assert m.loss_weights(4999)["traj"] == 1 and m.loss_weights(5000)["traj"] == 3
+    # loss_weights takes Lightning's 0-based epoch; loss.schedule counts epochs from 1, as the
+    # release's `if self.epoch >= 5000` (epoch = index + 1): the raise starts at index 4999.
+    assert m.loss_weights(4998)["traj"] == 1 and m.loss_weights(4999)["traj"] == 3
+    assert m.loss_weights(4999)["rot"] == 3 and m.loss_weights(4998)["rot"] == 1
     assert m.loss_weights(5999)["rot"] == 3 and m.loss_weights(5999)["data"] == 1
     off = MotionDiffusionModule(compose([*TINY, "loss.terms=[data,traj]"]), audio_dim=10)
     assert off.loss_weights(0)["geo"] == 0 and off.loss_weights(0)["traj"] == 1
@@ -57,7 +60,7 @@ def test_loss_weights_follow_the_paper_schedule(sam):
 
 def test_train_writes_run_folder_logs_and_checkpoints(sam, tmp_path):
     run = tmp_path / "run"
-    out = train(tiny_cfg(sam, run, "loss.schedule=[{epoch: 1, weights: {traj: 3.0}}]"))
+    out = train(tiny_cfg(sam, run, "loss.schedule=[{epoch: 2, weights: {traj: 3.0}}]"))
     assert out == run.resolve()
     for name in ("config.yaml", "run.json", "metrics.csv", "checkpoints/last.ckpt"):
         assert (run / name).is_file(), name
@@ -65,7 +68,14 @@ def test_train_writes_run_folder_logs_and_checkpoints(sam, tmp_path):
     assert list((run / "wandb").glob("offline-run-*"))
     rows = read_metrics(run)
     epochs = [r for r in rows if r.get("loss_weight/traj")]
-    assert [float(r["loss_weight/traj"]) for r in epochs] == [1.0, 3.0]
+    assert [float(r["loss_weight/traj"]) for r in epochs] == [1.0, 3.0]  # 1-based epoch 2 = index 1
+    # checkpoints are chosen on val/loss_unweighted, the plain sum of the validation terms
+    vals = [r for r in rows if r.get("val/loss_unweighted")]
+    assert len(vals) == 2
+    for r in vals:
+        parts = sum(float(r[f"val/{k}"]) for k in ("data", "geo", "foot", "traj", "rot"))
+        assert float(r["val/loss_unweighted"]) == pytest.approx(parts, rel=1e-5)
+    assert float(vals[1]["val/loss"]) > float(vals[1]["val/loss_unweighted"])  # traj counts 3x there
     for term in ("data", "geo", "foot", "traj", "rot"):
         assert any(r.get(f"train/{term}") for r in rows), term
     assert any(r.get("val/recon_mpjpe_mm") for r in rows)
@@ -138,6 +148,153 @@ def test_nan_loss_names_step_and_clips(sam):
     }
     with pytest.raises(FloatingPointError, match=r"global step 0.*0010.*0011"):
         m.training_step(batch, 0)
+
+
+def _batch(b=2, t=240, audio_dim=4, genre=(1, 2)):
+    g = torch.Generator().manual_seed(0)
+    return {
+        "motion": 0.1 * torch.randn(b, t, 300, generator=g), "audio": torch.randn(b, t, audio_dim, generator=g),
+        "ssl": torch.randn(b, t, 3, generator=g), "genre": torch.tensor(genre[:b], dtype=torch.long),
+        "id": [f"00{i}" for i in range(b)], "start": torch.zeros(b, dtype=torch.long),
+    }
+
+
+class SpyNet(torch.nn.Module):
+    """A denoiser that records the genre and the drop mask of every call."""
+
+    def __init__(self):
+        super().__init__()
+        self.w = torch.nn.Parameter(torch.zeros(()))
+        self.calls: list[dict] = []
+
+    def forward(self, x, t, audio, ssl, genre, drop=None):
+        self.calls.append({"genre": genre.clone(), "drop": None if drop is None else sorted(k for k, v in drop.items() if v.all())})
+        return x * self.w
+
+
+def test_selection_quantity_is_the_same_across_the_schedule_switch(sam, monkeypatch):
+    """val/loss changes when loss=paper raises traj and rot; val/loss_unweighted does not, and it
+    counts a term that is off before the switch."""
+    cfg = compose([*TINY, f"data.root={sam}", "loss=paper", "loss.weights.traj=0.0"])
+    m = MotionDiffusionModule(cfg, audio_dim=4).eval()
+    assert m.selection_terms() == ("data", "geo", "foot", "traj", "rot")
+    epoch = {"now": 4998}
+    monkeypatch.setattr(MotionDiffusionModule, "current_epoch", property(lambda self: epoch["now"]))
+    batch = _batch()
+    with torch.no_grad():
+        before, terms_before, w = m._losses(m.net, batch, train=False)
+        assert w["traj"] == 0 and "traj" in terms_before  # computed for the selection sum
+        epoch["now"] = 4999
+        after, terms_after, w2 = m._losses(m.net, batch, train=False)
+    assert w2["traj"] == 3 and w2["rot"] == 3
+    assert not torch.isclose(before, after)  # val/loss jumps at the switch
+    for k in m.selection_terms():
+        torch.testing.assert_close(terms_before[k], terms_after[k])  # the unweighted terms do not
+    # a term weighted 0 throughout is not in it
+    off = MotionDiffusionModule(compose([*TINY, "loss.weights.foot=0.0"]), audio_dim=4)
+    assert off.selection_terms() == ("data", "geo", "traj", "rot")
+
+
+def test_mask_genre_keeps_the_token_and_gives_every_clip_genre_0(sam):
+    cfg = compose([*TINY, f"data.root={sam}", "ablation=no_genre"])
+    m = MotionDiffusionModule(cfg, audio_dim=4)
+    assert m.cfg.model.use_genre and m.net.__class__.__name__ == "MOSPADenoiser"  # the token stays
+    spy = m.net = SpyNet()
+    m._losses(m.net, _batch(), train=True)
+    m.generate(_batch(), steps=2)
+    assert spy.calls and all(c["genre"].tolist() == [0, 0] for c in spy.calls)
+    plain = MotionDiffusionModule(compose([*TINY, f"data.root={sam}"]), audio_dim=4)
+    spy = plain.net = SpyNet()
+    plain._losses(plain.net, _batch(), train=True)
+    assert spy.calls[0]["genre"].tolist() == [1, 2]
+    with pytest.raises(ValueError, match="mask_genre"):  # a baseline does not read it: refused
+        MotionDiffusionModule(compose([*TINY, "model=edge", "model.mask_genre=true"]), audio_dim=4)
+
+
+def test_guidance_drops_only_what_training_dropped(sam):
+    # the release drops audio only (p = 0.1): the unconditional pass drops audio, not SSL or genre
+    m = MotionDiffusionModule(compose([*TINY, f"data.root={sam}", "optim.use_ema=false"]), audio_dim=4)
+    spy = m.net = SpyNet()
+    m.generate(_batch(), steps=2, guidance=2.0)
+    assert [c["drop"] for c in spy.calls] == [["audio"], None] * 2  # unconditional, conditional per step
+    # EDGE-style whole-condition dropout: all three
+    together = MotionDiffusionModule(compose([*TINY, "diffusion.cond_drop_together=true", "optim.use_ema=false"]),
+                                     audio_dim=4)
+    spy = together.net = SpyNet()
+    together.generate(_batch(), steps=1, guidance=2.0)
+    assert spy.calls[0]["drop"] == ["audio", "genre", "ssl"]
+    # nothing dropped in training: guidance is refused, naming the keys to set
+    never = compose([*TINY, "diffusion.cond_drop={audio: 0.0, ssl: 0.0, genre: 0.0}", "optim.use_ema=false"])
+    n = MotionDiffusionModule(never, audio_dim=4)
+    n.net = SpyNet()
+    with pytest.raises(ValueError, match=r"diffusion\.cond_drop\.audio"):
+        n.generate(_batch(), steps=1, guidance=2.0)
+    assert n.generate(_batch(), steps=1, guidance=1.0).shape == (2, 240, 300)  # no guidance: fine
+    # the baselines' sampler arguments follow the same rule
+    from mospa.baselines.base import BaselineModule
+    from mospa.losses import LOSS_TERMS
+
+    class Tiny(BaselineModule):
+        TERMS = LOSS_TERMS
+
+        def build(self):
+            self.net["denoiser"] = torch.nn.Linear(1, 1)
+
+    assert Tiny(compose(TINY), audio_dim=4).sample_kwargs(guidance=2.0)["guidance_keys"] == ("audio",)
+    with pytest.raises(ValueError, match="never trained"):
+        Tiny(never, audio_dim=4).sample_kwargs(guidance=2.0)
+
+
+def test_paper_samples_and_validates_with_the_raw_weights(sam):
+    sizes = [t for t in TINY if t.startswith("model.")]
+    m = MotionDiffusionModule(compose(["experiment=paper", *sizes]), audio_dim=4)
+    assert m.sampling_net() is m.net and isinstance(m.ema.net, type(m.net))  # the EMA is kept, unused
+    ema = MotionDiffusionModule(compose(["experiment=paper", "optim=paper_ema", *sizes]), audio_dim=4)
+    assert ema.sampling_net() is ema.ema.net
+
+
+def test_mospa_run_scores_the_checkpoint_the_config_names(tmp_path, monkeypatch):
+    """experiment=paper scores last.ckpt (the release's fixed late checkpoint), otherwise the best
+    by train.monitor; run.json says which and why."""
+    import json
+
+    import mospa.data.datamodule as D
+    import mospa.evaluation as E
+    import mospa.sampling as S
+    import mospa.training.run as R
+
+    run = tmp_path / "run"
+    (run / "checkpoints").mkdir(parents=True)
+    for name in ("best-0003.ckpt", "last.ckpt"):
+        (run / "checkpoints" / name).write_text("x")
+    (run / "run.json").write_text(json.dumps({"model": "mospa"}))
+    loaded = []
+
+    class DM:
+        def __init__(self, *a, **k):
+            pass
+
+        def prepare_data(self):
+            pass
+
+        def setup(self, stage):
+            pass
+
+    monkeypatch.setattr(D, "SAMDataModule", DM)
+    monkeypatch.setattr(R, "train", lambda cfg, datamodule=None: run)
+    monkeypatch.setattr(S, "load_checkpoint", lambda p: loaded.append(Path(p).name) or object())
+    monkeypatch.setattr(E, "ensure_evaluator", lambda cfg, dm: (None, None))
+    monkeypatch.setattr(E, "evaluate", lambda *a, **k: {"rows": []})
+    monkeypatch.setattr(E, "_table_markdown", lambda result: "")
+    assert E.run_command(["experiment=paper", "logger.wandb.enabled=false"]) == 0
+    info = json.loads((run / "run.json").read_text())
+    assert loaded == ["last.ckpt"] and info["model"] == "mospa"
+    assert info["scored_checkpoint"]["path"] == "checkpoints/last.ckpt" and "release" in info["scored_checkpoint"]["why"]
+    assert E.run_command(["logger.wandb.enabled=false"]) == 0
+    info = json.loads((run / "run.json").read_text())
+    assert loaded[-1] == "best-0003.ckpt" and "val/loss_unweighted" in info["scored_checkpoint"]["why"]
+    with pytest.raises(E.EvaluationError, match="score_checkpoint"):
+        E.run_command(["run.score_checkpoint=first"])
 
 
 @pytest.fixture(scope="module")

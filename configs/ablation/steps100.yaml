@@ -1,7 +1,7 @@
-# Ablation row "steps100": 100 diffusion steps (paper: FID 8.456).
-# These are SAMPLING steps: the model still trains with diffusion.steps=1000 (the release) and
-# is sampled on a schedule respaced to 100 steps (REFERENCE: the paper's 100- and 4-step
-# results "need respacing"). Training is identical to "full" (same seed), so this row can also
-# be had by evaluating the full run's checkpoint with diffusion.sample_steps=100.
+# Ablation row "steps100": a model TRAINED with 100 diffusion steps (paper: FID 8.456), as the
+# release built it (its --diffusion_steps is a training argument; evaluation builds a fresh
+# 100-step cosine schedule and samples every step of it, no respacing). Respacing the full
+# 1000-step model to 100 sampling steps is the separate row "respaced100".
 diffusion:
+  steps: 100
   sample_steps: 100

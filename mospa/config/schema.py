@@ -181,6 +181,9 @@ class ModelConfig:
     norm_first: bool = False
     audio_hidden: int = 1024
     use_genre: bool = True
+    # The release's mask_genre (MOSPA): keep the genre token but give every clip genre 0, in
+    # training and sampling. use_genre=false removes the token instead.
+    mask_genre: bool = False
     use_ssl: bool = True
     # per_frame (unit vector each frame), none (metres), release_time (the release's defect).
     ssl_norm: str = "per_frame"
@@ -229,6 +232,7 @@ class LossConfig:
     terms: List[str] = field(default_factory=list)
     weights: Dict[str, float] = field(default_factory=dict)
     # From each entry's epoch on, its weights replace the base ones (pure function of the epoch).
+    # Epochs count from 1, as in the release: epoch 5000 = Lightning's 0-based epoch 4999.
     schedule: List[LossScheduleEntry] = field(default_factory=list)
     # Ground-truth foot speed (metres per 30-fps frame) under which a foot counts as planted.
     foot_threshold: float = 0.01
@@ -257,8 +261,10 @@ class TrainConfig:
     # Every N epochs: sample a few validation clips and log their reconstruction error.
     sample_every_n_epochs: int = 50
     sample_clips: int = 4
-    # Checkpoint selection (never the test split).
-    monitor: str = "val/loss"
+    # Checkpoint selection (never the test split). val/loss_unweighted: the sum of the loss
+    # terms at weight 1, which no loss.schedule changes (val/loss does: loss=paper raises traj
+    # and rot at epoch 5000, so a "best" val/loss is almost surely from before the raise).
+    monitor: str = "val/loss_unweighted"
     monitor_mode: str = "min"
     # Optional evaluator checkpoint: when set, the clips sampled every sample_every_n_epochs
     # also give val/FID and val/R@1 (with the same metric classes as mospa eval).
@@ -326,8 +332,14 @@ class RunConfig:
     dir: Optional[str] = None
     seed: int = 1024
     name: Optional[str] = None
+    # Which checkpoint `mospa run` scores: best (by train.monitor on the validation split) or
+    # last (the release scores a fixed late checkpoint; experiment=paper). Recorded in run.json.
+    score_checkpoint: str = "best"
 
 
+    # A run.dir that already holds a run is refused unless train.resume continues it; true
+    # empties that folder first and starts afresh.
+    overwrite: bool = False
 @dataclass
 class EvaluatorConfig:
     """The audio/motion embedding network behind R-precision, FID and Diversity
@@ -337,12 +349,6 @@ class EvaluatorConfig:
     # kept only to reproduce its numbers (recorded in the checkpoint, warned about).
     protocol: str = "mospa"
     # Fraction of the training pool's sequences (whole sequences, seeded by run.seed) held out
-    # A run.dir that already holds a run is refused unless train.resume continues it; true
-    # empties that folder first and starts afresh.
-    overwrite: bool = False
-    # Which checkpoint `mospa run` scores: best (by train.monitor on the validation split) or
-    # last (the release scores a fixed late checkpoint; experiment=paper). Recorded in run.json.
-    score_checkpoint: str = "best"
     # to monitor val/loss; 0 = no validation. Held-out sequences are not trained on.
     holdout: float = 0.1
     margin: float = 10.0

@@ -95,6 +95,9 @@ class MotionDiffusionModule(L.LightningModule):
         self.audio_dim = int(audio_dim)
         self.seq_len = int(self.cfg.data.window)
         self.skeleton = build_skeleton_for_losses(self.cfg.body)
+        if self.cfg.model.get("mask_genre") and self.cfg.model.name != "mospa":
+            raise ValueError(f"model.mask_genre is MOSPA's (the release's genre ablation); model.name={self.cfg.model.name} "
+                             f"does not read it: use model.use_genre=false, or leave mask_genre false")
         unknown = [t for t in self.cfg.loss.terms if t not in self.TERMS]
         if unknown:
             raise ValueError(
@@ -145,14 +148,14 @@ class MotionDiffusionModule(L.LightningModule):
             return {k: one for k in CONDITIONS}
         return condition_dropout_masks(batch_size, probs, device=device)
 
-    def to_model_space(self, motion: Tensor) -> Tensor:
-        """300-d motion in metres -> the space the diffusion samples in (for inpainting)."""
     def guidance_keys(self, scale: float) -> tuple[str, ...]:
         """Conditions the unconditional pass of guidance drops: those training dropped with
         p > 0 (diffusion.cond_drop); a scale != 1 is refused when there are none."""
         d = self.cfg.diffusion
         return guidance_conditions(scale, d.cond_drop, bool(d.cond_drop_together), CONDITIONS)
 
+    def to_model_space(self, motion: Tensor) -> Tensor:
+        """300-d motion in metres -> the space the diffusion samples in (for inpainting)."""
         return self.normalize(motion)
 
     def denormalize(self, x: Tensor) -> Tensor:
@@ -164,9 +167,11 @@ class MotionDiffusionModule(L.LightningModule):
     def sampling_net(self) -> nn.Module:
         return self.ema.net if self.cfg.optim.use_ema else self.net
 
-    @staticmethod
-    def cond_of(batch: Mapping[str, Any]) -> dict[str, Tensor]:
-        return {k: batch[k] for k in CONDITIONS}
+    def cond_of(self, batch: Mapping[str, Any]) -> dict[str, Tensor]:
+        cond = {k: batch[k] for k in CONDITIONS}
+        if self.cfg.model.get("mask_genre"):  # the release's mask_genre: the token stays, genre 0 for all
+            cond["genre"] = torch.zeros_like(cond["genre"])
+        return cond
 
     @staticmethod
     def model_fn(net: nn.Module):
@@ -177,13 +182,31 @@ class MotionDiffusionModule(L.LightningModule):
 
         return fn
 
+    def _loss_schedule(self) -> list:
+        return OmegaConf.to_container(self.cfg.loss.schedule, resolve=True) if self.cfg.loss.schedule else []
+
     def loss_weights(self, epoch: int | None = None) -> dict[str, float]:
-        """Weights in force at ``epoch`` (default: the current one); a pure function of it."""
+        """Weights in force at ``epoch`` (default: the current one); a pure function of it.
+
+        ``epoch`` is Lightning's 0-based ``current_epoch``; ``loss.schedule`` entries count
+        epochs from 1, as the release does (``if self.epoch >= 5000`` with epoch = index + 1),
+        so the paper's entry at 5000 is in force from index 4999 on."""
         epoch = self.current_epoch if epoch is None else epoch
-        base = dict(self.cfg.loss.weights)
-        schedule = OmegaConf.to_container(self.cfg.loss.schedule, resolve=True) if self.cfg.loss.schedule else []
-        w = weights_at_epoch(base, schedule, epoch, self.TERMS)
+        w = weights_at_epoch(dict(self.cfg.loss.weights), self._loss_schedule(), int(epoch) + 1, self.TERMS)
         return {k: (float(w.get(k, 0.0)) if k in self.cfg.loss.terms else 0.0) for k in self.TERMS}
+
+    def selection_terms(self) -> tuple[str, ...]:
+        """The terms of ``val/loss_unweighted``: every term of loss.terms weighted above 0 at
+        some epoch of the schedule. The set and their weights (all 1) never change during a
+        run, so checkpoints before and after a schedule switch compare on the same scale."""
+        base = dict(self.cfg.loss.weights)
+        schedule = self._loss_schedule()
+        starts = {1} | {int(e["epoch"]) for e in schedule}
+        live = set()
+        for at in starts:
+            w = weights_at_epoch(base, schedule, at, self.TERMS)
+            live |= {k for k, v in w.items() if float(v) > 0}
+        return tuple(k for k in self.TERMS if k in self.cfg.loss.terms and k in live)
 
     def _noise_for(self, batch, x0: Tensor, generator: torch.Generator | None, per_sample_seed: bool):
         """Timesteps and noise: random in training; fixed per clip id in validation."""
@@ -208,9 +231,12 @@ class MotionDiffusionModule(L.LightningModule):
         t, noise = self._noise_for(batch, x0, None, per_sample_seed=not train)
         xt = self.diffusion.q_sample(x0, t, noise)
         mask = self.drop_masks(b, x0.device) if train else None
-        pred = net(xt, t, batch["audio"], batch["ssl"], batch["genre"], drop=mask)
+        c = self.cond_of(batch)
+        pred = net(xt, t, c["audio"], c["ssl"], c["genre"], drop=mask)
         weights = self.loss_weights()
-        terms = [k for k in self.TERMS if weights[k] > 0]
+        # Validation also computes the terms of val/loss_unweighted that are off at this epoch.
+        keep = () if train else self.selection_terms()
+        terms = [k for k in self.TERMS if weights[k] > 0 or k in keep]
         losses = compute_losses(
             pred.float(), x0.float(), self.skeleton, terms, self.cfg.loss.foot_threshold,
             denormalize=self.denormalize if self.normalized else None,
@@ -257,6 +283,11 @@ class MotionDiffusionModule(L.LightningModule):
         total, losses, _ = self._losses(self.sampling_net(), batch, train=False)
         b = batch["motion"].shape[0]
         self.log("val/loss", total, on_epoch=True, prog_bar=True, batch_size=b, sync_dist=True)
+        # What checkpoints are selected on (train.monitor): weights that no schedule changes.
+        sel = [losses[k] for k in self.selection_terms() if k in losses]
+        if sel:
+            self.log("val/loss_unweighted", torch.stack([v.detach().float() for v in sel]).sum(),
+                     on_epoch=True, batch_size=b, sync_dist=True)
         for k, v in losses.items():
             self.log(f"val/{k}", v, on_epoch=True, batch_size=b, sync_dist=True)
         every = max(1, int(self.cfg.train.sample_every_n_epochs))
@@ -296,6 +327,7 @@ class MotionDiffusionModule(L.LightningModule):
         d = self.cfg.diffusion
         audio = cond_batch["audio"]
         shape = (audio.shape[0], audio.shape[1], 300)
+        guidance = float(d.guidance if guidance is None else guidance)
         x = self.diffusion.sample(
             self.model_fn(self.sampling_net()),
             shape,
@@ -315,7 +347,6 @@ class MotionDiffusionModule(L.LightningModule):
 
     def configure_optimizers(self):
         from mospa.optim import build_optimizer
-        guidance = float(d.guidance if guidance is None else guidance)
 
         o = self.cfg.optim
         opt = build_optimizer(self.net.parameters(), o, lr=o.lr)
