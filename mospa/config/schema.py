@@ -332,14 +332,14 @@ class RunConfig:
     dir: Optional[str] = None
     seed: int = 1024
     name: Optional[str] = None
+    # A run.dir that already holds a run is refused unless train.resume continues it; true
+    # empties that folder first and starts afresh.
+    overwrite: bool = False
     # Which checkpoint `mospa run` scores: best (by train.monitor on the validation split) or
     # last (the release scores a fixed late checkpoint; experiment=paper). Recorded in run.json.
     score_checkpoint: str = "best"
 
 
-    # A run.dir that already holds a run is refused unless train.resume continues it; true
-    # empties that folder first and starts afresh.
-    overwrite: bool = False
 @dataclass
 class EvaluatorConfig:
     """The audio/motion embedding network behind R-precision, FID and Diversity
