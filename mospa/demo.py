@@ -184,8 +184,10 @@ def demo_command(out: str | Path, overrides: list[str] | None = None) -> int:
     from mospa.sampling import load_checkpoint
 
     evaluator, edm = ensure_evaluator(cfg, dm)
-    module = load_checkpoint(run_dir / "checkpoints" / "last.ckpt")
-    result = evaluate(module, dm, evaluator, cfg, out / "eval", evaluator_dm=edm)
+    ckpt = run_dir / "checkpoints" / "last.ckpt"
+    module = load_checkpoint(ckpt)
+    result = evaluate(module, dm, evaluator, cfg, out / "eval", evaluator_dm=edm,
+                      checkpoint={"path": str(ckpt), "reason": "last (the demo scores its last checkpoint)"})
     print(_table_markdown(result))
     print(f"   {time.perf_counter() - t:.1f} s")
 

@@ -1,11 +1,19 @@
 """``mospa eval``: every metric of a trained model on the test split, with confidence intervals.
 
 The test split is generated ``eval.repeats`` times, each with its own seeded generator, in
-batches, at the configured step count and guidance. Per repeat every metric is computed once
-(R-precision with one seeded draw of pools, Diversity with one seeded draw of pairs, FID of
-that repeat's motion against the test motion); the table reports the mean over repeats and a
-95% t-interval (t_{0.975, R-1} std(ddof=1) / sqrt(R)). FID is also given pooled over every
-repeat's motion at once.
+batches, at the configured step count and guidance. What is scored is ``eval.scoring``
+(`mospa.metrics.scoring`): by default (``fk``, the release's scoring) every motion, generated,
+ground truth or reference row, is rebuilt by FK of its 6D rotations and root position on the
+model's skeleton, and every metric and the evaluator's motion input use that vector; ``raw``
+scores the network's own position and velocity channels. Foot skating is GMD's number
+(``skating_ratio_gmd``); skating, penetration and floating measure heights from a floor
+estimated from the ground truth (``eval.floor`` null) or given (``eval.floor``).
+
+Per repeat every metric is computed once (R-precision with one seeded draw of pools,
+Diversity with one seeded draw of pairs, FID of that repeat's motion against the test
+motion); the table reports the mean over repeats and a 95% t-interval
+(t_{0.975, R-1} std(ddof=1) / sqrt(R)). FID is also given pooled over every repeat's motion
+at once.
 
 Rows that make the table mean something:
 
@@ -15,9 +23,10 @@ Rows that make the table mean something:
 - **Mean pose**: the mean training frame, held still;
 - **model**: the checkpoint's samples.
 
-Writes ``eval.json`` (``{"protocol", "evaluator", "rows": [{"method", "metrics": {name:
-{"mean", "ci"}}}]}``), ``eval.md`` and ``eval.csv`` in the output folder, and logs a wandb
-Table when a wandb run is active.
+Writes ``eval.json`` (``{"protocol", "scoring", "checkpoint", "floor", "evaluator", "rows":
+[{"method", "metrics": {name: {"mean", "ci"}}}]}``), ``eval.md`` and ``eval.csv`` in the output
+folder, and logs a wandb Table when a wandb run is active. The protocol line says whether the
+dataset's ``ignore_list.txt`` was applied (the release applies none).
 """
 
 from __future__ import annotations
@@ -31,8 +40,9 @@ import numpy as np
 import torch
 from torch import Tensor
 
-LOWER_IS_BETTER = {"FID", "FID_pooled", "MPJPE", "MPJPE_root", "PA_MPJPE", "foot_skating", "PFC", "penetration_mm",
-                   "floating_mm", "facing_error_deg", "swap_yaw_diff_deg"}
+LOWER_IS_BETTER = {"FID", "FID_pooled", "MPJPE", "MPJPE_root", "PA_MPJPE", "M_MPJPE", "foot_skating",
+                   "foot_skating_inst", "PFC", "penetration_mm", "floating_mm", "facing_error_deg",
+                   "swap_yaw_diff_deg"}
 
 
 class EvaluationError(ValueError):
@@ -60,16 +70,24 @@ def _batched(fn: Callable[[dict], Tensor], data: dict, batch_size: int) -> Tenso
 
 
 class MetricSuite:
-    """All metrics of one set of motions against the test set (one repeat)."""
+    """All metrics of one set of motions against the test set (one repeat).
+
+    ``test["motion"]`` and the motions it is called with are the scored vectors (see
+    `mospa.metrics.scoring`). ``floor``: the ground height for skating, penetration and
+    floating; None = ``eval.floor``, or when that is null estimated from ``test["motion"]``.
+    """
 
     def __init__(self, cfg, evaluator, test: dict, source_world: Tensor, audio_emb: Tensor | None,
-                 real_emb: Tensor | None):
+                 real_emb: Tensor | None, floor: float | None = None):
+        from mospa.data.motion import positions_from_vector
+
         self.cfg = cfg
         self.evaluator = evaluator
         self.test = test
         self.source_world = source_world
         self.audio_emb = audio_emb
         self.real_emb = real_emb
+        self.floor, self.floor_source = floor_of(cfg, positions_from_vector(test["motion"].double()), floor)
 
     def __call__(self, motion: Tensor, seed: int, motion_emb: Tensor | None = None) -> dict[str, float]:
         from mospa.data.motion import positions_from_vector
@@ -102,17 +120,20 @@ class MetricSuite:
         apd = APD()
         apd.update(joints)
         out["APD"] = next(iter(_scalar_dict(apd.compute()).values()))
-        for mode, name in (("global", "MPJPE"), ("root_relative", "MPJPE_root"), ("procrustes", "PA_MPJPE")):
+        for mode, name in (("global", "MPJPE"), ("root_relative", "MPJPE_root"), ("procrustes", "PA_MPJPE"),
+                           ("mean", "M_MPJPE")):
             m = MPJPE(mode=mode)
             m.update(joints, gt_joints)
             out[name] = next(iter(_scalar_dict(m.compute()).values()))
-        fs = FootSkating()
+        fs = FootSkating(ground=self.floor)
         fs.update(joints)
-        out["foot_skating"] = _scalar_dict(fs.compute())["skating_ratio"]
+        skating = _scalar_dict(fs.compute())
+        out["foot_skating"] = skating["skating_ratio_gmd"]  # GMD's number: feet 10, 11, two-part test
+        out["foot_skating_inst"] = skating["skating_ratio"]  # joints 7, 8, 10, 11, instantaneous speed only
         pfc = PFC()
         pfc.update(joints)
         out["PFC"] = next(iter(_scalar_dict(pfc.compute()).values()))
-        pf = PenetrationFloating()
+        pf = PenetrationFloating(ground=self.floor)
         pf.update(joints)
         for k, v in _scalar_dict(pf.compute()).items():
             out[k if k.endswith("_mm") else f"{k}_mm"] = v
@@ -130,6 +151,54 @@ class MetricSuite:
         with torch.no_grad():
             return _batched(lambda b: self.evaluator.encode_motion(b["motion"]), {"motion": motion, "audio": motion},
                             self.cfg.eval.batch_size).double()
+
+
+def floor_of(cfg, gt_joints: Tensor, floor: float | None = None) -> tuple[float, str]:
+    """(floor height, how it was found): ``floor`` if given, else ``eval.floor``, else the
+    ``eval.floor_percentile``-th percentile of the ground truth's per-frame lowest foot joint."""
+    from mospa.metrics import estimate_floor
+
+    e = cfg.eval
+    if floor is None and e.get("floor") is not None:
+        floor = float(e.floor)
+    if floor is not None:
+        return float(floor), "given (eval.floor)"
+    q = float(e.get("floor_percentile", 5.0))
+    return estimate_floor(gt_joints, q), f"estimated: {q:g}th percentile of the ground truth's lowest foot joint"
+
+
+def ignore_list_note(dm, data_cfg) -> str:
+    """Whether the dataset's ignore list left sequences out (the release applies none)."""
+    from mospa.data.layout import SPLITS, read_id_list, split_file
+
+    name = data_cfg.get("ignore_list")
+    if not name:
+        return "ignore list not applied (data.ignore_list null, as the release)"
+    root = getattr(dm, "root", None)
+    path = Path(root) / name if root is not None else None
+    if path is None or not path.is_file():
+        return f"ignore list {name} applied, none in the dataset (nothing left out)"
+    ignored = set(read_id_list(path))
+    left = sum(1 for sp in SPLITS if split_file(Path(root), sp).is_file()
+               for i in read_id_list(split_file(Path(root), sp)) if i in ignored)
+    return (f"ignore list {name} applied: {left} listed sequence(s) left out of the splits "
+            f"(the release applies none; data.ignore_list=null to keep them)")
+
+
+def _checkpoint_info(checkpoint) -> dict | None:
+    if checkpoint is None:
+        return None
+    if isinstance(checkpoint, (str, Path)):
+        return {"path": str(checkpoint), "reason": None}
+    info = dict(checkpoint)
+    return {"path": str(info.get("path")) if info.get("path") is not None else None, "reason": info.get("reason"),
+            **{k: v for k, v in info.items() if k not in ("path", "reason")}}
+
+
+def _checkpoint_text(info: dict | None) -> str:
+    if not info:
+        return "not given"
+    return f"{info.get('path')}" + (f" ({info['reason']})" if info.get("reason") else "")
 
 
 def summarize_repeats(per_repeat: list[dict[str, float]], level: float = 0.95) -> dict[str, dict[str, float]]:
@@ -167,6 +236,13 @@ def _table_markdown(result: dict) -> str:
         lines.append(f"| {r['method']} | " + " | ".join(cells) + " |")
     note = (f"\nProtocol: {result['protocol']}; {result['repeats']} repeats, mean ± 95% t-interval; "
             f"{result['clips']} test clips; sampling {result['sampling']}; evaluator {result['evaluator']}.\n")
+    if "scoring" in result:
+        note += f"Scoring: {result['scoring']}.\n"
+    if "floor" in result:
+        f = result["floor"]
+        note += f"Floor: y = {f['height']:.4f} m ({f['source']}); foot_skating is GMD's skating_ratio_gmd.\n"
+    if "checkpoint" in result:
+        note += f"Checkpoint: {_checkpoint_text(result['checkpoint'])}.\n"
     return head + "\n".join(lines) + "\n" + note
 
 
@@ -181,10 +257,11 @@ def _write_outputs(result: dict, out: Path) -> None:
     write_text_atomic(out / "eval.md", _table_markdown(result))
     buf = io.StringIO()
     w = csv.writer(buf)
-    w.writerow(["method", "metric", "mean", "ci", "protocol"])
+    w.writerow(["method", "metric", "mean", "ci", "protocol", "scoring", "checkpoint"])
+    ckpt = _checkpoint_text(result.get("checkpoint"))
     for r in result["rows"]:
         for k, v in r["metrics"].items():
-            w.writerow([r["method"], k, v["mean"], v["ci"], result["protocol"]])
+            w.writerow([r["method"], k, v["mean"], v["ci"], result["protocol"], result.get("scoring"), ckpt])
     write_text_atomic(out / "eval.csv", buf.getvalue())
 
 
@@ -208,25 +285,46 @@ def evaluator_datamodule(cfg, dm, evaluator):
     return edm
 
 
-def evaluate(module, dm, evaluator, cfg, out: Path, progress: bool = True, evaluator_dm=None) -> dict:
+def _scoring_skeleton(module, cfg):
+    sk = getattr(module, "skeleton", None)
+    if sk is not None:
+        return sk
+    from mospa.training.module import build_skeleton_for_losses
+
+    return build_skeleton_for_losses(cfg.body)
+
+
+def evaluate(module, dm, evaluator, cfg, out: Path, progress: bool = True, evaluator_dm=None,
+             checkpoint=None) -> dict:
     """Evaluate ``module`` (a trained MotionDiffusionModule) on ``dm``'s test split.
 
-    ``evaluator_dm`` (default ``dm``) supplies the audio features the evaluator embeds."""
+    ``evaluator_dm`` (default ``dm``) supplies the audio features the evaluator embeds.
+    ``checkpoint``: the scored checkpoint, a path or ``{"path", "reason", ...}``, recorded in the
+    table."""
     from mospa.metrics import SwapConsistency
+    from mospa.metrics.scoring import DESCRIPTIONS, check_scoring, scored_motion
     from mospa.metrics.spatial import mirror_audio_features, mirror_ssl, ssl_to_world
 
     e = cfg.eval
+    scoring = check_scoring(e.get("scoring", "fk"))
+    skeleton = _scoring_skeleton(module, cfg)
+
+    def score(m: Tensor) -> Tensor:
+        return scored_motion(m, skeleton, scoring)
+
     t_start = time.perf_counter()
     timings = {"sampling": 0.0, "encoding": 0.0, "metrics": 0.0}
     test = _stack_split(dm.datasets["test"], e.max_clips)
     # Metrics judge motion in metres; a data module with data.normalize_motion serves
     # standardised windows, so undo that for the ground truth and the reference rows.
-    raw = (lambda m: dm.stats.denormalize(m).float()) if dm.stats is not None else (lambda m: m)
-    test["motion"] = raw(test["motion"])
+    metres = (lambda m: dm.stats.denormalize(m).float()) if dm.stats is not None else (lambda m: m)
+    test["motion"] = metres(test["motion"])
     n = test["motion"].shape[0]
     if n < 2:
         raise EvaluationError(f"the test split has {n} clip(s); evaluation needs at least 2")
     source_world = ssl_to_world(test["ssl"].double(), test["motion"].double())
+    # The ground truth is scored like every prediction: under fk, its FK on the same skeleton.
+    test["motion"] = score(test["motion"])
     audio_emb = real_emb = None
     if evaluator is not None:
         t0 = time.perf_counter()
@@ -244,10 +342,15 @@ def evaluate(module, dm, evaluator, cfg, out: Path, progress: bool = True, evalu
     guidance = float(cfg.diffusion.guidance if e.guidance is None else e.guidance)
     sampler = e.sampler or cfg.diffusion.sampler
 
+    def generate(batch: dict, gen: torch.Generator) -> Tensor:
+        """The model's samples as they are scored."""
+        return score(module.generate(batch, generator=gen, steps=steps, guidance=guidance, sampler=sampler).float())
+
     train_ds = dm.datasets["train"]
     rows: dict[str, list[dict[str, float]]] = {"Real motion": [], "Random training motion": [], "Mean pose": [], "model": []}
     pooled_emb = []
     mean_frame = torch.from_numpy(np.concatenate([s.motion for s in dm.splits["train"]]).mean(0)).float()
+    mean_pose = score(mean_frame.expand(1, test["motion"].shape[1], -1)).expand(n, -1, -1).clone()
     iterator = range(int(e.repeats))
     if progress:
         from mospa.utils.progress import track
@@ -258,8 +361,7 @@ def evaluate(module, dm, evaluator, cfg, out: Path, progress: bool = True, evalu
         seed = int(e.seed) + r
         g = torch.Generator().manual_seed(seed)
         t0 = time.perf_counter()
-        motion = _batched(lambda b: module.generate(b, generator=g, steps=steps, guidance=guidance, sampler=sampler),
-                          test, e.batch_size).float()
+        motion = _batched(lambda b: generate(b, g), test, e.batch_size)
         timings["sampling"] += time.perf_counter() - t0
         t0 = time.perf_counter()
         emb = suite.encode(motion) if evaluator is not None else None
@@ -280,9 +382,9 @@ def evaluate(module, dm, evaluator, cfg, out: Path, progress: bool = True, evalu
                 row["FID"] = next(iter(_scalar_dict(fid.compute()).values()))
             rows["Real motion"].append(row)
             pick = torch.randint(0, len(train_ds), (n,), generator=g).tolist()
-            rand_motion = raw(torch.stack([train_ds[i]["motion"] for i in pick]))
+            rand_motion = score(metres(torch.stack([train_ds[i]["motion"] for i in pick])))
             rows["Random training motion"].append(suite(rand_motion, seed))
-            rows["Mean pose"].append(suite(mean_frame.expand(n, test["motion"].shape[1], -1).clone(), seed))
+            rows["Mean pose"].append(suite(mean_pose, seed))
         timings["metrics"] += time.perf_counter() - t0
         if r == 0 and e.swap_test:
             t0 = time.perf_counter()
@@ -290,8 +392,7 @@ def evaluate(module, dm, evaluator, cfg, out: Path, progress: bool = True, evalu
                         "ssl": mirror_ssl(test["ssl"])}
             # the same start noise as this repeat's own samples, mirrored conditions
             g2 = torch.Generator().manual_seed(seed)
-            flipped = _batched(lambda b: module.generate(b, generator=g2, steps=steps, guidance=guidance, sampler=sampler),
-                               mirrored, e.batch_size).float()
+            flipped = _batched(lambda b: generate(b, g2), mirrored, e.batch_size)
             timings["sampling"] += time.perf_counter() - t0
             from mospa.data.motion import positions_from_vector
 
@@ -317,11 +418,15 @@ def evaluate(module, dm, evaluator, cfg, out: Path, progress: bool = True, evalu
                 metrics[k if k.startswith("swap_") else f"swap_{k}"] = {"mean": v, "ci": float("nan"), "n": 1}
         result_rows.append({"method": name if name != "model" else "model", "metrics": metrics})
     order = ["R@1", "R@2", "R@3", "FID", "FID_pooled", "Diversity", "APD", "MPJPE", "MPJPE_root", "PA_MPJPE",
-             "foot_skating", "PFC", "penetration_mm", "floating_mm"]
+             "M_MPJPE", "foot_skating", "PFC", "penetration_mm", "floating_mm"]
     extra = sorted({k for r in result_rows for k in r["metrics"]} - set(order) - {"FID_per_repeat"})
     result = {
         "protocol": f"{'release' if evaluator is not None and evaluator.protocol == 'release' else 'mospa'}"
-                    f" (R-precision {e.rprecision}, pool {min(e.pool_size, n)}; diversity {min(e.diversity_pairs, n)} pairs)",
+                    f" (R-precision {e.rprecision}, pool {min(e.pool_size, n)}; diversity {min(e.diversity_pairs, n)} pairs;"
+                    f" {ignore_list_note(dm, cfg.data)})",
+        "scoring": DESCRIPTIONS[scoring],
+        "checkpoint": _checkpoint_info(checkpoint),
+        "floor": {"height": suite.floor, "source": suite.floor_source},
         "evaluator": "none (embedding metrics skipped)" if evaluator is None else
                      f"{getattr(evaluator, 'path', '?')} (trained on {evaluator.protocol} split"
                      f"{': TRAIN + VAL + TEST, the release defect' if evaluator.protocol == 'release' else ': train + val'})",
@@ -345,11 +450,13 @@ def _log_wandb_table(result: dict) -> None:
     if wandb.run is None:
         return
     keys = result["metric_order"]
-    table = wandb.Table(columns=["method", "protocol"] + [f"{k}" for k in keys] + [f"{k}_ci" for k in keys])
+    table = wandb.Table(columns=["method", "protocol", "scoring", "checkpoint"] + [f"{k}" for k in keys]
+                        + [f"{k}_ci" for k in keys])
+    ckpt = _checkpoint_text(result.get("checkpoint"))
     for r in result["rows"]:
         vals = [r["metrics"].get(k, {}).get("mean") for k in keys]
         cis = [r["metrics"].get(k, {}).get("ci") for k in keys]
-        table.add_data(r["method"], result["protocol"], *vals, *cis)
+        table.add_data(r["method"], result["protocol"], result.get("scoring"), ckpt, *vals, *cis)
     wandb.log({"eval/table": table})
 
 
@@ -388,7 +495,8 @@ def eval_command(ckpt: str, evaluator_path: str | None, repeats: int | None, out
         print("mospa eval: no evaluator given (--evaluator or evaluator.path): FID, R-precision and Diversity "
               "are skipped. Train one with 'mospa train-evaluator'.")
     outp = Path(out)
-    result = evaluate(module, dm, evaluator, cfg, outp, evaluator_dm=edm if evaluator is not None else None)
+    result = evaluate(module, dm, evaluator, cfg, outp, evaluator_dm=edm if evaluator is not None else None,
+                      checkpoint={"path": str(Path(ckpt).resolve()), "reason": "given to mospa eval --ckpt"})
     save_config(cfg, outp)
     print(_table_markdown(result))
     print(f"wrote {outp / 'eval.json'}, eval.md, eval.csv")
@@ -478,7 +586,8 @@ def run_command(overrides: list[str]) -> int:
     evaluator, edm = ensure_evaluator(cfg, dm)
     wb = _reopen_wandb(cfg, run_dir)
     try:
-        result = evaluate(module, dm, evaluator, cfg, run_dir, evaluator_dm=edm)
+        result = evaluate(module, dm, evaluator, cfg, run_dir, evaluator_dm=edm,
+                          checkpoint={"path": str(Path(ckpt).resolve()), "reason": why})
         if wb is not None:
             for r in result["rows"]:
                 if r["method"] == "model":

@@ -286,9 +286,12 @@ def eval_table_html(result: dict) -> str:
             cells.append("–" if mean is None else _fmt(mean) + (f" ± {_fmt(ci, like=mean)}" if ci is not None else ""))
         body.append(cells)
     note = []
-    for key in ("protocol", "repeats", "clips", "sampling", "evaluator"):
-        if key in result:
-            note.append(f"<b>{_e(key)}</b> {_e(result[key])}")
+    for key in ("protocol", "scoring", "checkpoint", "repeats", "clips", "sampling", "evaluator"):
+        if result.get(key) is not None:
+            v = result[key]
+            if isinstance(v, dict):  # checkpoint: {"path", "reason"}
+                v = f"{v.get('path')}" + (f" ({v['reason']})" if v.get("reason") else "")
+            note.append(f"<b>{_e(key)}</b> {_e(v)}")
     return html_table(["method", *keys], body, cls="eval") + (f'<p class="note">{"; ".join(note)}</p>' if note else "")
 
 

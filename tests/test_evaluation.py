@@ -7,8 +7,16 @@ import json
 import numpy as np
 import pytest
 
+import torch
+
 from fakesam import write_fake_sam
+from mospa.body.joints import FOOT_JOINTS, JOINT_NAMES, NUM_JOINTS
+from mospa.body.rotations import axis_angle_to_matrix
+from mospa.body.skeleton import Skeleton
 from mospa.cli import main
+from mospa.config import compose
+from mospa.data.motion import vector_from_rotations
+from mospa.evaluation import MetricSuite, evaluate
 from mospa.metrics.stats import mean_ci
 
 TINY = [
@@ -37,7 +45,9 @@ def test_run_writes_the_table(run):
     assert methods == ["Real motion", "Random training motion", "Mean pose", "model"]
     assert res["repeats"] == 3 and res["clips"] == 6 and "mospa" in res["protocol"]
     model = res["rows"][-1]["metrics"]
-    for key in ("FID", "FID_pooled", "R@1", "R@3", "Diversity", "APD", "MPJPE", "PA_MPJPE", "foot_skating",
+    assert res["scoring"].startswith("fk") and res["checkpoint"]["path"].endswith(".ckpt")
+    assert res["floor"]["source"].startswith("estimated")
+    for key in ("FID", "FID_pooled", "R@1", "R@3", "Diversity", "APD", "MPJPE", "PA_MPJPE", "M_MPJPE", "foot_skating",
                 "PFC", "penetration_mm", "facing_error_deg", "approach_accuracy", "swap_yaw_error_deg"):
         assert key in model, key
     # the CI is the t-interval over the per-repeat FIDs
@@ -96,3 +106,209 @@ def test_training_logs_val_fid_with_an_evaluator(run, tmp_path):
     r1 = [float(r["val/R@1"]) for r in rows if r.get("val/R@1")]
     assert len(fid) == 1 and np.isfinite(fid[0]) and fid[0] >= 0
     assert len(r1) == 1 and 0 <= r1[0] <= 1
+
+
+# ---------------------------------------------------------------- fast: the scoring path, on stubs
+T_CLIP, N_TEST = 24, 5
+
+
+def _sequences(n, seed):
+    """n valid 300-d sequences of 2 * T_CLIP frames (positions = FK of the rotations)."""
+    g = torch.Generator().manual_seed(seed)
+    t = 2 * T_CLIP
+    aa = torch.cumsum(0.05 * torch.randn(n, t, NUM_JOINTS, 3, generator=g), dim=1)
+    trans = torch.cumsum(0.01 * torch.randn(n, t, 3, generator=g), dim=1)
+    return vector_from_rotations(axis_angle_to_matrix(aa), trans, Skeleton.default()).float()
+
+
+class StubData:
+    """What evaluate reads of a data module: test/train windows (the first T_CLIP frames of
+    longer sequences, so their last velocity is not zero, as SAM's windows), train sequences."""
+
+    def __init__(self, root, data_cfg):
+        self.root, self.data_cfg, self.stats = root, data_cfg, None
+        test, train = _sequences(N_TEST, 0), _sequences(4, 1)
+        item = lambda m, i: {"audio": torch.zeros(T_CLIP, 2), "ssl": torch.ones(T_CLIP, 3),  # noqa: E731
+                             "genre": torch.tensor(i % 3), "motion": m[:T_CLIP], "id": f"{i:03d}0"}
+        self.datasets = {"test": [item(m, i) for i, m in enumerate(test)],
+                         "train": [item(m, i) for i, m in enumerate(train)]}
+        self.splits = {"train": [type("S", (), {"motion": m.numpy()}) for m in train]}
+
+
+class Disagreeing:
+    """A 'model' whose samples rotate exactly as the ground truth while its position and
+    velocity channels say something else (joints 1..24 moved 0.2 m, velocities noise)."""
+
+    skeleton = Skeleton.default()
+
+    def generate(self, batch, generator=None, **_):
+        m = batch["motion"].clone()
+        m[..., 3:75] += 0.2
+        m[..., 225:300] = torch.randn(m[..., 225:300].shape, generator=generator)
+        return m
+
+
+class SpyEvaluator:
+    """Embeds a motion by its time-mean; remembers every motion it was given."""
+
+    protocol, path, meta, embedding_dim = "mospa", "spy", {}, 300
+
+    def __init__(self):
+        self.seen = []
+
+    def encode_motion(self, motion):
+        self.seen.append(motion.clone())
+        return motion.mean(dim=1)
+
+    def encode_audio(self, audio, ssl, genre):
+        return torch.randn(audio.shape[0], 300, generator=torch.Generator().manual_seed(3))
+
+
+def _stub_eval(tmp_path, *over, evaluator=None, checkpoint=None):
+    root = tmp_path / "data"
+    (root / "splits").mkdir(parents=True)
+    for split, ids in (("train", ["0000", "0010"]), ("val", ["0020"]), ("test", ["0030", "0040", "0050"])):
+        (root / "splits" / f"crossmodal_{split}.txt").write_text("\n".join(ids) + "\n")
+    (root / "ignore_list.txt").write_text("0040\n0050\n9990\n")
+    cfg = compose(["eval.repeats=2", "eval.swap_test=false", f"eval.batch_size={N_TEST}", *over])
+    dm = StubData(root, cfg.data)
+    return evaluate(Disagreeing(), dm, evaluator, cfg, tmp_path / "out", progress=False, checkpoint=checkpoint)
+
+
+def _model(res):
+    return next(r["metrics"] for r in res["rows"] if r["method"] == "model")
+
+
+def test_a_prediction_is_scored_by_its_rotations_not_its_position_channels(tmp_path):
+    spy = SpyEvaluator()
+    res = _stub_eval(tmp_path / "fk", evaluator=spy)
+    model, real = _model(res), res["rows"][0]["metrics"]
+    # the rotations are the ground truth's: every joint-position metric says so
+    for k in ("MPJPE", "MPJPE_root", "PA_MPJPE", "M_MPJPE"):
+        assert model[k]["mean"] == pytest.approx(0.0, abs=1e-3), k
+    assert res["scoring"].startswith("fk")
+    for k in ("APD", "foot_skating", "PFC", "penetration_mm", "floating_mm", "Diversity"):
+        assert model[k]["mean"] == pytest.approx(real[k]["mean"], rel=1e-5, abs=1e-6), k
+    assert model["FID"]["mean"] == pytest.approx(0.0, abs=1e-6)
+    # the evaluator saw FK vectors: the ground truth's own joints, velocities per frame with the
+    # window's last one zero, for the ground truth as for the samples
+    real_in, model_in = spy.seen[0], spy.seen[1]
+    torch.testing.assert_close(model_in, real_in, atol=1e-5, rtol=0)
+    gt = torch.stack([it["motion"] for it in StubData(tmp_path, None).datasets["test"]])
+    torch.testing.assert_close(model_in[..., :225], gt[..., :225], atol=1e-5, rtol=0)
+    joints = model_in[..., :75].reshape(N_TEST, T_CLIP, NUM_JOINTS, 3)
+    torch.testing.assert_close(model_in[:, :-1, 225:], (joints[:, 1:] - joints[:, :-1]).reshape(N_TEST, -1, 75))
+    assert torch.equal(model_in[:, -1, 225:], torch.zeros(N_TEST, 75))
+    # raw scoring judges the position channels: 0.2 m off on every axis of 24 joints
+    raw = _stub_eval(tmp_path / "raw", "eval.scoring=raw")
+    assert raw["scoring"].startswith("raw")
+    assert _model(raw)["MPJPE"]["mean"] == pytest.approx(1000 * 0.2 * np.sqrt(3) * 24 / 25, rel=1e-3)
+    for name in ("eval.md", "eval.csv"):
+        assert "raw (" in (tmp_path / "raw" / "out" / name).read_text()
+    assert "Scoring: fk (" in (tmp_path / "fk" / "out" / "eval.md").read_text()
+
+
+def test_the_table_names_protocol_scoring_checkpoint_and_the_ignore_list(tmp_path):
+    res = _stub_eval(tmp_path / "a", "experiment=paper", checkpoint={"path": "/x/last.ckpt", "reason": "last epoch"})
+    assert "ignore list ignore_list.txt applied: 2 listed sequence(s) left out" in res["protocol"]
+    assert res["checkpoint"] == {"path": "/x/last.ckpt", "reason": "last epoch"}
+    md = (tmp_path / "a" / "out" / "eval.md").read_text()
+    assert "Checkpoint: /x/last.ckpt (last epoch)." in md and "Scoring: fk" in md and "ignore list" in md
+    csv_text = (tmp_path / "a" / "out" / "eval.csv").read_text()
+    assert csv_text.splitlines()[0] == "method,metric,mean,ci,protocol,scoring,checkpoint"
+    assert "/x/last.ckpt (last epoch)" in csv_text
+    res = _stub_eval(tmp_path / "b", "experiment=paper", "data.ignore_list=null", checkpoint="/y/best.ckpt")
+    assert "ignore list not applied" in res["protocol"] and res["checkpoint"]["path"] == "/y/best.ckpt"
+
+
+LF, RF, LA = JOINT_NAMES.index("left_foot"), JOINT_NAMES.index("right_foot"), JOINT_NAMES.index("left_ankle")
+
+
+def _standing(n, t, floor):
+    j = Skeleton.default().rest_joints.numpy()
+    clip = np.repeat(np.repeat(j[None, None], t, 1), n, 0)
+    clip[..., 1] += floor - clip[..., list(FOOT_JOINTS), 1].min() + 0.01  # lowest foot joint 1 cm up
+    return clip
+
+
+def _vectors(joints):
+    v = np.zeros((*joints.shape[:2], 300))
+    v[..., :75] = joints.reshape(*joints.shape[:2], 75)
+    return torch.from_numpy(v)
+
+
+def numpy_skating(joints, floor, feet, two_part, fps=30.0, height=0.05, speed=0.5):
+    """(clips, frame pairs, feet) skating mask: contact below `height` above the floor at t and
+    t + 1, horizontal speed above `speed`, and (GMD's two-part test) its 5-frame average too."""
+    import scipy.ndimage
+
+    f = joints[:, :, feet]
+    v = np.linalg.norm(f[:, 1:][..., [0, 2]] - f[:, :-1][..., [0, 2]], axis=-1) * fps
+    avg = scipy.ndimage.uniform_filter1d(v, size=5, axis=1, mode="constant", origin=0)
+    h = f[..., 1] - floor
+    skate = (h[:, :-1] < height) & (h[:, 1:] < height) & (v > speed)
+    return skate & (avg > speed) if two_part else skate
+
+
+def numpy_gmd(joints, floor):
+    return numpy_skating(joints, floor, [LF, RF], True).any(-1).mean()
+
+
+def test_suite_reports_gmd_skating_m_mpjpe_and_measures_heights_from_the_data_floor():
+    n, t, floor = 3, 30, 0.4  # a capture whose ground is 0.4 m above y = 0
+    gt = _standing(n, t, floor)
+    gt[:, :, list(FOOT_JOINTS), 1] += np.abs(0.02 * np.random.default_rng(0).normal(size=(n, t, 4)))
+    want_floor = np.percentile(gt[:, :, list(FOOT_JOINTS), 1].min(-1), 5.0)
+    test = {"motion": _vectors(gt)}
+    src = torch.ones(n, t, 3, dtype=torch.float64)
+    suite = MetricSuite(compose([]), None, test, src, None, None)
+    assert suite.floor == pytest.approx(want_floor) and "percentile" in suite.floor_source
+    pred = gt.copy()
+    pred[:, :, LF, 0] += 1.0 / 30 * np.arange(t)  # the left foot slides at 1 m/s on that ground
+    pred[:, :, LA, 2] += 1.0 / 30 * np.arange(t)  # so does the left ankle (not one of GMD's joints)
+    out = suite(_vectors(pred), seed=0)
+    assert out["foot_skating"] == pytest.approx(numpy_gmd(pred, want_floor)) and out["foot_skating"] > 0.8
+    # an ankle sliding on the ground: skating for the instantaneous 4-joint ratio, not for GMD's
+    ankle_only = gt.copy()
+    ankle_only[:, :, LA, 2] += 1.0 / 30 * np.arange(t)
+    ankle_only[:, :, LA, 1] = ankle_only[:, :, LF, 1]
+    out = suite(_vectors(ankle_only), seed=0)
+    inst = numpy_skating(ankle_only, want_floor, list(FOOT_JOINTS), False).mean()
+    assert out["foot_skating"] == 0.0 and out["foot_skating_inst"] == pytest.approx(inst) and inst > 0.2
+    # the same slide judged against y = 0 (eval.floor=0) is a foot in the air
+    flat = MetricSuite(compose(["eval.floor=0.0"]), None, test, src, None, None)
+    assert flat.floor == 0.0 and flat(_vectors(pred), seed=0)["foot_skating"] == 0.0
+    # penetration and floating from the floor: the whole body 3 cm under the estimated ground
+    sunk = gt.copy()
+    sunk[..., 1] -= 0.03 + (gt[..., 1].min(-1, keepdims=True) - want_floor)
+    pen = np.maximum(0.0, -(sunk[..., 1].min(-1) - want_floor + 0.005)).mean() * 1000
+    got = suite(_vectors(sunk), seed=0)
+    assert got["penetration_mm"] == pytest.approx(pen) and got["penetration_mm"] == pytest.approx(25.0)
+    assert got["floating_mm"] == 0.0
+    # M-MPJPE as the release: each frame centred on its joint mean
+    g = np.random.default_rng(1)
+    noisy = gt + 0.05 * g.normal(size=gt.shape) + g.normal(size=(n, t, 1, 3))
+    centred = lambda x: x - x.mean(-2, keepdims=True)  # noqa: E731
+    want = 1000 * np.linalg.norm(centred(noisy) - centred(gt), axis=-1).mean()
+    assert suite(_vectors(noisy), seed=0)["M_MPJPE"] == pytest.approx(want, rel=1e-9)
+
+
+@pytest.mark.parametrize("scoring", ["fk", "raw"])
+def test_training_validation_scores_samples_like_mospa_eval(scoring):
+    import types
+
+    from mospa.training.module import MotionDiffusionModule
+
+    cfg = compose(["experiment=demo", "model.latent_dim=16", "model.num_layers=1", "model.num_heads=2",
+                   "model.ff_dim=32", "model.audio_hidden=16", "data.normalize_motion=false", "train.sample_clips=3",
+                   f"data.window={T_CLIP}", f"eval.scoring={scoring}"])
+    module = MotionDiffusionModule(cfg, audio_dim=2)
+    module.trainer = types.SimpleNamespace(max_epochs=1, current_epoch=0, world_size=1)
+    logged = {}
+    module.log = lambda name, value, **kw: logged.__setitem__(name, float(value))
+    module.generate = lambda batch, generator=None, **kw: Disagreeing().generate(batch, generator)
+    batch = {k: (torch.stack([it[k] for it in StubData(None, None).datasets["test"]]) if k != "id" else None)
+             for k in ("audio", "ssl", "genre", "motion")}
+    module.validation_step(batch, 0)
+    want = 0.0 if scoring == "fk" else 1000 * 0.2 * np.sqrt(3) * 24 / 25
+    assert logged["val/recon_mpjpe_mm"] == pytest.approx(want, abs=1e-2)

@@ -374,6 +374,11 @@ class EvaluatorConfig:
     # Standardise audio features with the training pool's per-dimension mean/std (stored in the
     # evaluator). The release feeds raw features (false); see mospa.evaluator.encoders.
     normalize_audio: bool = True
+    # The motion encoder's reconstruction decoder: linear (one Linear per frame) or transformer
+    # (the release's: a TransformerDecoder whose queries are the time-mean latent plus positional
+    # encoding, attending to the latent sequence); null = transformer for protocol=release,
+    # linear for protocol=mospa.
+    recon_decoder: Optional[str] = None
     # The evaluator checkpoint `mospa eval` uses (written by mospa train-evaluator).
     path: Optional[str] = None
 
@@ -402,6 +407,14 @@ class EvalConfig:
     swap_test: bool = True
     # Evaluate only the first N test clips (null: all).
     max_clips: Optional[int] = None
+    # What the metrics and the evaluator judge (mospa.metrics.scoring): fk = every motion rebuilt
+    # by FK of its 6D rotations and root (the release), raw = the network's own position channels.
+    scoring: str = "fk"
+    # Floor height (metres, Y up) for foot skating, penetration and floating; null = estimated
+    # as the floor_percentile-th percentile of the test split's ground-truth per-frame lowest
+    # foot joint (7, 8, 10, 11) height.
+    floor: Optional[float] = None
+    floor_percentile: float = 5.0
 
 
 @dataclass

@@ -296,14 +296,17 @@ class MotionDiffusionModule(L.LightningModule):
             k = min(int(self.cfg.train.sample_clips), b)
             sub = {key: (v[:k] if torch.is_tensor(v) else v[:k]) for key, v in batch.items()}
             gen = torch.Generator(device=batch["motion"].device).manual_seed(int(self.cfg.run.seed))
-            pred = self.generate(sub, generator=gen)
             from mospa.data.motion import positions_from_vector
+            from mospa.metrics.scoring import scored_motion, scoring_of
 
-            err = (positions_from_vector(pred) - positions_from_vector(self.denormalize(sub["motion"]))).norm(dim=-1)
+            # scored as mospa eval scores (eval.scoring; fk: FK of the rotations), sample and truth alike
+            pred = scored_motion(self.generate(sub, generator=gen), self.skeleton, scoring_of(self.cfg))
+            truth = scored_motion(self.denormalize(sub["motion"]), self.skeleton, scoring_of(self.cfg))
+            err = (positions_from_vector(pred) - positions_from_vector(truth)).norm(dim=-1)
             self.log("val/recon_mpjpe_mm", err.mean() * 1000.0, on_epoch=True, batch_size=k, sync_dist=True)
             if self._evaluator:
                 ev = self._evaluator[0].to(pred.device)
-                real = ev.encode_motion(self.denormalize(sub["motion"])).double()
+                real = ev.encode_motion(truth).double()
                 self.val_fid.update(real, real=True)
                 self.val_fid.update(ev.encode_motion(pred).double(), real=False)
                 self.val_rprec.update(ev.encode_audio(sub["audio"], sub["ssl"], sub["genre"]).double(),
