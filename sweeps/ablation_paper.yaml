@@ -7,15 +7,21 @@
 #   full          -                                             7.981
 #   latent256     model.latent_dim=256                          9.226
 #   heads4        model.num_heads=4                             9.282
-#   steps100      diffusion.sample_steps=100 (sampling steps)   8.456
-#   steps4        diffusion.sample_steps=4   (sampling steps)   8.387
-#   no_genre      model.use_genre=false                         10.930
+#   steps100      diffusion.steps=100, sample_steps=100         8.456
+#   steps4        diffusion.steps=4, sample_steps=4             8.387
+#   no_genre      model.mask_genre=true (genre 0 for all)       10.930
 #   no_mfcc       data.feature_parts without mfcc, mfcc_delta   9.070
 #   no_tempogram  data.feature_parts without tempogram          10.786
 #
-# The step rows change the SAMPLING steps: every row trains with 1000 diffusion steps (the
-# release), and 100 / 4 steps are a respaced sampling schedule (the release's note: those
-# results "need respacing"). Their training is the full row's (same seed).
+# The rows as the release built them: steps100 and steps4 are models TRAINED with 100 and 4
+# diffusion steps (its --diffusion_steps), each sampled on its own fresh schedule without
+# respacing; no_genre is its mask_genre (the token kept, every clip genre 0).
+# Not paper rows, named apart (configs/ablation/): respaced100 / respaced4 (the full 1000-step
+# model sampled on 100 / 4 respaced steps: score the full run's checkpoint with
+# diffusion.sample_steps=100 / 4 rather than training it again) and no_genre_token (the genre
+# token removed, model.use_genre=false).
+# Every row is scored as experiment=paper says: the last checkpoint, raw weights. The metric
+# is a validation one (what wandb shows; nothing is chosen among named rows).
 #
 # Offline:  mospa sweep run sweeps/ablation_paper.yaml --gpus 0,1 --out runs/sweeps data.root=/data/SAM
 #           mospa sweep report runs/sweeps/ablation_paper
@@ -30,7 +36,7 @@ command:
   - ${args_no_hyphens}
 method: grid
 metric:
-  name: eval/FID
+  name: val/loss_unweighted
   goal: minimize
 parameters:
   experiment:

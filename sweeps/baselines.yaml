@@ -22,8 +22,10 @@ command:
   - run
   - ${args_no_hyphens}
 method: grid
+# A grid of named rows, not a search: nothing is chosen among them. The metric (shown by wandb)
+# is a validation one, as every sweep's must be; each row scores the test split once.
 metric:
-  name: eval/FID
+  name: val/loss_unweighted
   goal: minimize
 parameters:
   experiment:

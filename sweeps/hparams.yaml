@@ -6,17 +6,23 @@
 # Each run trains a quarter of the paper's 6000 epochs: a search ranks settings; retrain the
 # winner with experiment=paper. (loss=paper's raise of traj/rot at epoch 5000 is then never
 # reached.) Numbers in YAML: write 3.0e-5, not 3e-5 (YAML reads 3e-5 as text).
+#
+# No selection on the test split: each point is `mospa train` (no test scoring) and runs are
+# ranked on val/FID, the shared evaluator's FID of clips sampled from the VALIDATION split
+# (train.evaluator; the first train.sample_clips clips, every train.sample_every_n_epochs and
+# at the last epoch; the last value counts, as in a wandb summary). `mospa sweep report`
+# names the chosen run and the one command that scores it on the test split.
 name: hparams
 description: random search over lr, dropout, condition dropout, guidance and two loss weights
 program: mospa
 command:
   - mospa
-  - run
+  - train
   - ${args_no_hyphens}
 method: random
 run_cap: 24
 metric:
-  name: eval/FID
+  name: val/FID
   goal: minimize
 parameters:
   experiment:
@@ -35,6 +41,12 @@ parameters:
   # (relative paths are taken from the folder the runner or agent starts in).
   evaluator.path:
     value: runs/evaluator/evaluator.ckpt
+  # The same evaluator gives val/FID during training (the selection metric), on 128
+  # validation clips (one batch of experiment=paper).
+  train.evaluator:
+    value: runs/evaluator/evaluator.ckpt
+  train.sample_clips:
+    value: 128
   optim.lr:
     distribution: log_uniform_values
     min: 3.0e-5

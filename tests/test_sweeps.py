@@ -71,8 +71,18 @@ def test_ablation_group_composes_at_the_root():
     cfg = compose(["experiment=paper", "ablation=latent256"])
     assert cfg.model.latent_dim == 256 and cfg.choices.ablation == "latent256"
     assert cfg.model.num_heads == 8 and cfg.trainer.max_epochs == 6000  # the rest is the experiment's
-    steps = compose(["experiment=paper", "ablation=steps100"]).diffusion
-    assert steps.sample_steps == 100 and steps.steps == 1000  # sampled in 100 steps, trained on 1000
+    # The paper's step rows are models trained with N steps, sampled on that same schedule
+    # (the release's --diffusion_steps); respacing the 1000-step model is its own row.
+    for n in (100, 4):
+        steps = compose(["experiment=paper", f"ablation=steps{n}"]).diffusion
+        assert steps.steps == n and steps.sample_steps == n
+        respaced = compose(["experiment=paper", f"ablation=respaced{n}"]).diffusion
+        assert respaced.steps == 1000 and respaced.sample_steps == n
+    # no_genre is the release's mask_genre (token kept); token removal is a named variant
+    genre = compose(["experiment=paper", "ablation=no_genre"]).model
+    assert genre.mask_genre and genre.use_genre
+    token = compose(["experiment=paper", "ablation=no_genre_token"]).model
+    assert not token.use_genre and not token.mask_genre
     assert compose([]).choices.ablation == "null"
     # the command line still beats the row, and a row that does not exist is named
     assert compose(["experiment=paper", "ablation=latent256", "model.latent_dim=128"]).model.latent_dim == 128
@@ -83,20 +93,25 @@ def test_ablation_group_composes_at_the_root():
 def test_each_ablation_row_changes_exactly_one_thing():
     full = _flat(compose(["experiment=paper", "data=sam", "ablation=full"]))
     assert full == _flat(compose(["experiment=paper", "data=sam"]))  # "full" is the experiment itself
+    # One thing per row; the step rows' one thing is the diffusion's step count, trained and
+    # sampled alike.
     expected = {
-        "latent256": ("model.latent_dim", 256),
-        "heads4": ("model.num_heads", 4),
-        "steps100": ("diffusion.sample_steps", 100),
-        "steps4": ("diffusion.sample_steps", 4),
-        "no_genre": ("model.use_genre", False),
-        "no_mfcc": ("data.feature_parts", [p for p in full["data.feature_parts"] if p not in ("mfcc", "mfcc_delta")]),
-        "no_tempogram": ("data.feature_parts", [p for p in full["data.feature_parts"] if p != "tempogram"]),
+        "latent256": {"model.latent_dim": 256},
+        "heads4": {"model.num_heads": 4},
+        "steps100": {"diffusion.steps": 100, "diffusion.sample_steps": 100},
+        "steps4": {"diffusion.steps": 4, "diffusion.sample_steps": 4},
+        "respaced100": {"diffusion.sample_steps": 100},
+        "respaced4": {"diffusion.sample_steps": 4},
+        "no_genre": {"model.mask_genre": True},
+        "no_genre_token": {"model.use_genre": False},
+        "no_mfcc": {"data.feature_parts": [p for p in full["data.feature_parts"] if p not in ("mfcc", "mfcc_delta")]},
+        "no_tempogram": {"data.feature_parts": [p for p in full["data.feature_parts"] if p != "tempogram"]},
     }
-    for row, (key, value) in expected.items():
+    for row, change in expected.items():
         cfg = _flat(compose(["experiment=paper", "data=sam", f"ablation={row}"]))
         changed = {k for k in cfg if cfg[k] != full.get(k)} | {k for k in full if k not in cfg}
-        assert changed == {key}, row
-        assert cfg[key] == value, row
+        assert changed == set(change), row
+        assert {k: cfg[k] for k in change} == change, row
 
 
 def test_root_group_defaults_list_and_order(tmp_path):
@@ -131,7 +146,10 @@ def test_sweep_files_are_plain_wandb_configs():
     for path in SWEEPS.glob("*.yaml"):
         cfg = yaml.safe_load(path.read_text())  # what `wandb sweep` reads
         assert set(cfg) <= allowed, path.name
-        assert cfg["program"] == "mospa" and cfg["command"] == ["mospa", "run", "${args_no_hyphens}"]
+        # a search trains only (no test scoring per point); a grid of rows runs train + eval
+        sub = "train" if cfg["method"] in ("random", "bayes") else "run"
+        assert cfg["program"] == "mospa" and cfg["command"] == ["mospa", sub, "${args_no_hyphens}"], path.name
+        assert cfg["metric"]["name"].startswith("val/"), path.name  # never the test split
         for pname, spec in cfg["parameters"].items():
             assert "parameters" not in spec, (path.name, pname)
 
@@ -308,7 +326,7 @@ def fake_sweep(tmp_path, monkeypatch):
     f.write_text(yaml.safe_dump({
         "name": "fake", "program": str(script), "method": "grid",
         "command": ["${interpreter}", "${program}", "${args_no_hyphens}"],
-        "metric": {"name": "eval/FID", "goal": "minimize"},
+        "metric": {"name": "val/loss_unweighted", "goal": "minimize"},
         "parameters": {"experiment": {"value": "demo"}, "model.latent_dim": {"values": [32, 40, 48]}},
     }, sort_keys=False))
     return f, markers, tmp_path / "out" / "fake"
@@ -525,6 +543,76 @@ def test_baselines_sweep_is_table_2(tmp_path):
     assert f"| {runs[2].id} | lodge | 102.289 | 8.000 ± 0.500 |" in md
     assert f"| {runs[4].id} | mospa | 7.981 | **6.000 ± 0.500** |" in md
     assert (d / "plots" / "FID.png").is_file()
+    assert "no choice among them was made on it" in md  # a grid of rows selects nothing
+
+
+# ------------------------------------------------------------------ no selection on the test split
+def test_sweeps_refuse_selecting_on_the_test_split():
+    hp = load(SWEEPS / "hparams.yaml")
+    assert hp.metric == {"name": "val/FID", "goal": "minimize"} and hp.command[:2] == ["mospa", "train"]
+    run = expand(hp)[0]
+    assert run.params["train.evaluator"] == run.params["evaluator.path"]  # val/FID needs the evaluator
+    base = {"method": "grid", "parameters": {"a": {"value": 1}}}
+    with pytest.raises(SweepError, match="not a validation metric"):
+        parse({**base, "metric": {"name": "eval/FID", "goal": "minimize"}})
+    with pytest.raises(SweepError, match="must not score the test split"):
+        parse({"method": "random", "run_cap": 1, "command": ["mospa", "run", "${args_no_hyphens}"],
+               "metric": {"name": "val/FID"}, "parameters": {"a": {"value": 1}}})
+    parse({**base, "command": ["mospa", "run", "${args_no_hyphens}"], "metric": {"name": "val/FID"}})  # a grid may
+
+
+FAKE_TRAIN = textwrap.dedent('''
+    """A stand-in for `mospa train`: logs val/FID per epoch into metrics.csv, no eval.json."""
+    import csv, sys
+    from pathlib import Path
+
+    kv = dict(a.split("=", 1) for a in sys.argv[1:])
+    run_dir = Path(kv["run.dir"])
+    run_dir.mkdir(parents=True, exist_ok=True)
+    lr = float(kv["optim.lr"])
+    with open(run_dir / "metrics.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=["epoch", "step", "val/FID", "train/loss_epoch"])
+        w.writeheader()
+        w.writerow({"epoch": 0, "step": 1, "val/FID": 50.0, "train/loss_epoch": 1.0})
+        w.writerow({"epoch": 1, "step": 3, "train/loss_epoch": 0.5})
+        w.writerow({"epoch": 1, "step": 3, "val/FID": 1000.0 * lr})  # the last value counts
+    (run_dir / "config.yaml").write_text("run:\\n  score_checkpoint: last\\n")
+''')
+
+
+def test_a_search_trains_ranks_on_validation_and_scores_the_test_split_once(tmp_path, capsys):
+    script = tmp_path / "fake_train.py"
+    script.write_text(FAKE_TRAIN)
+    f = tmp_path / "search.yaml"
+    f.write_text(yaml.safe_dump({
+        "name": "search", "program": str(script), "method": "random", "run_cap": 3,
+        "command": ["${interpreter}", "${program}", "${args_no_hyphens}"],
+        "metric": {"name": "val/FID", "goal": "minimize"},
+        "parameters": {"evaluator.path": {"value": "ev.ckpt"},
+                       "optim.lr": {"distribution": "log_uniform_values", "min": 1.0e-5, "max": 1.0e-3}},
+    }, sort_keys=False))
+    out = tmp_path / "out"
+    assert sweep_run_command(f, out=out) == 0  # done without eval.json: the val metric is there
+    d = out / "search"
+    man = json.loads((d / "sweep.json").read_text())
+    lrs = {r["id"]: r["params"]["optim.lr"] for r in man["runs"]}
+    chosen = min(lrs, key=lrs.get)  # val/FID = 1000 lr, the last logged value
+    assert not any((d / i / "eval.json").exists() for i in lrs)
+    assert sweep_run_command(f, out=out) == 0 and "3 done before" in capsys.readouterr().out
+    assert sweep_report_command(d) == 0
+    md = (d / "report.md").read_text()
+    assert "| run | optim.lr | val/FID |" in md
+    assert f"`{chosen}`" in md.split("## Selection and the test split")[1].split("\n\n")[1]
+    assert f"**{1000.0 * lrs[chosen]:.3f}**" in md
+    note = md.split("## Selection and the test split")[1]
+    assert "the test split is scored once" in note
+    assert f"mospa eval --ckpt {d / chosen / 'checkpoints' / 'last.ckpt'} --evaluator ev.ckpt --out {d / chosen / 'test'}" in note
+    # once it is scored, the report shows that one result
+    (d / chosen / "test").mkdir()
+    (d / chosen / "test" / "eval.json").write_text(json.dumps({"protocol": "p", "rows": [
+        {"method": "model", "metrics": {"FID": {"mean": 7.5, "ci": 0.2}}}]}))
+    assert sweep_report_command(d) == 0
+    assert f"scored once for `{chosen}`" in (d / "report.md").read_text() and "FID 7.500 ± 0.200" in capsys.readouterr().out
 
 
 # ------------------------------------------------------------------ the Docker image

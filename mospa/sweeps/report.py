@@ -15,6 +15,14 @@ and writes, in DIR:
 - ``report.csv``: the same numbers, one column per metric and one for its CI, plus ``best_in``.
 - ``plots/<metric>.png``: the metric against each swept setting, error bars from the CIs.
 
+Selection never looks at the test split. The sweep's ``metric`` is a validation one
+(``val/...``, each run's last logged value in its ``metrics.csv``); its column is shown when
+runs logged it, and the report's "Selection and the test split" section says which run it
+chooses and how the test split was used: in a grid every named row is scored on the test split
+once and nothing is chosen; in a search (random, bayes) runs train only, and the chosen run is
+scored on the test split once, into ``<run>/test/`` (the report prints the command and, once it
+is there, the result).
+
 Which value is best: lower for FID, MPJPE, foot skating, PFC, penetration, floating and
 facing error; higher for R@k, approach accuracy (agreement) and the swap test's opposite-turn
 fraction; for Diversity and APD the one closest to the
@@ -34,7 +42,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
-from mospa.sweeps.spec import format_value
+from mospa.sweeps.runner import validation_value
+from mospa.sweeps.spec import SEARCH_METHODS, VALIDATION_PREFIX, format_value
 
 REAL_METHODS = ("real", "real motion", "real_motion", "gt", "ground truth", "ground_truth")
 MODEL_METHOD = "model"
@@ -83,10 +92,11 @@ class Entry:
     protocol: str | None = None
     order: list[str] = field(default_factory=list)  # eval.json's metric_order, if any
     in_manifest: bool = True
+    val: float | None = None  # the sweep's validation metric (last logged value)
 
     @property
     def ok(self) -> bool:
-        return bool(self.metrics)
+        return bool(self.metrics) or self.val is not None
 
 
 @dataclass
@@ -100,6 +110,10 @@ class Report:
     real: dict[str, tuple[float, float | None]]
     markdown: str = ""
     plots: list[Path] = field(default_factory=list)
+    method: str | None = None
+    selection_metric: str | None = None  # the sweep's val/ metric
+    selection_goal: str = "minimize"
+    chosen: str | None = None  # id of the run the validation metric chooses
 
 
 def _read_json(path: Path) -> Any:
@@ -154,6 +168,9 @@ def gather(sweep_dir: str | Path) -> Report:
     """Every run of the sweep folder, in the sweep's order, with its model row's metrics."""
     d = Path(sweep_dir)
     manifest = _read_json(d / "sweep.json")
+    metric = manifest.get("metric") if isinstance(manifest, dict) else None
+    sel_name = str(metric.get("name")) if isinstance(metric, dict) and metric.get("name") else None
+    sel_name = sel_name if sel_name and sel_name.startswith(VALIDATION_PREFIX) else None
     entries: dict[str, Entry] = {}
     if isinstance(manifest, dict):
         for r in manifest.get("runs", []):
@@ -175,6 +192,9 @@ def gather(sweep_dir: str | Path) -> Report:
             e.state = "done"
         if (run_dir / "eval.json").is_file():
             _load_eval(e, run_dir / "eval.json")
+        if sel_name:
+            v = validation_value(run_dir, sel_name)
+            e.val = None if v is None else v[0]
     all_entries = list(entries.values())
     ok = [e for e in all_entries if e.ok]
 
@@ -215,8 +235,14 @@ def gather(sweep_dir: str | Path) -> Report:
             target = min(score.values())
         best[m] = {i for i, s in score.items() if math.isclose(s, target, rel_tol=1e-12, abs_tol=1e-12)}
     name = manifest.get("name") if isinstance(manifest, dict) else d.name
+    goal = str(metric.get("goal", "minimize")) if isinstance(metric, dict) else "minimize"
+    scored = [e for e in all_entries if e.val is not None]
+    chosen = None
+    if scored:
+        chosen = (max if goal == "maximize" else min)(scored, key=lambda e: e.val).id
     return Report(dir=d, name=str(name or d.name), entries=all_entries, settings=settings, metrics=metrics,
-                  best=best, real=real)
+                  best=best, real=real, method=manifest.get("method") if isinstance(manifest, dict) else None,
+                  selection_metric=sel_name, selection_goal=goal, chosen=chosen)
 
 
 # ------------------------------------------------------------------ writing
@@ -247,16 +273,22 @@ def _paper_column(report: Report) -> str | None:
     return None
 
 
+def _val_column(report: Report) -> str | None:
+    """The selection metric's column, when any run logged it."""
+    return report.selection_metric if any(e.val is not None for e in report.entries) else None
+
+
 def to_markdown(report: Report) -> str:
     paper = _paper_column(report)
-    head = ["run"] + report.settings + (["paper FID"] if paper else []) + report.metrics
+    val = _val_column(report)
+    head = ["run"] + report.settings + (["paper FID"] if paper else []) + ([val] if val else []) + report.metrics
     lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
 
     def esc(s: str) -> str:
         return s.replace("|", "\\|")
 
     if report.real:
-        cells = ["real motion"] + [""] * len(report.settings) + ([""] if paper else [])
+        cells = ["real motion"] + [""] * len(report.settings) + ([""] if paper else []) + ([""] if val else [])
         cells += [_cell(report.real.get(m)) for m in report.metrics]
         lines.append("| " + " | ".join(esc(c) for c in cells) + " |")
     for e in report.entries:
@@ -266,11 +298,68 @@ def to_markdown(report: Report) -> str:
         if paper:
             row, table = e.params.get(paper), PAPER_FID_BY_SETTING[paper]
             cells.append(_fmt(table[row]) if row in table else "")
+        if val:
+            c = "–" if e.val is None else _fmt(e.val)
+            cells.append(f"**{c}**" if e.id == report.chosen else c)
         for m in report.metrics:
             c = _cell(e.metrics.get(m))
             cells.append(f"**{c}**" if e.id in report.best.get(m, ()) else c)
         lines.append("| " + " | ".join(esc(c) for c in cells) + " |")
     return "\n".join(lines) + "\n"
+
+
+def _selection_note(report: Report) -> str:
+    """Which run the validation metric chooses, and how the test split was (or is to be) used."""
+    sel = report.selection_metric
+    search = report.method in SEARCH_METHODS
+    lines = ["\n## Selection and the test split\n"]
+    if not sel:
+        lines.append("The sweep names no validation metric (`metric: val/...`): nothing is selected.")
+    elif report.chosen is None:
+        lines.append(f"No run has logged `{sel}` in its metrics.csv yet: nothing is selected.")
+    else:
+        e = next(x for x in report.entries if x.id == report.chosen)
+        setting = " ".join(f"{k}={format_value(e.params[k])}" for k in report.settings if k in e.params)
+        lines.append(f"Ranked on `{sel}` ({report.selection_goal}; the validation split, each run's last logged "
+                     f"value): `{e.id}`{' (' + setting + ')' if setting else ''} is chosen.")
+    tested = [e for e in report.entries if e.metrics]
+    if not search:
+        lines.append("\nA grid of named rows, each a configuration reported as it is: every row scored the test "
+                     "split once, and no choice among them was made on it (bold marks the best value for reading).")
+        return "\n".join(lines) + "\n"
+    lines.append("\nA search: runs are chosen on the validation split only; the test split is scored once, for the "
+                 "chosen configuration.")
+    if tested:
+        lines.append(f"Note: {len(tested)} run(s) of this search wrote test results (eval.json); they were not used "
+                     "to choose.")
+    if report.chosen is not None:
+        run_dir = report.dir / report.chosen
+        test = _read_json(run_dir / "test" / "eval.json")
+        if isinstance(test, dict) and isinstance(test.get("rows"), list):
+            t = Entry(id=report.chosen)
+            _load_eval(t, run_dir / "test" / "eval.json")
+            cells = ", ".join(f"{m} {_cell(v)}" for m, v in t.metrics.items())
+            lines.append(f"\nTest split, scored once for `{report.chosen}` ({report.chosen}/test/eval.json): {cells}.")
+        else:
+            lines.append(f"\nNot scored on the test split yet. Score the chosen run once:\n\n"
+                         f"    {_test_command(report, run_dir)}")
+    return "\n".join(lines) + "\n"
+
+
+def _test_command(report: Report, run_dir: Path) -> str:
+    """``mospa eval`` of the chosen run's scored checkpoint (its run.score_checkpoint) into <run>/test."""
+    import yaml
+
+    try:
+        cfg = yaml.safe_load((run_dir / "config.yaml").read_text()) or {}
+    except (OSError, yaml.YAMLError):
+        cfg = {}
+    rule = (cfg.get("run") or {}).get("score_checkpoint", "best")
+    best = sorted((run_dir / "checkpoints").glob("best-*.ckpt"))
+    ckpt = best[-1] if rule == "best" and best else run_dir / "checkpoints" / "last.ckpt"
+    params = next((e.params for e in report.entries if e.id == run_dir.name), {})
+    ev = params.get("evaluator.path") or (cfg.get("evaluator") or {}).get("path")
+    return f"mospa eval --ckpt {ckpt}" + (f" --evaluator {ev}" if ev else "") + f" --out {run_dir / 'test'}"
 
 
 def _missing(report: Report) -> list[Entry]:
@@ -300,6 +389,7 @@ def write_markdown(report: Report) -> str:
     out.write(report.markdown)
     if any(not e.in_manifest for e in report.entries if e.ok):
         out.write("\n† not in sweep.json (a run of another version of the sweep file?)\n")
+    out.write(_selection_note(report))
     missing = _missing(report)
     out.write("\n## Missing or failed runs\n\n")
     if not missing:
@@ -318,7 +408,8 @@ def write_markdown(report: Report) -> str:
 
 
 def write_csv(report: Report, path: Path) -> None:
-    head = ["run", "state"] + report.settings
+    val = _val_column(report)
+    head = ["run", "state"] + report.settings + ([val] if val else [])
     for m in report.metrics:
         head += [m, f"{m}_ci"]
     head.append("best_in")
@@ -326,13 +417,15 @@ def write_csv(report: Report, path: Path) -> None:
         w = csv.writer(fh)
         w.writerow(head)
         if report.real:
-            row = ["real motion", ""] + [""] * len(report.settings)
+            row = ["real motion", ""] + [""] * len(report.settings) + ([""] if val else [])
             for m in report.metrics:
                 v = report.real.get(m)
                 row += ["" if v is None else repr(v[0]), "" if v is None or v[1] is None else repr(v[1])]
             w.writerow(row + [""])
         for e in report.entries:
             row = [e.id, e.state] + _setting_cells(report, e)
+            if val:
+                row.append("" if e.val is None else repr(e.val))
             for m in report.metrics:
                 v = e.metrics.get(m)
                 row += ["" if v is None else repr(v[0]), "" if v is None or v[1] is None else repr(v[1])]
@@ -451,6 +544,7 @@ def sweep_report_command(dir: str | Path) -> int:
     report = make_report(d)
     print(f"sweep {report.name}: {d}")
     print(report.markdown, end="")
+    print(_selection_note(report), end="")
     missing = _missing(report)
     if missing:
         print(f"\nmissing or failed ({len(missing)}):")

@@ -4,7 +4,8 @@ Each point of the sweep is its own subprocess, built from the file's ``command``
 (wandb's macros; a leading ``mospa`` becomes ``python -m mospa.cli`` of this interpreter), with
 its own folder ``<out>/<sweep name>/<run id>`` passed as ``run.dir=``. Its output goes to
 ``log.txt`` there and its state to ``status.json``. A run is done when its command exits 0
-and ``eval.json`` is in its folder; running the same command again skips done runs, re-runs
+and left its results: ``eval.json`` (``mospa run``), or the sweep's validation metric in its
+``metrics.csv`` (``mospa train``: a search scores no test split); running the same command again skips done runs, re-runs
 the others with ``train.resume=last`` (so a killed run continues from its checkpoint) and
 retries a crash up to ``--retries`` times. One failing run never stops the others.
 
@@ -32,7 +33,8 @@ from pathlib import Path
 from queue import Empty, Queue
 from typing import Any, Sequence
 
-from mospa.sweeps.spec import Run, Sweep, SweepError, expand, format_value, load, parse_shard, shard as take_shard
+from mospa.sweeps.spec import (Run, Sweep, SweepError, expand, format_value, load, metric_name, parse_shard,
+                               shard as take_shard)
 
 DEFAULT_OUT = "runs/sweeps"
 DEFAULT_RETRIES = 1
@@ -42,6 +44,7 @@ STATUS_FILE = "status.json"
 EVAL_FILE = "eval.json"
 LOG_FILE = "log.txt"
 MANIFEST_FILE = "sweep.json"
+METRICS_FILE = "metrics.csv"
 
 _ARG_MACROS = (
     "args", "args_no_hyphens", "args_no_equals", "args_no_boolean_flags", "args_json",
@@ -73,10 +76,40 @@ def valid_eval(run_dir: Path) -> bool:
     return isinstance(data, dict) and isinstance(data.get("rows"), list)
 
 
-def is_done(run_dir: Path) -> bool:
-    """Done: status says so and a readable eval.json is there."""
+def validation_value(run_dir: Path, metric: str | None) -> tuple[float, int | None] | None:
+    """The last value of ``metric`` (a ``val/`` key) in the run's ``metrics.csv`` (the value
+    wandb keeps in a run's summary), with its epoch; None when it was never logged."""
+    import csv
+    import math
+
+    path = Path(run_dir) / METRICS_FILE
+    if not metric or not path.is_file():
+        return None
+    last = None
+    try:
+        with open(path, newline="") as fh:
+            for row in csv.DictReader(fh):
+                try:
+                    v = float(row.get(metric) or "nan")
+                except ValueError:
+                    continue
+                if math.isfinite(v):
+                    epoch = row.get("epoch")
+                    last = (v, int(float(epoch)) if epoch not in (None, "") else None)
+    except OSError:
+        return None
+    return last
+
+
+def has_results(run_dir: Path, metric: str | None = None) -> bool:
+    """A readable eval.json, or the sweep's validation metric logged in metrics.csv."""
+    return valid_eval(run_dir) or validation_value(run_dir, metric) is not None
+
+
+def is_done(run_dir: Path, metric: str | None = None) -> bool:
+    """Done: status says so and its results are there (see `has_results`)."""
     st = read_json(Path(run_dir) / STATUS_FILE)
-    return isinstance(st, dict) and st.get("state") == "done" and valid_eval(run_dir)
+    return isinstance(st, dict) and st.get("state") == "done" and has_results(run_dir, metric)
 
 
 def log_tail(run_dir: Path, lines: int = LOG_TAIL_LINES) -> list[str]:
@@ -266,6 +299,7 @@ class SweepRunner:
         self._procs: dict[int, subprocess.Popen] = {}
         self._lock = threading.Lock()
         self.results: list[Outcome] = []
+        self.metric = metric_name(sweep)
 
     # -- output
     def _say(self, text: str) -> None:
@@ -301,7 +335,7 @@ class SweepRunner:
         status: dict = {}
         t_start = time.monotonic()
         try:
-            if is_done(run_dir):
+            if is_done(run_dir, self.metric):
                 st = read_json(status_path) or {}
                 return Outcome(run, "skipped", attempts=int(st.get("attempts", 0)))
             old = read_json(status_path)
@@ -344,10 +378,11 @@ class SweepRunner:
                         with self._lock:
                             self._procs.pop(proc.pid, None)
                 secs = time.monotonic() - t0
-                ok = rc == 0 and valid_eval(run_dir)
+                ok = rc == 0 and has_results(run_dir, self.metric)
                 error = None
                 if rc == 0 and not ok:
-                    error = f"exited 0 but wrote no readable {EVAL_FILE}"
+                    error = (f"exited 0 but wrote no readable {EVAL_FILE}"
+                             + (f" and logged no {self.metric} in {METRICS_FILE}" if self.metric else ""))
                 elif rc != 0:
                     error = (f"killed by signal {-rc}" if rc < 0 else f"exit code {rc}")
                     if self._stop.is_set():
@@ -539,7 +574,7 @@ def sweep_run_command(
                       markup=False, highlight=False)
         for r in mine:
             st = read_json(sweep_dir / r.id / STATUS_FILE)
-            state = "done" if is_done(sweep_dir / r.id) else (st.get("state", "pending") if isinstance(st, dict) else "pending")
+            state = "done" if is_done(sweep_dir / r.id, metric_name(sweep)) else (st.get("state", "pending") if isinstance(st, dict) else "pending")
             console.print(f"{r.id}  {state:<8} {' '.join(r.overrides)}", markup=False, highlight=False, soft_wrap=True)
         return 0
 
@@ -547,7 +582,7 @@ def sweep_run_command(
     write_manifest(sweep, runs, sweep_dir, seed)
     runner = SweepRunner(sweep, mine, sweep_dir, workers=n_workers, gpus=gpu_list, retries=n_retries,
                          extra=overrides, cwd=Path(cwd) if cwd else None, console=console)
-    skipped = [r for r in mine if is_done(sweep_dir / r.id)]
+    skipped = [r for r in mine if is_done(sweep_dir / r.id, metric_name(sweep))]
     todo = [r for r in mine if r not in skipped]
     for r in todo:
         if not (sweep_dir / r.id / STATUS_FILE).exists():

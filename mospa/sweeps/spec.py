@@ -7,7 +7,7 @@ is)::
     program: mospa
     command: [mospa, run, ${args_no_hyphens}]
     method: grid                      # grid | random | bayes (bayes needs a wandb server)
-    metric: {name: eval/FID, goal: minimize}
+    metric: {name: val/loss_unweighted, goal: minimize}   # always a val/ metric
     run_cap: 20                       # random: how many runs
     parameters:
       experiment: {value: paper}      # fixed settings: a single value
@@ -28,6 +28,11 @@ Expansion here (no server):
   always give the same runs and a re-run resumes them. Random floats are rounded to 6
   significant digits (readable overrides and folder names). Duplicate points are drawn again.
 - ``bayes``: refused; it needs wandb's controller (``wandb sweep FILE`` + ``wandb agent ID``).
+
+No selection on the test split: ``metric`` (what wandb's controller and ``mospa sweep report``
+rank runs by) must be a validation metric (``val/...``), and a search (random, bayes) may not
+run ``mospa run``, which scores the test split for every point: it runs ``mospa train``, and
+the chosen configuration is scored on the test split once (the report says how).
 
 Each run gets an id: the first 10 hex digits of the SHA-256 of its sorted overrides, so
 reordering parameters in the file keeps the ids and changing any value makes a new run.
@@ -52,6 +57,9 @@ class SweepError(ValueError):
 
 
 METHODS = ("grid", "random", "bayes")
+# Methods that choose among their points (a grid is a table of named rows).
+SEARCH_METHODS = ("random", "bayes")
+VALIDATION_PREFIX = "val/"
 
 # Top-level keys wandb's sweep configuration knows (https://docs.wandb.ai sweep-config-keys),
 # plus the launch ones it also accepts. Anything else is a typo.
@@ -293,6 +301,18 @@ def parse(config: Mapping[str, Any], path: str | Path | None = None) -> Sweep:
         raise SweepError(f"{path or 'sweep'}: metric must be a mapping with a name (and goal)")
     if metric is not None and metric.get("goal", "minimize") not in ("minimize", "maximize"):
         raise SweepError(f"{path or 'sweep'}: metric.goal must be minimize or maximize")
+    if metric is not None and not str(metric["name"]).startswith(VALIDATION_PREFIX):
+        raise SweepError(
+            f"{path or 'sweep'}: metric {metric['name']} is not a validation metric; a sweep selects on the "
+            f"validation split ({VALIDATION_PREFIX}..., e.g. val/FID with train.evaluator set, or "
+            f"val/loss_unweighted), and the test split is scored once, for the chosen configuration"
+        )
+    if method in SEARCH_METHODS and _mospa_subcommand(command, config.get("program")) == "run":
+        raise SweepError(
+            f"{path or 'sweep'}: a search (method {method}) must not score the test split for every point: "
+            f"its command runs 'mospa run'; use 'mospa train' (runs are ranked on {metric['name'] if metric else 'val/...'}), "
+            f"then score the chosen run once ('mospa sweep report' prints the command)"
+        )
     name = config.get("name") or (Path(path).stem if path else "sweep")
     return Sweep(
         name=safe_name(str(name)), method=str(method), params=params, config=dict(config),
@@ -300,6 +320,20 @@ def parse(config: Mapping[str, Any], path: str | Path | None = None) -> Sweep:
         program=None if config.get("program") is None else str(config["program"]),
         metric=dict(metric) if metric else None, run_cap=run_cap,
     )
+
+
+def _mospa_subcommand(command: Sequence[Any], program: Any = None) -> str | None:
+    """The mospa subcommand a command template runs (``run``, ``train``), or None."""
+    words = [str(w) for w in command]
+    for i, w in enumerate(words[:-1]):
+        if w == "mospa" or (w == "${program}" and str(program) == "mospa"):
+            return words[i + 1]
+    return None
+
+
+def metric_name(sweep: Sweep) -> str | None:
+    """The sweep's selection metric (a val/ key), or None when the file names none."""
+    return str(sweep.metric["name"]) if sweep.metric and sweep.metric.get("name") else None
 
 
 def load(path: str | Path) -> Sweep:
