@@ -25,7 +25,8 @@ TIERS = {
     "mospa.baselines": 4,
     "mospa.registry": 5,
     "mospa.training.run": 6,
-    "mospa.sampling": 7, "mospa.evaluation": 7, "mospa.sweeps": 7, "mospa.demo": 7, "mospa.report": 7,
+    "mospa.sampling": 7, "mospa.evaluation": 7, "mospa.behaviour": 7, "mospa.sweeps": 7, "mospa.demo": 7,
+    "mospa.report": 7,
     "mospa.cli": 8,
 }
 MERGED = {"mospa.synth": "mospa.data", "mospa.config": "mospa.data"}
