@@ -5,6 +5,9 @@ num_layers: 4
 num_heads: 8
 ff_dim: 1024
 dropout: 0.2
+# Attention-weight dropout; null = dropout (the release). 0: the fused CPU attention kernel.
+attn_dropout: null
+impl: fused
 activation: gelu
 norm_first: false
 audio_hidden: 1024

@@ -176,6 +176,11 @@ class ModelConfig:
     num_heads: int = 8
     ff_dim: int = 1024
     dropout: float = 0.2
+    # MOSPA: dropout on the attention weights; null = model.dropout (the release). 0 lets
+    # training on CPU use the fused attention kernel (several times faster), without that dropout.
+    attn_dropout: Optional[float] = None
+    # MOSPA encoder: fused (mospa.models.transformer) or torch (nn.TransformerEncoder); one function.
+    impl: str = "fused"
     activation: str = "gelu"
     # False = post-norm, as in the release.
     norm_first: bool = False

@@ -17,6 +17,8 @@ import math
 import torch
 from torch import Tensor, nn
 
+from mospa.models.dropout import Dropout
+
 MAX_PERIOD = 10000.0
 
 
@@ -53,7 +55,7 @@ class SinusoidalPositionalEncoding(nn.Module):
             raise ValueError(f"SinusoidalPositionalEncoding: max_len must be >= 1, got {max_len}")
         self.dim = int(dim)
         self.max_len = int(max_len)
-        self.dropout = nn.Dropout(dropout)
+        self.dropout = Dropout(dropout)  # nn.Dropout's function, a fast mask on CPU
         self.register_buffer("table", sinusoid(torch.arange(max_len), dim), persistent=False)
 
     def forward(self, x: Tensor) -> Tensor:

@@ -30,10 +30,18 @@ SSL normalisation (`ssl_norm`), applied to the raw local SSL in metres before em
 - "release_time": L2-normalise each coordinate over the time axis (the release's known
   defect, kept only as a named compatibility option).
 
-The encoder is `nn.TransformerEncoder` with batch_first=True: attention goes through
-`scaled_dot_product_attention` in training, and eval-mode inference without grad can take
-PyTorch's fused encoder-layer fast path. With norm_first=True (pre-norm) a final LayerNorm
-follows the last layer; post-norm (the release) has none.
+The encoder (`impl`): "fused" (the default) is `mospa.models.transformer.Encoder`, the same
+function, parameter names and initialisation as `nn.TransformerEncoder` with batch_first=True,
+with attention through the fused CPU kernel where it applies and a chunked dropout attention
+where not (see that module); "torch" is `nn.TransformerEncoder` itself (the reference the
+fused one is tested and benchmarked against). Either loads the other's state dict. With
+norm_first=True (pre-norm) a final LayerNorm follows the last layer; post-norm (the release)
+has none.
+
+Dropout: `dropout` on the positional encoding, the residual branches and the feed-forward;
+`attn_dropout` on the attention weights (None: the same as `dropout`, as in the release and
+nn.TransformerEncoderLayer). attn_dropout=0 lets training use the fused attention kernel
+(much faster on CPU) at the cost of that regularisation.
 """
 
 from __future__ import annotations
@@ -45,10 +53,12 @@ from torch import Tensor, nn
 
 from mospa.data.motion import MOTION_DIM
 from mospa.models.embeddings import SinusoidalPositionalEncoding, TimestepEmbedding
+from mospa.models.transformer import Encoder, EncoderLayer
 
 CONDITIONS: tuple[str, ...] = ("audio", "ssl", "genre")
 SSL_NORMS: tuple[str, ...] = ("per_frame", "none", "release_time")
 ACTIVATIONS: tuple[str, ...] = ("gelu", "relu")
+IMPLS: tuple[str, ...] = ("fused", "torch")
 SSL_EPS = 1e-8
 
 
@@ -97,8 +107,12 @@ class MOSPADenoiser(nn.Module):
         use_ssl: bool = True,
         ssl_norm: str = "per_frame",
         max_len: int | None = None,
+        attn_dropout: float | None = None,
+        impl: str = "fused",
     ) -> None:
-        """max_len: the most frames a forward accepts (None: seq_len); sizes the PE table."""
+        """max_len: the most frames a forward accepts (None: seq_len); sizes the PE table.
+        attn_dropout: dropout on the attention weights (None: `dropout`); impl: see the
+        module docstring."""
         super().__init__()
         for name, value in (
             ("audio_dim", audio_dim), ("motion_dim", motion_dim), ("seq_len", seq_len),
@@ -122,6 +136,16 @@ class MOSPADenoiser(nn.Module):
             )
         if not 0.0 <= dropout < 1.0:
             raise ValueError(f"MOSPADenoiser: dropout must be in [0, 1), got {dropout}")
+        attn_dropout = float(dropout) if attn_dropout is None else float(attn_dropout)
+        if not 0.0 <= attn_dropout < 1.0:
+            raise ValueError(f"MOSPADenoiser: attn_dropout must be in [0, 1), got {attn_dropout}")
+        if impl not in IMPLS:
+            raise ValueError(f"MOSPADenoiser: impl must be one of {IMPLS}, got {impl!r}")
+        if impl == "torch" and attn_dropout != dropout:
+            raise ValueError(
+                "MOSPADenoiser: impl='torch' (nn.TransformerEncoder) has one dropout; "
+                f"attn_dropout={attn_dropout} != dropout={dropout} needs impl='fused'"
+            )
         max_len = seq_len if max_len is None else int(max_len)
         if max_len < seq_len:
             raise ValueError(f"MOSPADenoiser: max_len ({max_len}) < seq_len ({seq_len})")
@@ -139,6 +163,8 @@ class MOSPADenoiser(nn.Module):
         self.use_ssl = bool(use_ssl)
         self.ssl_norm = ssl_norm
         self.norm_first = bool(norm_first)
+        self.attn_dropout = attn_dropout
+        self.impl = impl
 
         d = self.latent_dim
         self.audio_embed = nn.Sequential(
@@ -150,21 +176,21 @@ class MOSPADenoiser(nn.Module):
         self.time_embed = TimestepEmbedding(d)
         self.motion_embed = nn.Linear(self.motion_dim, d)
         self.pos_encoding = SinusoidalPositionalEncoding(d, self.num_tokens(max_len), dropout)
-        layer = nn.TransformerEncoderLayer(
-            d_model=d,
-            nhead=self.num_heads,
-            dim_feedforward=self.ff_dim,
-            dropout=dropout,
-            activation=activation,
-            batch_first=True,
-            norm_first=self.norm_first,
-        )
-        self.encoder = nn.TransformerEncoder(
-            layer,
-            num_layers=self.num_layers,
-            norm=nn.LayerNorm(d) if self.norm_first else None,
-            enable_nested_tensor=False,
-        )
+        layer_kw = dict(d_model=d, nhead=self.num_heads, dim_feedforward=self.ff_dim,
+                        dropout=dropout, activation=activation, norm_first=self.norm_first)
+        if impl == "fused":
+            self.encoder = Encoder(
+                EncoderLayer(**layer_kw, attn_dropout=attn_dropout),
+                num_layers=self.num_layers,
+                norm=nn.LayerNorm(d) if self.norm_first else None,
+            )
+        else:
+            self.encoder = nn.TransformerEncoder(
+                nn.TransformerEncoderLayer(**layer_kw, batch_first=True),
+                num_layers=self.num_layers,
+                norm=nn.LayerNorm(d) if self.norm_first else None,
+                enable_nested_tensor=False,
+            )
         self.output = nn.Linear(d, self.motion_dim)
 
     # ------------------------------------------------------------------ sizes
@@ -270,13 +296,15 @@ class MOSPADenoiser(nn.Module):
     def extra_repr(self) -> str:
         return (
             f"tokens=T*{2 + int(self.use_ssl)}+{int(self.use_genre) + 1}, "
-            f"use_ssl={self.use_ssl}, use_genre={self.use_genre}, ssl_norm={self.ssl_norm!r}"
+            f"use_ssl={self.use_ssl}, use_genre={self.use_genre}, ssl_norm={self.ssl_norm!r}, "
+            f"attn_dropout={self.attn_dropout}, impl={self.impl!r}"
         )
 
 
 __all__ = [
     "ACTIVATIONS",
     "CONDITIONS",
+    "IMPLS",
     "SSL_NORMS",
     "MOSPADenoiser",
     "normalize_ssl",

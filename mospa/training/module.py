@@ -47,6 +47,8 @@ def build_network(model_cfg, audio_dim: int, seq_len: int) -> nn.Module:
             use_genre=model_cfg.use_genre,
             use_ssl=model_cfg.use_ssl,
             ssl_norm=model_cfg.ssl_norm,
+            attn_dropout=model_cfg.get("attn_dropout"),
+            impl=model_cfg.get("impl", "fused"),
         )
     raise ValueError(f"model.name={name!r} is not a known model; known: mospa")
 
