@@ -50,28 +50,30 @@ class _DropoutAttention(torch.autograd.Function):
         kt = k.reshape(bh, n, d).transpose(1, 2)
         vf = v.reshape(bh, n, d)
         c = max(1, min(bh, _CHUNK_ELEMENTS // (n * n)))
-        # Softmax weights and the 0/1 keep mask, kept for backward (a float mask: multiplying
-        # by it is several times faster on CPU than masked_fill with a bool one).
+        # For backward: the softmax weights P and the weights after dropout P' = P * keep
+        # (enough for it: P * (keep * dP') = P' * dP'). The 0/1 mask is a float: multiplying
+        # by it is several times faster on CPU than masked_fill with a bool one.
         attn = q.new_empty(bh, n, n)
-        keep = q.new_empty(bh, n, n)
+        dropped = q.new_empty(bh, n, n)
         out = q.new_empty(bh, n, d)
         buf = q.new_empty(c, n, n)
+        keep = q.new_empty(c, n, n)
         for i in range(0, bh, c):
             j = min(i + c, bh)
-            s = buf[: j - i]
+            s, m = buf[: j - i], keep[: j - i]
             torch.bmm(qf[i:j], kt[i:j], out=s)
             torch.ops.aten._softmax.out(s, -1, False, out=attn[i:j])
-            keep_mask(s.shape, p, out=keep[i:j])
-            torch.mul(attn[i:j], keep[i:j], out=s)
-            torch.bmm(s, vf[i:j], out=out[i:j])
+            keep_mask(m.shape, p, out=m)
+            torch.mul(attn[i:j], m, out=dropped[i:j])
+            torch.bmm(dropped[i:j], vf[i:j], out=out[i:j])
         out.mul_(1.0 / (1.0 - p))
-        ctx.save_for_backward(qf, kt, vf, attn, keep)
+        ctx.save_for_backward(qf, kt, vf, attn, dropped)
         ctx.p, ctx.scale, ctx.chunk, ctx.shape = p, scale, c, (b, h, n, d)
         return out.view(b, h, n, d)
 
     @staticmethod
     def backward(ctx, grad_out: Tensor):
-        qf, kt, vf, attn, keep = ctx.saved_tensors
+        qf, kt, vf, attn, dropped = ctx.saved_tensors
         b, h, n, d = ctx.shape
         bh, c = b * h, ctx.chunk
         g = grad_out.reshape(bh, n, d) * (1.0 / (1.0 - ctx.p))
@@ -81,11 +83,12 @@ class _DropoutAttention(torch.autograd.Function):
         for i in range(0, bh, c):
             j = min(i + c, bh)
             s, t = buf[: j - i], buf2[: j - i]
-            torch.mul(attn[i:j], keep[i:j], out=s)  # the weights after dropout (unscaled)
-            torch.bmm(s.transpose(1, 2), g[i:j], out=dv[i:j])
-            torch.bmm(g[i:j], vf[i:j].transpose(1, 2), out=t)
-            t.mul_(keep[i:j])  # grad wrt the softmax weights
-            torch.ops.aten._softmax_backward_data.out(t, attn[i:j], -1, attn.dtype, grad_input=s)
+            torch.bmm(dropped[i:j].transpose(1, 2), g[i:j], out=dv[i:j])
+            torch.bmm(g[i:j], vf[i:j].transpose(1, 2), out=t)  # grad wrt P'
+            # grad wrt the scores: P * (dP - rowsum(P * dP)) with dP = keep * dP', and
+            # P * dP = P' * dP'.
+            t.mul_(dropped[i:j])
+            torch.addcmul(t, attn[i:j], t.sum(-1, keepdim=True), value=-1.0, out=s)
             torch.bmm(s, kt[i:j].transpose(1, 2), out=dq[i:j])
             torch.bmm(s.transpose(1, 2), qf[i:j], out=dk[i:j])
         dq.mul_(ctx.scale)  # dk = ds^T (q * scale) needs none: qf holds the scale
