@@ -189,6 +189,11 @@ def demo_command(out: str | Path, overrides: list[str] | None = None) -> int:
     result = evaluate(module, dm, evaluator, cfg, out / "eval", evaluator_dm=edm,
                       checkpoint={"path": str(ckpt), "reason": "last (the demo scores its last checkpoint)"})
     print(_table_markdown(result))
+    from mospa.behaviour import reaction_lines_from_eval
+
+    reaction = reaction_lines_from_eval(result)
+    for line in reaction:
+        print(f"   {line}")
     print(f"   {time.perf_counter() - t:.1f} s")
 
     t = _step(7, "videos of two sample clips, and the report")
@@ -209,4 +214,7 @@ def demo_command(out: str | Path, overrides: list[str] | None = None) -> int:
     print(f"  eval      {out / 'eval'} (eval.json, eval.md, eval.csv)")
     print(f"  videos    {out / 'videos'}")
     print(f"  report    {report}")
+    print("Does the demo model react to where the sound is (test clips, scored by FK of its rotations)?")
+    for line in reaction:
+        print(f"  {line}")
     return 0

@@ -145,6 +145,14 @@ class MetricSuite:
         aa.update(joints, gt_joints, self.source_world)
         for k, v in _scalar_dict(aa.compute()).items():
             out[k] = v
+        # Does it turn toward the sound (mospa.metrics.reaction): rates over the clips whose
+        # ground truth turns by more than 20 degrees, and |turn| against the ground truth's.
+        from mospa.metrics.reaction import reaction_summary
+
+        if "ssl" in self.test:
+            react = reaction_summary(joints, gt_joints, self.test["ssl"])
+            out["turn_toward"] = react["turn_toward"]
+            out["yaw_ratio"] = react["yaw_ratio"]
         return out
 
     def encode(self, motion: Tensor) -> Tensor:
@@ -399,6 +407,11 @@ def evaluate(module, dm, evaluator, cfg, out: Path, progress: bool = True, evalu
             sc = SwapConsistency()
             sc.update(positions_from_vector(motion.double()), positions_from_vector(flipped.double()))
             swap = _scalar_dict(sc.compute())
+            from mospa.metrics.reaction import reaction_summary
+
+            swap["swap_mirror"] = reaction_summary(
+                positions_from_vector(motion.double()), positions_from_vector(test["motion"].double()), test["ssl"],
+                mirrored_joints=positions_from_vector(flipped.double()))["swap_mirror"]
     result_rows = []
     for name in ("Real motion", "Random training motion", "Mean pose", "model"):
         if not rows[name]:

@@ -116,7 +116,11 @@ def build_feature_cache(
         for job in track(jobs, description="audio features"):
             _extract(job)
     else:
+        # The first clip in this process: librosa's numba kernels compile (and write their
+        # on-disk cache) once here, not in every worker at the same time, which can leave a
+        # corrupt cache behind that crashes every later extraction.
+        _extract(jobs[0])
         with ProcessPoolExecutor(max_workers=workers, initializer=_one_blas_thread) as pool:
-            for _ in track(pool.map(_extract, jobs), description="audio features", total=len(jobs)):
+            for _ in track(pool.map(_extract, jobs[1:]), description="audio features", total=len(jobs) - 1):
                 pass
     return paths

@@ -1,0 +1,125 @@
+"""Does a trained model react to where the sound is? Generate the test clips and score them.
+
+`reaction_eval(module, dm, steps=...)` samples every test clip of ``dm`` (the first window of
+each sequence, the paper's protocol: conditioned on the ground-truth local SSL track), once
+with the original conditions and once mirrored (ears swapped, SSL x -> -x) from the same
+start noise, scores the motion by FK of its rotations (the release's scoring) and returns
+`mospa.metrics.reaction.reaction_summary` of it, with the ground truth's own numbers beside
+(``gt_*``). The demo prints it; `benchmarks/learning.py` runs it at several step counts.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import torch
+from torch import Tensor
+
+
+def fk_joints(vectors: Tensor, skeleton=None) -> Tensor:
+    """(N, T, 300) -> (N, T, 25, 3): FK of the 6D rotations from the root channel (0:3)."""
+    from mospa.body.skeleton import Skeleton
+    from mospa.data.motion import positions_from_vector, rot6d_from_vector, vector_from_rot6d
+
+    skeleton = skeleton or Skeleton.default()
+    v = vectors.double()
+    return positions_from_vector(vector_from_rot6d(rot6d_from_vector(v), v[..., 0:3], skeleton))
+
+
+def stack_test(dm, limit: int | None = None) -> dict[str, Any]:
+    """The test split as one batch, motion in metres."""
+    ds = dm.datasets["test"]
+    n = len(ds) if limit is None else min(int(limit), len(ds))
+    items = [ds[i] for i in range(n)]
+    out = {k: torch.stack([it[k] for it in items]) for k in ("audio", "ssl", "genre", "motion")}
+    if dm.stats is not None:
+        out["motion"] = dm.stats.denormalize(out["motion"]).float()
+    out["id"] = [it["id"] for it in items]
+    return out
+
+
+@torch.no_grad()
+def generate_batched(module, cond: dict[str, Tensor], *, steps: int | None, seed: int,
+                     batch_size: int = 16, guidance: float | None = None) -> Tensor:
+    """(N, T, 300) samples in metres; one seeded generator over the batches, in order."""
+    g = torch.Generator().manual_seed(int(seed))
+    n = cond["audio"].shape[0]
+    outs = []
+    for a in range(0, n, batch_size):
+        part = {k: cond[k][a:a + batch_size] for k in ("audio", "ssl", "genre")}
+        outs.append(module.generate(part, generator=g, steps=steps, guidance=guidance).float().cpu())
+    return torch.cat(outs)
+
+
+def active_frames(audio: Tensor, parts) -> Tensor | None:
+    """(N, T) bool: either ear's ``active`` channel (RMS > 0.01); None without that part."""
+    from mospa.data.audio import part_slices
+
+    sl = part_slices(list(parts)).get("active")
+    if sl is None:
+        return None
+    return torch.stack([audio[..., s].squeeze(-1) > 0.5 for s in sl]).any(dim=0)
+
+
+def reaction_eval(module, dm, *, steps: int | None = None, seed: int = 0, batch_size: int = 16,
+                  limit: int | None = None, swap: bool = True, test: dict | None = None) -> dict[str, Any]:
+    """Sample the test clips (and their mirrors) and score the reaction; see the module doc."""
+    from mospa.metrics.reaction import reaction_summary
+    from mospa.metrics.spatial import mirror_audio_features, mirror_ssl
+
+    parts = list(module.cfg.data.feature_parts)
+    test = test if test is not None else stack_test(dm, limit)
+    t0 = time.perf_counter()
+    motion = generate_batched(module, test, steps=steps, seed=seed, batch_size=batch_size)
+    mirrored = None
+    if swap:
+        mc = {**test, "audio": mirror_audio_features(test["audio"], parts), "ssl": mirror_ssl(test["ssl"])}
+        mirrored = fk_joints(generate_batched(module, mc, steps=steps, seed=seed, batch_size=batch_size))
+    seconds = time.perf_counter() - t0
+    joints = fk_joints(motion)
+    gt = fk_joints(test["motion"])
+    out = reaction_summary(joints, gt, test["ssl"], mirrored_joints=mirrored, genre=test["genre"],
+                           active=active_frames(test["audio"], parts))
+    root = joints[:, :, 0]
+    out["max_root_speed_mps"] = float((root[:, 1:] - root[:, :-1]).norm(dim=-1).max() * 30.0)
+    out["gt_max_root_speed_mps"] = float((gt[:, 1:, 0] - gt[:, :-1, 0]).norm(dim=-1).max() * 30.0)
+    out["steps"] = int(steps or module.cfg.diffusion.sample_steps)
+    out["sampling_seconds"] = round(seconds, 2)
+    out["motion"] = motion
+    return out
+
+
+def reaction_lines(r: dict[str, Any]) -> list[str]:
+    """A short human summary of `reaction_eval` (model next to ground truth)."""
+    lines = [
+        f"turn toward the source: {r['turn_toward']:.2f} of {r['turning_clips']} turning clips "
+        f"(ground truth {r['gt_turn_toward']:.2f})",
+        f"yaw ratio: {r['yaw_ratio']:.2f} (mean |turn| {r['mean_abs_yaw_deg']:.1f} deg, "
+        f"ground truth {r['gt_mean_abs_yaw_deg']:.1f} deg)",
+    ]
+    if "swap_mirror" in r:
+        lines.append(f"left/right swap mirrors the turn: {r['swap_mirror']:.2f}")
+    return lines
+
+
+def reaction_lines_from_eval(result: dict[str, Any]) -> list[str]:
+    """The reaction numbers of a `mospa.evaluation.evaluate` result: the model row's mean over
+    repeats beside the Real motion row (the ground truth's own rate)."""
+    rows = {r["method"]: r["metrics"] for r in result.get("rows", [])}
+    model, real = rows.get("model", {}), rows.get("Real motion", {})
+
+    def val(row, key):
+        v = row.get(key, {}).get("mean")
+        return "-" if v is None or v != v else f"{v:.2f}"
+
+    lines = [
+        f"turn toward the source: {val(model, 'turn_toward')} of the turning clips (ground truth {val(real, 'turn_toward')})",
+        f"yaw ratio (model |turn| / ground truth |turn|): {val(model, 'yaw_ratio')} (ground truth 1.00)",
+    ]
+    if "swap_mirror" in model:
+        lines.append(f"left/right swap mirrors the turn: {val(model, 'swap_mirror')}")
+    return lines
+
+
+__all__ = ["fk_joints", "reaction_lines_from_eval", "stack_test", "generate_batched", "active_frames", "reaction_eval", "reaction_lines"]

@@ -1,0 +1,104 @@
+"""Reaction metrics (mospa.metrics.reaction) against numpy formulas on hand-made motions."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from mospa.body.skeleton import Skeleton
+from mospa.metrics.reaction import (
+    mean_joint_speed,
+    mirrored_turn,
+    reaction_latency_s,
+    reaction_summary,
+    source_azimuth_deg,
+    turns_toward,
+    yaw_change_deg,
+)
+from mospa.metrics.spatial import mirror_joints
+
+T = 60
+
+
+def _yawed(yaw_deg: np.ndarray, shift: np.ndarray | None = None) -> np.ndarray:
+    """(T,) yaw per frame -> (T, 25, 3): the rest skeleton turned about +y (a turns +z toward +x)."""
+    rest = Skeleton.default().rest_joints.numpy()
+    a = np.deg2rad(yaw_deg)[:, None]
+    x, y, z = rest[None, :, 0], rest[:, 1], rest[None, :, 2]
+    out = np.stack([x * np.cos(a) + z * np.sin(a), np.broadcast_to(y, (len(yaw_deg), rest.shape[0])), -x * np.sin(a) + z * np.cos(a)], -1)
+    if shift is not None:
+        out = out + shift[:, None, :]
+    return out
+
+
+def _clips(final_yaws) -> torch.Tensor:
+    return torch.from_numpy(np.stack([_yawed(np.linspace(0.0, f, T)) for f in final_yaws]))
+
+
+def test_yaw_change_matches_the_turn_given():
+    finals = [0.0, 35.0, -70.0, 200.0]  # beyond 180 degrees is kept
+    np.testing.assert_allclose(yaw_change_deg(_clips(finals)).numpy(), finals, atol=1e-6)
+
+
+def test_source_azimuth_positive_to_the_left():
+    ssl = torch.tensor([[1.0, 0.0, 1.0], [-2.0, 0.3, 0.0], [0.0, 0.0, -1.0]], dtype=torch.float64)
+    expected = np.degrees(np.arctan2(ssl[:, 0].numpy(), ssl[:, 2].numpy()))
+    np.testing.assert_allclose(source_azimuth_deg(ssl).numpy(), expected)
+    np.testing.assert_allclose(source_azimuth_deg(ssl[:, None].expand(3, 5, 3)).numpy(), expected)
+
+
+def test_turn_toward_and_mirror_masks():
+    yaw = torch.tensor([30.0, -30.0, 10.0, 40.0])
+    az = torch.tensor([50.0, 50.0, 50.0, -20.0])
+    assert turns_toward(yaw, az).tolist() == [True, False, False, False]
+    assert mirrored_turn(yaw, torch.tensor([-25.0, 25.0, -30.0, 40.0])).tolist() == [True, True, False, False]
+
+
+def test_summary_rates_ratio_and_swap():
+    gt = _clips([60.0, -60.0, 45.0, 5.0])                  # three turning clips, one still
+    model = _clips([50.0, 30.0, 0.0, 0.0])                 # toward, away, none, none
+    mirrored = torch.stack([mirror_joints(c) for c in model])  # an exact mirror of the model
+    ssl = torch.tensor([[1.0, 0, 1], [-1.0, 0, 1], [1.0, 0, 0.2], [0.0, 0, 1]], dtype=torch.float64)
+    r = reaction_summary(model, gt, ssl, mirrored_joints=mirrored)
+    assert r["turning_clips"] == 3
+    assert r["gt_turn_toward"] == pytest.approx(1.0)
+    assert r["turn_toward"] == pytest.approx(1 / 3)
+    assert r["yaw_ratio"] == pytest.approx((50 + 30) / (60 + 60 + 45 + 5), rel=1e-6)
+    # the mirror turns the other way in the two clips that turn; clip 3 does not turn at all
+    assert r["swap_mirror"] == pytest.approx(2 / 3)
+    # a model that turns nowhere (the mean pose) scores 0 on all three
+    still = _clips([0.0] * 4)
+    r0 = reaction_summary(still, gt, ssl, mirrored_joints=still)
+    assert (r0["turn_toward"], r0["yaw_ratio"], r0["swap_mirror"]) == (0.0, 0.0, 0.0)
+
+
+def test_speed_latency_and_genre_order():
+    n_frames = 90
+    base = _yawed(np.zeros(n_frames))
+    clips, active = [], []
+    # genre 0 moves slowly and late, genre 2 fast and early; sound starts at frame 10
+    for g, (start, v) in enumerate([(40, 0.5), (25, 1.0), (15, 2.0)]):
+        shift = np.zeros((n_frames, 3))
+        steps = np.clip(np.arange(n_frames) - start, 0, None) * v / 30.0
+        shift[:, 0] = steps
+        clips.append(base + shift[:, None, :])
+        a = np.zeros(n_frames, bool)
+        a[10:] = True
+        active.append(a)
+    joints = torch.from_numpy(np.stack(clips))
+    act = torch.from_numpy(np.stack(active))
+    speed = mean_joint_speed(joints)
+    np.testing.assert_allclose(speed[:, -1].numpy(), [0.5, 1.0, 2.0], atol=1e-9)
+    lat = reaction_latency_s(joints, act)
+    # first moving frame index f has speed (f -> f+1) > 0.25: f = start
+    np.testing.assert_allclose(lat.numpy(), [(40 - 10) / 30, (25 - 10) / 30, (15 - 10) / 30], atol=1e-9)
+    r = reaction_summary(joints, joints, torch.tensor([[0.0, 0, 1]] * 3), genre=torch.tensor([0, 1, 2]), active=act)
+    assert r["speed_ordered"] and r["latency_ordered"]
+    r_bad = reaction_summary(joints, joints, torch.tensor([[0.0, 0, 1]] * 3), genre=torch.tensor([2, 1, 0]), active=act)
+    assert not r_bad["speed_ordered"] and not r_bad["latency_ordered"]
+    no_sound = reaction_latency_s(joints, torch.zeros_like(act))
+    assert torch.isnan(no_sound).all()
+    assert math.isclose(r["per_genre"]["neutral"]["latency_s"], 0.5, abs_tol=1e-9)
