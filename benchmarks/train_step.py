@@ -1,27 +1,74 @@
-"""Training-step throughput: Lightning against a plain PyTorch loop, and sampling speed.
+"""Training-step throughput: the denoiser's encoder implementations, Lightning against a plain
+loop, and sampling speed.
 
-    python benchmarks/train_step.py [--size demo|paper] [--batch B] [--steps N]
+    python benchmarks/train_step.py [--size demo,paper] [--batch-demo 16] [--batch-paper 8]
+        [--steps 2] [--rounds 3] [--variants torch,fused,fused_attn0] [--profile]
+        [--sections impl,lightning,sampling]
 
-Both loops run the same MotionDiffusionModule loss on the same in-memory batches (random
-conditions and motion of the real shapes), with the same optimizer and EMA update, so the
-difference is what Lightning's loop costs. Then the time to sample 8 s of motion at 1000, 100
-and 4 steps, as a real-time factor (seconds of motion per second of compute).
+Implementations (the main table). Every variant trains a copy of the same weights on the same
+in-memory batches (random conditions and motion of the real shapes) with the full training
+step: MotionDiffusionModule's loss (noise, forward, losses with FK), backward, AdamW, EMA.
+The variants run interleaved, `--rounds` times `--steps` steps each after one warm-up step,
+and the table gives the median over rounds, so a busy shared machine slows them alike:
+- torch: `nn.TransformerEncoder` (model.impl=torch), the reference and the ratio's 1.0;
+- fused: `mospa.models.transformer` (model.impl=fused, the default), the same function;
+- fused_attn0: fused with model.attn_dropout=0 (the fused attention kernel in training; a
+  different function: no dropout on the attention weights);
+- fused_bf16: fused under CPU bf16 autocast (a different precision);
+- fused_compile: fused with the network under torch.compile (compile time reported apart).
+--profile prints torch.profiler's top operators of one step of each variant.
+
+Section lightning: the same loss through Lightning's fit against the plain loop (what
+Lightning costs), at the first size. Section sampling: the time to sample 8 s of motion at
+1000, 100 and 4 steps, as a real-time factor, at the first size.
+
+Measured (issue 12 item 3; 2 shared AMD EPYC cores, AVX2, torch 2.13 CPU, MKL; the machine was
+busy with other jobs, so only the in-run ratios mean much; two runs):
+
+| size | batch | impl | ratio, run 1 | ratio, run 2 |
+|---|---|---|---|---|
+| demo | 16 | torch (reference) | 1.00x | 1.00x |
+| demo | 16 | fused (same function) | 2.01x | 1.93x |
+| demo | 16 | fused_attn0 | 2.99x | 2.38x |
+| paper | 8 | torch (reference) | 1.00x | 1.00x |
+| paper | 8 | fused (same function) | 1.00x (noisy) | 1.44x |
+| paper | 8 | fused_attn0 | 1.90x | 1.58x |
+
+Where a step goes (--profile, self CPU): torch spends 28-40% (demo) and 15-20% (paper) in the
+serial `bernoulli_` of the attention dropout, plus the math path's safe-softmax passes; fused
+removes that (the mask costs about a fifth of `bernoulli_`) and is left with the attention
+matmuls and softmax (demo) or the Linear layers (paper: mm + addmm about 60% of the step, at
+about the machine's sgemm rate, which is why paper size gains less). fused_bf16 ran 0.3x
+(no bf16 matrix units on this CPU) and fused_compile 1.0x after a 36-s first step (demo).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import statistics
 import time
 
 import torch
 
+VARIANTS = {
+    "torch": ("nn.TransformerEncoder (reference)", {"model.impl": "torch"}),
+    "fused": ("same function", {}),
+    "fused_attn0": ("attn_dropout=0 (no attention dropout)", {"model.attn_dropout": 0.0}),
+    "fused_bf16": ("bf16 autocast", {}),
+    "fused_compile": ("torch.compile(net)", {}),
+}
 
-def make_module(size: str, audio_dim: int):
+
+def make_module(size: str, audio_dim: int, overrides: dict | None = None):
     from mospa.config import compose
     from mospa.training.module import MotionDiffusionModule
 
     over = ["experiment=paper"] if size == "paper" else ["experiment=demo"]
     cfg = compose(over + ["logger.wandb.enabled=false"])
+    for key, value in (overrides or {}).items():
+        section, name = key.split(".")
+        cfg[section][name] = value
     return MotionDiffusionModule(cfg, audio_dim=audio_dim), cfg
 
 
@@ -43,6 +90,80 @@ class Batches(torch.utils.data.Dataset):
 
     def __getitem__(self, i):
         return self.items[i]
+
+
+class Trainee:
+    """One variant: a module, its optimizer and how its step runs."""
+
+    def __init__(self, name: str, module, net=None, autocast: bool = False):
+        self.name, self.module = name, module
+        self.net = module.net if net is None else net  # what the forward calls
+        self.opt = torch.optim.AdamW(module.net.parameters(), lr=1e-4)
+        self.autocast = autocast
+        self.times: list[float] = []
+        module.train()
+
+    def step(self, batch) -> None:
+        ctx = torch.autocast("cpu", dtype=torch.bfloat16) if self.autocast else contextlib.nullcontext()
+        with ctx:
+            loss = self.module._losses(self.net, batch)[0]
+        self.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        self.opt.step()
+        self.module.ema.update(self.module.net)
+
+
+def build_variants(size: str, names: list[str], audio_dim: int) -> list[Trainee]:
+    ref = None
+    out = []
+    for name in names:
+        _, overrides = VARIANTS[name]
+        m, _ = make_module(size, audio_dim, overrides)
+        if ref is None:
+            ref = m.state_dict()
+        m.load_state_dict(ref)  # the same weights (the two encoders share parameter names)
+        net = None
+        if name == "fused_compile":
+            net = torch.compile(m.net)
+        out.append(Trainee(name, m, net=net, autocast=name == "fused_bf16"))
+    return out
+
+
+def bench_impls(size: str, names: list[str], batch: int, steps: int, rounds: int, audio_dim: int,
+                profile: bool) -> list[tuple]:
+    data = Batches(2, batch, audio_dim)
+    trainees = build_variants(size, names, audio_dim)
+    warm = {}
+    for tr in trainees:  # warm-up (and compile) step
+        t0 = time.perf_counter()
+        tr.step(data[0])
+        warm[tr.name] = time.perf_counter() - t0
+    for r in range(rounds):
+        for tr in trainees:
+            t0 = time.perf_counter()
+            for i in range(steps):
+                tr.step(data[(r * steps + i) % len(data)])
+            tr.times.append((time.perf_counter() - t0) / steps)
+    if profile:
+        from torch.profiler import ProfilerActivity
+        from torch.profiler import profile as prof_ctx
+
+        for tr in trainees:
+            with prof_ctx(activities=[ProfilerActivity.CPU]) as prof:
+                tr.step(data[0])
+            total = sum(e.self_cpu_time_total for e in prof.key_averages())
+            print(f"\nProfile of one step, size '{size}', batch {batch}, {tr.name}: "
+                  f"{total / 1e6:.2f} s self CPU in all; top operators by self CPU time")
+            for e in sorted(prof.key_averages(), key=lambda e: -e.self_cpu_time_total)[:8]:
+                print(f"  {e.key:42s} {100 * e.self_cpu_time_total / total:5.1f}%  "
+                      f"{e.self_cpu_time_total / 1e6:.3f} s  x{e.count}")
+    base = statistics.median(trainees[0].times)
+    rows = []
+    for tr in trainees:
+        med = statistics.median(tr.times)
+        rows.append((size, batch, tr.name, VARIANTS[tr.name][0], batch / med, base / med,
+                     min(tr.times), max(tr.times), warm[tr.name]))
+    return rows
 
 
 def plain_loop(module, data, steps: int) -> float:
@@ -85,41 +206,77 @@ def lightning_loop(module, data, steps: int) -> float:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--size", choices=["demo", "paper"], default="demo")
-    ap.add_argument("--batch", type=int, default=8)
-    ap.add_argument("--steps", type=int, default=6)
+    ap.add_argument("--size", default="demo,paper", help="comma-separated: demo, paper")
+    ap.add_argument("--batch-demo", type=int, default=16, help="the demo's data.batch_size")
+    ap.add_argument("--batch-paper", type=int, default=8, help="(the paper trains with 128)")
+    ap.add_argument("--steps", type=int, default=2, help="timed steps per variant per round")
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--variants", default="torch,fused,fused_attn0",
+                    help=f"comma-separated, the first is the ratio's reference; of {', '.join(VARIANTS)}")
+    ap.add_argument("--profile", action="store_true")
+    ap.add_argument("--threads", type=int, default=0, help="intra-op threads (0: torch's default)")
+    ap.add_argument("--sections", default="impl,lightning,sampling",
+                    help="comma-separated: impl (the table above), lightning, sampling")
     ap.add_argument("--sample-steps", default="1000,100,4")
     args = ap.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
     torch.manual_seed(0)
     from mospa.data.audio import feature_dims
 
-    _, cfg = make_module(args.size, 1)
-    audio_dim = feature_dims(list(cfg.data.feature_parts))
-    data = Batches(4, args.batch, audio_dim)
+    sizes = [s for s in args.size.split(",") if s]
+    names = [v for v in args.variants.split(",") if v]
+    for v in names:
+        if v not in VARIANTS:
+            raise SystemExit(f"unknown variant {v!r}; known: {', '.join(VARIANTS)}")
+    sections = set(args.sections.split(","))
     rows = []
-    m1, _ = make_module(args.size, audio_dim)
-    m2, _ = make_module(args.size, audio_dim)
-    m2.load_state_dict(m1.state_dict())
-    t_plain = plain_loop(m1, data, args.steps)
-    t_light = lightning_loop(m2, data, args.steps)
-    n = args.steps * args.batch
-    rows.append(("plain PyTorch loop", n / t_plain, 1.0))
-    rows.append(("Lightning fit", n / t_light, t_light / t_plain))
-    print(f"\nTraining step, model size '{args.size}', batch {args.batch}, {args.steps} timed steps, "
-          f"{torch.get_num_threads()} threads\n")
-    print("| loop | samples/s | time vs plain |\n|---|---|---|")
-    for name, sps, ratio in rows:
-        print(f"| {name} | {sps:.2f} | {ratio:.3f}x |")
+    for size in sizes if "impl" in sections else []:
+        _, cfg = make_module(size, 1)
+        audio_dim = feature_dims(list(cfg.data.feature_parts))
+        batch = args.batch_demo if size == "demo" else args.batch_paper
+        rows += bench_impls(size, names, batch, args.steps, args.rounds, audio_dim, args.profile)
 
-    m1.eval()
-    batch = {k: v[:1] for k, v in data[0].items()}
-    print(f"\nSampling one 8-s clip (240 frames), model size '{args.size}'\n")
-    print("| steps | seconds | real-time factor |\n|---|---|---|")
-    for s in [int(x) for x in args.sample_steps.split(",")]:
-        t0 = time.perf_counter()
-        m1.generate(batch, generator=torch.Generator().manual_seed(0), steps=s)
-        dt = time.perf_counter() - t0
-        print(f"| {s} | {dt:.2f} | {8.0 / dt:.2f}x |")
+    if rows:
+        print_impl_table(rows, args)
+    if "lightning" in sections or "sampling" in sections:
+        size = sizes[0]
+        _, cfg = make_module(size, 1)
+        audio_dim = feature_dims(list(cfg.data.feature_parts))
+        batch = args.batch_demo if size == "demo" else args.batch_paper
+        data = Batches(4, batch, audio_dim)
+        m1, _ = make_module(size, audio_dim)
+    if "lightning" in sections:
+        m2, _ = make_module(size, audio_dim)
+        m2.load_state_dict(m1.state_dict())
+        steps = max(args.steps, 4)
+        t_plain = plain_loop(m1, data, steps)
+        t_light = lightning_loop(m2, data, steps)
+        n = steps * batch
+        print(f"\nLightning against a plain loop, model size '{size}', batch {batch}, {steps} timed steps\n")
+        print("| loop | samples/s | time vs plain |\n|---|---|---|")
+        print(f"| plain PyTorch loop | {n / t_plain:.2f} | 1.000x |")
+        print(f"| Lightning fit | {n / t_light:.2f} | {t_light / t_plain:.3f}x |")
+    if "sampling" in sections:
+        m1.eval()
+        batch1 = {k: v[:1] for k, v in data[0].items()}
+        print(f"\nSampling one 8-s clip (240 frames), model size '{size}'\n")
+        print("| steps | seconds | real-time factor |\n|---|---|---|")
+        for s in [int(x) for x in args.sample_steps.split(",")]:
+            t0 = time.perf_counter()
+            m1.generate(batch1, generator=torch.Generator().manual_seed(0), steps=s)
+            dt = time.perf_counter() - t0
+            print(f"| {s} | {dt:.2f} | {8.0 / dt:.2f}x |")
+
+
+def print_impl_table(rows: list[tuple], args) -> None:
+    print(f"\nTraining step (forward, losses with FK, backward, AdamW, EMA), {torch.get_num_threads()} "
+          f"threads, median of {args.rounds} rounds x {args.steps} steps; ratio = samples/s over the "
+          f"first variant's in the same run\n")
+    print("| size | batch | impl | function | samples/s | ratio | step s (min-max) | first step s |")
+    print("|---|---|---|---|---|---|---|---|")
+    for size, batch, name, what, sps, ratio, lo, hi, warm in rows:
+        print(f"| {size} | {batch} | {name} | {what} | {sps:.2f} | {ratio:.2f}x | {lo:.2f}-{hi:.2f} | {warm:.1f} |")
 
 
 if __name__ == "__main__":
