@@ -204,6 +204,33 @@ def test_keep_mask_follows_torch_seed_not_thread_count():
     assert keep_mask((5,), 1.0).sum() == 0
 
 
+def _mask_in_child(queue):
+    torch.manual_seed(5)  # (torch keeps one thread in a forked child)
+    queue.put((list(dropout_mod._pool().map(abs, [1, -2])),
+               keep_mask((3, 2**20 + 11), 0.1).sum().item()))
+
+
+def test_keep_mask_works_in_a_forked_child():
+    """A child forked after the parent's mask pool started (a DataLoader worker, ddp_fork)
+    gets a fresh pool instead of one whose threads it does not have."""
+    import multiprocessing as mp
+
+    torch.set_num_threads(2)
+    torch.manual_seed(5)
+    expected = keep_mask((3, 2**20 + 11), 0.1).sum().item()  # the parent's pool now runs
+    torch.set_num_threads(1)
+    ctx = mp.get_context("fork")
+    queue = ctx.Queue()
+    child = ctx.Process(target=_mask_in_child, args=(queue,))
+    child.start()
+    child.join(30)
+    if child.is_alive():
+        child.kill()
+        pytest.fail("the mask pool hung in a forked child")
+    assert child.exitcode == 0
+    assert queue.get(timeout=5) == ([1, 2], expected)
+
+
 def test_fast_dropout_module():
     x = torch.randn(64, 500, requires_grad=True)
     d = Dropout(0.25)

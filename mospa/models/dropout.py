@@ -16,6 +16,7 @@ exact).
 
 from __future__ import annotations
 
+import os
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -57,6 +58,10 @@ def keep_mask(shape: tuple[int, ...] | torch.Size, p: float, dtype: torch.dtype 
 
 _PIECE = 1 << 20  # entries per generator stream (a multiple of 8)
 _POOL: list[ThreadPoolExecutor] = []
+
+
+# A forked child (a DataLoader worker, ddp_fork) inherits the executor but not its threads.
+os.register_at_fork(after_in_child=_POOL.clear)
 
 
 def _pool() -> ThreadPoolExecutor:
