@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import torch
 import pytest
 
 from fakesam import write_fake_sam
@@ -111,3 +112,23 @@ def test_normalize_motion_switch(sam):
     raw = np.stack([dm.splits["train"][si].motion[st:st + 240] for si, st in dm.datasets["train"].windows])
     np.testing.assert_allclose(x, (raw - motion.mean(0)) / np.maximum(motion.std(0), 1e-5), atol=2e-4, rtol=1e-4)
     assert list((root / "cache").glob("motion_stats-*.npz"))
+
+
+def test_mirror_augment_serves_the_mirrored_window():
+    from mospa.data.datamodule import Sequence, WindowDataset
+    from mospa.data.motion import mirror_vector
+
+    rng = np.random.default_rng(0)
+    seq = Sequence(id="000_0", genre=1, audio=rng.normal(size=(50, 8)).astype(np.float32),
+                   ssl=rng.normal(size=(50, 3)).astype(np.float32), motion=rng.normal(size=(50, 300)).astype(np.float32))
+    plain = WindowDataset([seq], [(0, 5)], 40)[0]
+    always = WindowDataset([seq], [(0, 5)], 40, mirror=1.0)[0]
+    np.testing.assert_allclose(always["motion"].numpy(), mirror_vector(plain["motion"].numpy()), atol=1e-6)
+    np.testing.assert_array_equal(always["audio"].numpy(), np.concatenate([plain["audio"][:, 4:], plain["audio"][:, :4]], 1))
+    np.testing.assert_array_equal(always["ssl"].numpy(), plain["ssl"].numpy() * [-1, 1, 1])
+    # the source data is never changed in place, and p = 0.5 serves both
+    np.testing.assert_array_equal(WindowDataset([seq], [(0, 5)], 40)[0]["ssl"].numpy(), plain["ssl"].numpy())
+    torch.manual_seed(0)
+    half = WindowDataset([seq], [(0, 5)], 40, mirror=0.5)
+    flips = [bool(np.allclose(half[0]["ssl"].numpy(), always["ssl"].numpy())) for _ in range(40)]
+    assert 5 < sum(flips) < 35

@@ -345,3 +345,80 @@ def test_overfits_a_tiny_batch():
         losses.append(loss.item())
     assert math.isfinite(losses[-1])
     assert losses[-1] < 0.5 * losses[0], (losses[0], losses[-1])
+
+
+# ---------------------------------------------------------------------- position and conditioning variants
+def _encoder_input(m: MOSPADenoiser, x: dict) -> torch.Tensor:
+    seen = []
+    hook = m.encoder.register_forward_pre_hook(lambda mod, args: seen.append(args[0].detach().clone()))
+    m.eval()(**x)
+    hook.remove()
+    return seen[0]
+
+
+def _zero_embedders(m: MOSPADenoiser) -> None:
+    with torch.no_grad():
+        for mod in (m.audio_embed, m.ssl_embed, m.motion_embed, m.genre_embed, m.time_embed):
+            for p in mod.parameters():
+                p.zero_()
+        if hasattr(m, "type_embed"):
+            m.type_embed.zero_()
+
+
+def test_sequence_positions_run_over_all_tokens():
+    m = _model()
+    _zero_embedders(m)
+    x = _inputs(b=2, n=12)
+    h = _encoder_input(m, x)
+    np.testing.assert_allclose(h[0].numpy(), m.pos_encoding.table[: m.num_tokens(12)].numpy(), atol=1e-6)
+
+
+def test_frame_positions_align_conditions_with_their_motion_frame():
+    n = 12
+    m = _model(pos_encoding="frame")
+    _zero_embedders(m)
+    h = _encoder_input(m, _inputs(b=2, n=n))
+    table = m.pos_encoding.table[:n]
+    for start in (0, n, 2 * n + 2):  # audio, SSL, motion tokens of frames 0..n-1
+        np.testing.assert_allclose(h[0, start:start + n].numpy(), table.numpy(), atol=1e-6)
+    # genre and timestep tokens carry no frame code
+    np.testing.assert_allclose(h[0, 2 * n:2 * n + 2].numpy(), 0.0, atol=1e-6)
+    # the learned stream vectors tell the streams apart
+    with torch.no_grad():
+        m.type_embed.copy_(torch.arange(5.0)[:, None].expand(5, m.latent_dim))
+    h2 = _encoder_input(m, _inputs(b=2, n=n))
+    np.testing.assert_allclose((h2 - h)[0, [0, n, 2 * n, 2 * n + 1, 2 * n + 2], 0].numpy(), [0, 1, 2, 3, 4], atol=1e-6)
+
+
+def _with_and_without(kinds, n=6):
+    """Encoder inputs of the same weights without and with add_to_motion=kinds."""
+    x = _inputs(b=2, n=n)
+    plain, added = _model(), _model(add_to_motion=kinds)
+    added.load_state_dict(plain.state_dict())
+    return plain, _encoder_input(plain, x), _encoder_input(added, x)
+
+
+def test_add_to_motion_puts_ssl_and_audio_on_their_own_frame():
+    n = 6
+    plain, h0, h1 = _with_and_without(["ssl", "audio"], n)
+    pe = plain.pos_encoding.table
+    audio_tok = h0[:, :n] - pe[:n]
+    ssl_tok = h0[:, n:2 * n] - pe[n:2 * n]
+    np.testing.assert_allclose((h1 - h0)[:, 2 * n + 2:].numpy(), (audio_tok + ssl_tok).numpy(), atol=1e-5)
+
+
+def test_add_to_motion_puts_time_and_genre_on_every_motion_token():
+    n = 6
+    plain, h0, h1 = _with_and_without(["time", "genre"], n)
+    genre_tok, time_tok = h0[:, 2 * n] - plain.pos_encoding.table[2 * n], h0[:, 2 * n + 1] - plain.pos_encoding.table[2 * n + 1]
+    np.testing.assert_allclose((h1 - h0)[:, 2 * n + 2:].numpy(), (genre_tok + time_tok)[:, None].expand(2, n, -1).numpy(),
+                               atol=1e-5)
+    np.testing.assert_allclose((h1 - h0)[:, : 2 * n + 2].numpy(), 0.0, atol=1e-6)
+    with pytest.raises(ValueError, match="add_to_motion"):
+        _model(add_to_motion=["pose"])
+    with pytest.raises(ValueError, match="add_to_motion"):
+        _model(add_to_motion=["ssl"], use_ssl=False)
+    with pytest.raises(ValueError, match="add_to_motion"):
+        _model(add_to_motion=["genre"], use_genre=False)
+    with pytest.raises(ValueError, match="pos_encoding"):
+        _model(pos_encoding="rotary")

@@ -278,3 +278,45 @@ def test_motion_stats_streaming_and_io(tmp_path):
     assert np.isfinite(const.normalize(np.ones((2, 300)))).all()
     with pytest.raises(ValueError, match="no frames"):
         M.MotionStats.from_vectors([])
+
+
+def test_motion_stats_grouped_by_layout_part():
+    rng = np.random.default_rng(0)
+    scale = np.concatenate([np.full(3, 2.0), rng.uniform(0.01, 1.0, 72), np.full(6, 0.5),
+                            rng.uniform(1e-4, 0.3, 144), np.full(75, 0.003)])
+    x = rng.standard_normal((4000, 300)) * scale + 5.0
+    stats = M.MotionStats.from_vectors([x])
+    g = stats.grouped()
+    np.testing.assert_array_equal(g.mean, stats.mean)
+    for sl in M.LAYOUT.values():
+        want = np.sqrt(np.mean(x[:, sl].std(axis=0) ** 2))
+        np.testing.assert_allclose(g.std[sl], want, rtol=1e-9)
+    # a nearly still dimension stays small after normalisation instead of unit variance
+    still = 81 + int(np.argmin(scale[81:225]))
+    assert g.normalize(x)[:, still].std() < 0.05 < stats.normalize(x)[:, still].std()
+    np.testing.assert_allclose(g.denormalize(g.normalize(x)), x, atol=1e-9)
+
+
+def test_mirror_vector_is_the_mirrored_motion(skel):
+    from mospa.metrics.spatial import mirror_joints
+
+    poses, trans, _ = _sequence(n=121, seed=5)
+    vec = M.sam_to_vector(poses, trans, skel)
+    mir = M.mirror_vector(vec)
+    # positions and velocities: the mirrored joints (x -> -x, left/right swapped)
+    np.testing.assert_allclose(M.positions_from_vector(mir), mirror_joints(M.positions_from_vector(vec)), atol=1e-6)
+    # rotations: FK of the mirrored rotations from the mirrored root lands on the mirrored joints
+    rebuilt = M.vector_from_rot6d(M.rot6d_from_vector(mir), mir[..., 0:3], skel)
+    np.testing.assert_allclose(M.positions_from_vector(rebuilt), M.positions_from_vector(mir), atol=1e-5)
+    np.testing.assert_allclose(M.velocities_from_vector(rebuilt)[:-1], M.velocities_from_vector(mir)[:-1], atol=1e-5)
+    # each 6D is still two orthonormal rows, and mirroring twice is the identity
+    r6 = M.rot6d_from_vector(mir).reshape(-1, 6)
+    np.testing.assert_allclose(np.linalg.norm(r6[:, :3], axis=1), 1.0, atol=1e-5)
+    np.testing.assert_allclose((r6[:, :3] * r6[:, 3:]).sum(1), 0.0, atol=1e-5)
+    np.testing.assert_allclose(M.mirror_vector(mir), vec, atol=1e-6)
+    # a left turn becomes a right turn
+    from mospa.metrics.reaction import yaw_change_deg
+
+    j = torch.as_tensor(M.positions_from_vector(vec))[None].double()
+    jm = torch.as_tensor(M.positions_from_vector(mir))[None].double()
+    assert float(yaw_change_deg(jm)) == pytest.approx(-float(yaw_change_deg(j)), abs=1e-6)

@@ -76,3 +76,25 @@ def test_cosine_factor_endpoints():
     assert cosine_factor(5, 10, 0.1) == pytest.approx(0.55)
     assert cosine_factor(10, 10, 0.1) == pytest.approx(0.1)
     assert cosine_factor(50, 10, 0.1) == pytest.approx(0.1)
+
+
+def test_warmup_cosine_schedule():
+    import math
+
+    import torch
+
+    from mospa.optim import warmup_cosine
+
+    p = torch.nn.Parameter(torch.zeros(1))
+    opt = torch.optim.SGD([p], lr=2e-3)
+    sched = warmup_cosine(opt, total=110, warmup=10, lr=2e-3, lr_min=1e-4)
+    lrs = []
+    for _ in range(120):
+        lrs.append(opt.param_groups[0]["lr"])
+        opt.step()
+        sched.step()
+    assert lrs[0] == pytest.approx(2e-4) and lrs[9] == pytest.approx(2e-3)
+    mid = 10 + 50
+    assert lrs[mid] == pytest.approx(1e-4 + (2e-3 - 1e-4) * 0.5 * (1 + math.cos(math.pi * 0.5)))
+    assert lrs[110] == pytest.approx(1e-4) and lrs[119] == pytest.approx(1e-4)
+    assert all(a >= b - 1e-15 for a, b in zip(lrs[9:], lrs[10:]))

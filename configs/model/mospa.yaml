@@ -14,3 +14,6 @@ audio_hidden: 1024
 use_genre: true
 use_ssl: true
 ssl_norm: per_frame
+# The release's positions and conditioning (see mospa.config.schema.ModelConfig for the variants).
+pos_encoding: sequence
+add_to_motion: []

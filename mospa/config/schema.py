@@ -56,6 +56,13 @@ class DataConfig:
     num_workers: int = 0
     # Normalise motion with train-split mean/std (stored beside the cache).
     normalize_motion: bool = False
+    # With normalize_motion: per_dim (each of the 300 dims to unit variance) or per_part (one
+    # std per part of the layout: root position, joint positions, root rotation, local
+    # rotations, velocities; nearly still dimensions stay small).
+    motion_std: str = "per_dim"
+    # Probability that a training window is served mirrored left/right (motion mirrored, ears
+    # swapped, SSL x negated): every turn is seen both ways. 0 = never (the release).
+    mirror_augment: float = 0.0
     # Rotate/translate each sequence to face +z and start at the origin before use.
     canonicalize: bool = False
     # Worker processes for feature extraction in prepare_data.
@@ -192,6 +199,15 @@ class ModelConfig:
     use_ssl: bool = True
     # per_frame (unit vector each frame), none (metres), release_time (the release's defect).
     ssl_norm: str = "per_frame"
+    # MOSPA positions: sequence (the release: one sinusoid over all 3T + 2 tokens) or frame
+    # (audio, SSL and motion tokens of frame i share the sinusoid of i, plus a learned type
+    # vector per stream): the motion token then finds its own frame's conditions at once.
+    pos_encoding: str = "sequence"
+    # MOSPA: conditions whose embedding is also added to the motion tokens: time and genre (their
+    # one token) on every motion token, ssl and audio (per frame) on the motion token of their frame.
+    # The release has only the tokens: one timestep token among 3T + 2 that every motion
+    # token must learn to attend to before the network can tell a noise level from another.
+    add_to_motion: List[str] = field(default_factory=list)
     # Training stages, run in order (multi-stage baselines: LODGE, Bailando); empty = one stage.
     stages: List["StageConfig"] = field(default_factory=list)
     # Per-method settings; only the section of model.name is read.
@@ -254,6 +270,8 @@ class OptimConfig:
     betas: List[float] = field(default_factory=lambda: [0.9, 0.999])
     # Cosine annealing from lr to lr_min over the run (trainer.max_epochs).
     lr_min: float = 1e-5
+    # Linear warm-up over the first N optimiser steps before the cosine (MOSPA); 0 = none (the release).
+    warmup_steps: int = 0
     ema_decay: float = 0.995
     # Use the EMA weights for validation and sampling.
     use_ema: bool = True

@@ -77,11 +77,15 @@ class Sequence:
 class WindowDataset(Dataset):
     """Fixed-length windows over whole sequences."""
 
-    def __init__(self, sequences: list[Sequence], windows: list[tuple[int, int]], length: int, stats=None):
+    def __init__(self, sequences: list[Sequence], windows: list[tuple[int, int]], length: int, stats=None,
+                 mirror: float = 0.0):
+        """mirror: probability that an item is served mirrored left/right (training only): motion
+        through `mospa.data.motion.mirror_vector`, the ears swapped, the SSL's x negated."""
         self.sequences = sequences
         self.windows = windows  # (sequence index, start frame)
         self.length = length
         self.stats = stats
+        self.mirror = float(mirror)
 
     def __len__(self) -> int:
         return len(self.windows)
@@ -91,11 +95,20 @@ class WindowDataset(Dataset):
         s = self.sequences[si]
         sl = slice(start, start + self.length)
         motion = np.asarray(s.motion[sl], dtype=np.float32)
+        audio = np.array(s.audio[sl], dtype=np.float32)
+        ssl = np.array(s.ssl[sl], dtype=np.float32)
+        if self.mirror > 0 and float(torch.rand(())) < self.mirror:
+            from mospa.data.motion import mirror_vector
+
+            motion = mirror_vector(motion).astype(np.float32)
+            half = audio.shape[1] // 2
+            audio = np.concatenate((audio[:, half:], audio[:, :half]), axis=1)
+            ssl[:, 0] = -ssl[:, 0]
         if self.stats is not None:
             motion = self.stats.normalize(motion)
         return {
-            "audio": torch.from_numpy(np.array(s.audio[sl], dtype=np.float32)),
-            "ssl": torch.from_numpy(np.asarray(s.ssl[sl], dtype=np.float32)),
+            "audio": torch.from_numpy(audio),
+            "ssl": torch.from_numpy(ssl),
             "genre": torch.tensor(s.genre, dtype=torch.long),
             "motion": torch.as_tensor(motion, dtype=torch.float32),
             "id": s.id,
@@ -219,20 +232,25 @@ class SAMDataModule(L.LightningDataModule):
             short = sum(1 for n in lengths if n < w)
             if short:
                 warnings.warn(f"{split}: {short} sequence(s) shorter than {w} frames are left out", stacklevel=2)
-            self.datasets[split] = WindowDataset(self.splits[split], windows, w, self.stats)
+            mirror = float(self.data_cfg.get("mirror_augment", 0.0)) if split == "train" else 0.0
+            self.datasets[split] = WindowDataset(self.splits[split], windows, w, self.stats, mirror=mirror)
 
     def _motion_stats(self):
         from mospa.data.motion import MotionStats
 
+        kind = self.data_cfg.get("motion_std", "per_dim")
+        if kind not in ("per_dim", "per_part"):
+            raise DatasetError(f"data.motion_std={kind!r}: expected per_dim or per_part")
         path = cache_dir(self.data_cfg) / f"motion_stats-{self.fingerprint}-{int(self.data_cfg.canonicalize)}.npz"
         if path.is_file():
             try:
-                return MotionStats.load(path)
+                stats = MotionStats.load(path)
+                return stats.grouped() if kind == "per_part" else stats
             except Exception:
                 pass
         stats = MotionStats.from_vectors(s.motion for s in self.splits["train"])
         stats.save(path)
-        return stats
+        return stats.grouped() if kind == "per_part" else stats
 
     def _world_size(self) -> int:
         trainer = getattr(self, "trainer", None)

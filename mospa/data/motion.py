@@ -164,6 +164,34 @@ def joint_velocities(positions: Tensor) -> Tensor:
     return torch.cat((vel, torch.zeros_like(positions[..., :1, :, :])), dim=-3)
 
 
+# ---------------------------------------------------------------------- mirroring
+# 6D of M R M with M = diag(-1, 1, 1): entry (i, j) of the first two rows times m_i m_j.
+_MIRROR_6D = (1.0, -1.0, -1.0, -1.0, 1.0, 1.0)
+
+
+def mirror_vector(vec: Any) -> Any:
+    """Mirror motion vectors left/right (x -> -x), (..., T, 300) -> (..., T, 300).
+
+    Positions and velocities: x negated and each left_/right_ joint pair swapped
+    (`mospa.body.joints.MIRROR`); rotations (root global and local): R -> M R M, M = diag(-1, 1,
+    1), on the swapped joints. FK of the mirrored rotations is the mirrored FK (for a skeleton
+    whose rest pose is mirror-symmetric, as the built-in one is).
+    """
+    from mospa.body.joints import MIRROR
+
+    _check_vector(vec)
+    io = _IO(vec)
+    v = io.tensor(vec)
+    lead = v.shape[:-1]
+    perm = list(MIRROR)
+    sx = v.new_tensor((-1.0, 1.0, 1.0))
+    pos = v[..., POS].reshape(*lead, NUM_JOINTS, 3)[..., perm, :] * sx
+    rot = v[..., ROT].reshape(*lead, NUM_JOINTS, 6)[..., perm, :] * v.new_tensor(_MIRROR_6D)
+    vel = v[..., VEL].reshape(*lead, NUM_JOINTS, 3)[..., perm, :] * sx
+    out = torch.cat((pos.reshape(*lead, -1), rot.reshape(*lead, -1), vel.reshape(*lead, -1)), dim=-1)
+    return io.out(out)
+
+
 # ---------------------------------------------------------------------- building vectors
 def vector_from_rotations(rotmats: Tensor, trans: Tensor, skeleton: Skeleton) -> Tensor:
     """Local rotation matrices (..., T, 25, 3, 3) + trans (..., T, 3) -> vectors (..., T, 300).
@@ -442,6 +470,17 @@ class MotionStats:
     def std_floored(self) -> np.ndarray:
         return np.maximum(self.std, self.eps)
 
+    def grouped(self) -> "MotionStats":
+        """The same means with one std per part of the layout (`LAYOUT`: root position, joint
+        positions, root rotation, local rotations, velocities), the root mean square of that
+        part's per-dimension stds. Per-dimension standardisation blows the ~170 nearly still
+        dimensions of a motion set (sub-degree twists, velocities) up to unit variance, so the
+        loss weighs their noise like the turn of the root; per part, they stay small."""
+        std = self.std.astype(np.float64).copy()
+        for sl in LAYOUT.values():
+            std[sl] = np.sqrt(np.mean(self.std[sl].astype(np.float64) ** 2))
+        return MotionStats(mean=self.mean.copy(), std=std, count=self.count, eps=self.eps)
+
     def _like(self, x: Any) -> tuple[Any, Any]:
         if torch.is_tensor(x):
             kw = {"dtype": x.dtype if x.is_floating_point() else torch.float32,
@@ -503,6 +542,7 @@ __all__ = [
     "velocities_from_vector",
     "joint_velocities",
     "vector_from_rotations",
+    "mirror_vector",
     "vector_from_rot6d",
     "sam_to_vector",
     "vector_to_sam",

@@ -60,6 +60,10 @@ SSL_NORMS: tuple[str, ...] = ("per_frame", "none", "release_time")
 ACTIVATIONS: tuple[str, ...] = ("gelu", "relu")
 IMPLS: tuple[str, ...] = ("fused", "torch")
 SSL_EPS = 1e-8
+# pos_encoding: "sequence" (the release: one sinusoid over all 3T + 2 tokens) or "frame".
+POS_ENCODINGS: tuple[str, ...] = ("sequence", "frame")
+# add_to_motion: condition tokens whose embedding is also added to every motion token.
+ADDABLE: tuple[str, ...] = ("time", "genre", "ssl", "audio")
 
 
 def normalize_ssl(ssl: Tensor, mode: str, eps: float = SSL_EPS) -> Tensor:
@@ -109,6 +113,8 @@ class MOSPADenoiser(nn.Module):
         max_len: int | None = None,
         attn_dropout: float | None = None,
         impl: str = "fused",
+        pos_encoding: str = "sequence",
+        add_to_motion: tuple[str, ...] | list[str] = (),
     ) -> None:
         """max_len: the most frames a forward accepts (None: seq_len); sizes the PE table.
         attn_dropout: dropout on the attention weights (None: `dropout`); impl: see the
@@ -165,6 +171,20 @@ class MOSPADenoiser(nn.Module):
         self.norm_first = bool(norm_first)
         self.attn_dropout = attn_dropout
         self.impl = impl
+        if pos_encoding not in POS_ENCODINGS:
+            raise ValueError(
+                f"MOSPADenoiser: pos_encoding must be one of {POS_ENCODINGS}, got {pos_encoding!r}"
+            )
+        add_to_motion = tuple(add_to_motion or ())
+        bad = [c for c in add_to_motion if c not in ADDABLE or (c == "genre" and not use_genre)
+               or (c == "ssl" and not use_ssl)]
+        if bad:
+            raise ValueError(
+                f"MOSPADenoiser: add_to_motion takes {ADDABLE} (genre only with use_genre, ssl only "
+                f"with use_ssl); got {bad}"
+            )
+        self.pos_encoding_kind = pos_encoding
+        self.add_to_motion = add_to_motion
 
         d = self.latent_dim
         self.audio_embed = nn.Sequential(
@@ -176,6 +196,11 @@ class MOSPADenoiser(nn.Module):
         self.time_embed = TimestepEmbedding(d)
         self.motion_embed = nn.Linear(self.motion_dim, d)
         self.pos_encoding = SinusoidalPositionalEncoding(d, self.num_tokens(max_len), dropout)
+        if pos_encoding == "frame":
+            # One learned vector per stream (audio, SSL, genre, timestep, motion); the frame
+            # sinusoid is the first max_len rows of the same table.
+            self.type_embed = nn.Parameter(torch.zeros(5, d))
+            nn.init.normal_(self.type_embed, std=0.02)
         layer_kw = dict(d_model=d, nhead=self.num_heads, dim_feedforward=self.ff_dim,
                         dropout=dropout, activation=activation, norm_first=self.norm_first)
         if impl == "fused":
@@ -281,17 +306,45 @@ class MOSPADenoiser(nn.Module):
             if "ssl" in drop:
                 s = s.masked_fill(drop["ssl"].to(s.device)[:, None, None], 0.0)
             tokens.append(self.ssl_embed(s))
+        genre_tok = None
         if self.use_genre:
             g = genre.long()
             if "genre" in drop:
                 g = g.masked_fill(drop["genre"].to(g.device), self.num_genres)
-            tokens.append(self.genre_embed(g)[:, None, :])
-        tokens.append(self.time_embed(t)[:, None, :])
-        tokens.append(self.motion_embed(x_t))
+            genre_tok = self.genre_embed(g)[:, None, :]
+            tokens.append(genre_tok)
+        time_tok = self.time_embed(t)[:, None, :]
+        tokens.append(time_tok)
+        motion = self.motion_embed(x_t)
+        if "time" in self.add_to_motion:
+            motion = motion + time_tok
+        if "genre" in self.add_to_motion:
+            motion = motion + genre_tok
+        if "audio" in self.add_to_motion:  # frame i's audio embedding on motion token i
+            motion = motion + tokens[0]
+        if "ssl" in self.add_to_motion:
+            motion = motion + tokens[1]
+        tokens.append(motion)
 
-        h = self.pos_encoding(torch.cat(tokens, dim=1))
+        if self.pos_encoding_kind == "sequence":
+            h = self.pos_encoding(torch.cat(tokens, dim=1))
+        else:
+            h = self.pos_encoding.dropout(torch.cat(self._frame_positions(tokens, n), dim=1))
         h = self.encoder(h)
         return self.output(h[:, -n:, :])
+
+    def _frame_positions(self, tokens: list[Tensor], n: int) -> list[Tensor]:
+        """pos_encoding="frame": audio, SSL and motion tokens of frame i all get the sinusoid of
+        i (so a motion token finds its own frame's conditions by matching codes, with no
+        offset to learn), and every stream its learned type vector."""
+        pe = self.pos_encoding.table[:n].to(tokens[0].dtype)
+        kinds = ["audio"] + (["ssl"] if self.use_ssl else []) + (["genre"] if self.use_genre else []) + ["time", "motion"]
+        order = ("audio", "ssl", "genre", "time", "motion")
+        out = []
+        for kind, tok in zip(kinds, tokens):
+            tok = tok + self.type_embed[order.index(kind)].to(tok.dtype)
+            out.append(tok + pe if tok.shape[1] == n and kind in ("audio", "ssl", "motion") else tok)
+        return out
 
     def extra_repr(self) -> str:
         return (

@@ -49,6 +49,8 @@ def build_network(model_cfg, audio_dim: int, seq_len: int) -> nn.Module:
             ssl_norm=model_cfg.ssl_norm,
             attn_dropout=model_cfg.get("attn_dropout"),
             impl=model_cfg.get("impl", "fused"),
+            pos_encoding=model_cfg.get("pos_encoding", "sequence"),
+            add_to_motion=tuple(model_cfg.get("add_to_motion") or ()),
         )
     raise ValueError(f"model.name={name!r} is not a known model; known: mospa")
 
@@ -357,6 +359,12 @@ class MotionDiffusionModule(L.LightningModule):
         opt = build_optimizer(self.net.parameters(), o, lr=o.lr)
         total = self.trainer.estimated_stepping_batches if self.trainer is not None else 1
         total = int(total) if total and math.isfinite(total) else 1
-        sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(1, total), eta_min=o.lr_min)
+        warmup = int(o.get("warmup_steps", 0) or 0)
+        if warmup > 0:
+            from mospa.optim import warmup_cosine
+
+            sched = warmup_cosine(opt, total=max(1, total), warmup=warmup, lr=o.lr, lr_min=o.lr_min)
+        else:
+            sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(1, total), eta_min=o.lr_min)
         return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step"}}
 
