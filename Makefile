@@ -38,6 +38,7 @@ bench: venv
 	$(BIN)/python benchmarks/eval.py
 	$(BIN)/python benchmarks/render.py
 	$(BIN)/python benchmarks/baselines.py
+	$(BIN)/python benchmarks/learning.py --steps 800
 
 demo: venv
 	$(BIN)/mospa demo --out $(DEMO_OUT)

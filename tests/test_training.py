@@ -406,3 +406,22 @@ def test_ddp_two_cpu_processes(sam, tmp_path):
     dm = SAMDataModule(cfg.data, cfg.body, progress=False)
     res = L.Trainer(accelerator="cpu", devices=1, logger=False, enable_progress_bar=False).validate(module, dm, verbose=False)
     assert res[0]["val/loss"] == pytest.approx(logged[0], rel=1e-5)
+
+
+def test_root_from_velocity_integrates_the_root_velocity():
+    from mospa.training.module import root_from_velocity
+
+    g = torch.Generator().manual_seed(0)
+    motion = torch.randn(2, 10, 300, generator=g)
+    out = root_from_velocity(motion)
+    want = motion[:, :1, 0:3] + torch.cat([torch.zeros(2, 1, 3), torch.cumsum(motion[:, :-1, 225:228], dim=1)], dim=1)
+    torch.testing.assert_close(out[..., 0:3], want)
+    torch.testing.assert_close(out[..., 3:], motion[..., 3:])
+    # a root path rebuilt from its own velocities comes back exactly
+    path = torch.cumsum(torch.randn(1, 10, 3, generator=g) * 0.01, dim=1)
+    m = torch.zeros(1, 10, 300)
+    m[..., 0:3] = path
+    m[:, :-1, 225:228] = path[:, 1:] - path[:, :-1]
+    torch.testing.assert_close(root_from_velocity(m)[..., 0:3], path)
+    with pytest.raises(ValueError, match="root_from"):
+        MotionDiffusionModule(compose(["experiment=demo", "model.root_from=jumps"]), audio_dim=8)

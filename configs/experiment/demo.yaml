@@ -1,12 +1,19 @@
 # Small enough to train on the built-in synthetic data on 2 CPU cores in a few minutes.
 defaults:
   - evaluator: demo
+# The recipe is the one the learning benchmark found to learn the turn at a CPU budget
+# (docs/learning.md); experiment=paper keeps the release's.
 data:
   batch_size: 16
-  # Diffusion on standardised motion: at this budget (90 steps) the reconstruction error of
-  # sampled validation clips is ~0.13 m with it and ~0.8 m without.
+  # Diffusion on standardised motion, one std per part of the layout (per dimension, ~170
+  # nearly still dimensions become unit-variance noise the loss weighs like the root's turn).
   normalize_motion: true
+  motion_std: per_part
+  # Every turn seen both ways: without it the model learned right turns only.
+  mirror_augment: 0.5
   feature_parts: [mfcc, mfcc_delta, chroma_stft, onset, beats, rms, active]
+  synth:
+    sequences: 200
 # The reduced size applies to every model= choice (the baselines' own knobs below are read
 # only by that model).
 model:
@@ -15,18 +22,30 @@ model:
   num_heads: 4
   ff_dim: 256
   audio_hidden: 256
-  dropout: 0.1
+  # Pre-norm and no dropout train at lr 3e-3; attention dropout 0 takes the fused kernel.
+  norm_first: true
+  dropout: 0.0
+  attn_dropout: 0.0
+  # MOSPA only: each frame's SSL and audio embedding (and the timestep and genre) also added to
+  # that frame's motion token; the tokens stay where the release puts them.
+  add_to_motion: [time, genre, ssl, audio]
+  # MOSPA only: the sampled root path is integrated from the root velocity channel (the absolute
+  # root channel's per-frame noise made the root jump metres between frames).
+  root_from: velocity
   lodge: {style_noise_dim: 64, num_primitives: 3}
   bailando: {base_layers: 2, head_layers: 2, vq_width: 64, code_dim: 64, codebook_size: 64, root_width: 32}
 diffusion:
   steps: 1000
   sample_steps: 4
 optim:
-  lr: 5.0e-4
-  lr_min: 5.0e-5
+  lr: 3.0e-3
+  lr_min: 1.0e-4
+  warmup_steps: 100
   ema_decay: 0.99
 trainer:
-  max_epochs: 30
+  # 200 sequences: 160 training windows, 10 steps an epoch, 800 steps.
+  max_epochs: 80
+  gradient_clip_val: 1.0
   log_every_n_steps: 5
 train:
   sample_every_n_epochs: 10

@@ -208,6 +208,9 @@ class ModelConfig:
     # The release has only the tokens: one timestep token among 3T + 2 that every motion
     # token must learn to attend to before the network can tell a noise level from another.
     add_to_motion: List[str] = field(default_factory=list)
+    # MOSPA: where a sample's root path comes from: position (the root channel, the release) or
+    # velocity (frame 0's root plus the summed root velocity channel; no frame-to-frame jumps).
+    root_from: str = "position"
     # Training stages, run in order (multi-stage baselines: LODGE, Bailando); empty = one stage.
     stages: List["StageConfig"] = field(default_factory=list)
     # Per-method settings; only the section of model.name is read.

@@ -63,6 +63,21 @@ def build_skeleton_for_losses(body_cfg):
     return Skeleton.default()
 
 
+def root_from_velocity(motion: Tensor) -> Tensor:
+    """(..., T, 300) in metres -> the same with the root position (0:3) of frames 1.. replaced by
+    frame 0's plus the summed root velocity (225:228; VEL[t] = pos[t+1] - pos[t]).
+
+    ``model.root_from=velocity``: the absolute root channel carries 0.3 m per normalised unit,
+    so a sample's per-frame noise there is a jump of metres; the velocity channel's unit is
+    millimetres a frame, so its noise integrates to a smooth path."""
+    from mospa.data.motion import ROOT_POS
+
+    out = motion.clone()
+    vel = motion[..., 225:228]
+    out[..., 1:, ROOT_POS] = motion[..., :1, ROOT_POS] + torch.cumsum(vel[..., :-1, :], dim=-2)
+    return out
+
+
 class EMA(nn.Module):
     """Exponential moving average of a network's parameters (buffers copied as they are)."""
 
@@ -108,6 +123,8 @@ class MotionDiffusionModule(L.LightningModule):
                 f"loss.terms has unknown term(s) {unknown} for model.name={self.cfg.model.name}; "
                 f"valid: {', '.join(self.TERMS)}"
             )
+        if self.cfg.model.get("root_from", "position") not in ("position", "velocity"):
+            raise ValueError(f"model.root_from={self.cfg.model.root_from!r}: expected position or velocity")
         # Motion statistics (when data.normalize_motion): saved with the weights.
         self.register_buffer("motion_mean", torch.zeros(300), persistent=True)
         self.register_buffer("motion_std", torch.ones(300), persistent=True)
@@ -350,7 +367,8 @@ class MotionDiffusionModule(L.LightningModule):
             step_callback=step_callback,
             device=audio.device,
         )
-        return self.denormalize(x)
+        return root_from_velocity(self.denormalize(x)) if self.cfg.model.get("root_from") == "velocity" \
+            else self.denormalize(x)
 
     def configure_optimizers(self):
         from mospa.optim import build_optimizer
