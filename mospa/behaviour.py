@@ -18,13 +18,13 @@ from torch import Tensor
 
 
 def fk_joints(vectors: Tensor, skeleton=None) -> Tensor:
-    """(N, T, 300) -> (N, T, 25, 3): FK of the 6D rotations from the root channel (0:3)."""
+    """(N, T, 300) -> (N, T, 25, 3): FK of the 6D rotations from the root channel (0:3), the
+    release's scoring (`mospa.metrics.scoring.scored_motion`)."""
     from mospa.body.skeleton import Skeleton
-    from mospa.data.motion import positions_from_vector, rot6d_from_vector, vector_from_rot6d
+    from mospa.data.motion import positions_from_vector
+    from mospa.metrics.scoring import scored_motion
 
-    skeleton = skeleton or Skeleton.default()
-    v = vectors.double()
-    return positions_from_vector(vector_from_rot6d(rot6d_from_vector(v), v[..., 0:3], skeleton))
+    return positions_from_vector(scored_motion(vectors.double(), skeleton or Skeleton.default(), "fk"))
 
 
 def stack_test(dm, limit: int | None = None) -> dict[str, Any]:
@@ -90,19 +90,6 @@ def reaction_eval(module, dm, *, steps: int | None = None, seed: int = 0, batch_
     return out
 
 
-def reaction_lines(r: dict[str, Any]) -> list[str]:
-    """A short human summary of `reaction_eval` (model next to ground truth)."""
-    lines = [
-        f"turn toward the source: {r['turn_toward']:.2f} of {r['turning_clips']} turning clips "
-        f"(ground truth {r['gt_turn_toward']:.2f})",
-        f"yaw ratio: {r['yaw_ratio']:.2f} (mean |turn| {r['mean_abs_yaw_deg']:.1f} deg, "
-        f"ground truth {r['gt_mean_abs_yaw_deg']:.1f} deg)",
-    ]
-    if "swap_mirror" in r:
-        lines.append(f"left/right swap mirrors the turn: {r['swap_mirror']:.2f}")
-    return lines
-
-
 def reaction_lines_from_eval(result: dict[str, Any]) -> list[str]:
     """The reaction numbers of a `mospa.evaluation.evaluate` result: the model row's mean over
     repeats beside the Real motion row (the ground truth's own rate)."""
@@ -122,4 +109,4 @@ def reaction_lines_from_eval(result: dict[str, Any]) -> list[str]:
     return lines
 
 
-__all__ = ["fk_joints", "reaction_lines_from_eval", "stack_test", "generate_batched", "active_frames", "reaction_eval", "reaction_lines"]
+__all__ = ["fk_joints", "reaction_lines_from_eval", "stack_test", "generate_batched", "active_frames", "reaction_eval"]
