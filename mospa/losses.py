@@ -13,6 +13,10 @@ x[..., 1:, :] - x[..., :-1, :].
         velocity entries (as the release, EDGE and MDM do), not over the contact ones.
 - traj: dims ROOT_POS (0:3) plus delta.
 - rot:  dims ROT (75:225) plus delta.
+- root: the body's own path, dims ROOT_DIMS (root position 0:3, root rotation 75:81, root
+        velocity 225:228) plus delta. Not in the release (the paper's five terms above); a
+        demo-recipe option: in the 300-d mean the turn is 6 of 300 dims, and at high noise the
+        many unpredictable ones drown its gradient.
 
 Normalised motion: if the network works on motion normalised by dataset statistics, pass
 `denormalize` (e.g. `MotionStats.denormalize`, which maps tensors to tensors) to
@@ -38,15 +42,19 @@ from torch import Tensor
 
 from mospa.body.joints import FOOT_JOINTS
 from mospa.body.skeleton import Skeleton
-from mospa.data.motion import MOTION_DIM, ROOT_POS, ROT, rot6d_from_vector
+from mospa.data.motion import MOTION_DIM, ROOT_POS, ROOT_ROT, ROT, VEL, rot6d_from_vector
 
-LOSS_TERMS: tuple[str, ...] = ("data", "geo", "foot", "traj", "rot")
+#: The root's position, rotation and velocity dims of the 300-d vector (the "root" term).
+ROOT_DIMS: tuple[int, ...] = tuple(range(ROOT_POS.start, ROOT_POS.stop)) + tuple(
+    range(ROOT_ROT.start, ROOT_ROT.stop)) + tuple(range(VEL.start, VEL.start + 3))
+
+LOSS_TERMS: tuple[str, ...] = ("data", "geo", "foot", "traj", "rot", "root")
 FK_TERMS: tuple[str, ...] = ("geo", "foot")
 FOOT_THRESHOLD = 0.01
 
 # The paper's recipe (REFERENCE 6): total = data + geo + foot + w (traj + rot), w = 1 raised
 # to 3 from epoch 5000 (of 6000).
-PAPER_LOSS_WEIGHTS: dict[str, float] = {name: 1.0 for name in LOSS_TERMS}
+PAPER_LOSS_WEIGHTS: dict[str, float] = {name: 1.0 for name in LOSS_TERMS if name != "root"}
 PAPER_LOSS_SCHEDULE: list[dict[str, Any]] = [{"epoch": 5000, "weights": {"traj": 3.0, "rot": 3.0}}]
 
 _EPS = 1e-12
@@ -224,6 +232,9 @@ def compute_losses(
             out[name] = _mse_with_delta(pred[..., ROOT_POS], target[..., ROOT_POS], w)
         elif name == "rot":
             out[name] = _mse_with_delta(pred[..., ROT], target[..., ROT], w)
+        elif name == "root":
+            idx = torch.tensor(ROOT_DIMS, device=pred.device)
+            out[name] = _mse_with_delta(pred.index_select(-1, idx), target.index_select(-1, idx), w)
         elif name == "geo":
             out[name] = geo_loss_from_joints(joints[0], joints[1], w)
         elif name == "foot":

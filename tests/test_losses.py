@@ -270,3 +270,21 @@ def test_total_loss_and_active_terms():
     with pytest.raises(ValueError, match="'speed'"):
         L.total_loss({"speed": torch.tensor(1.0)}, {"speed": 1.0})
     assert L.active_terms({"rot": 3.0, "data": 1.0, "geo": 0.0}) == ("data", "rot")
+
+
+def test_root_term_is_the_mse_of_the_root_dims_with_delta():
+    """loss term "root": root position 0:3, root rotation 75:81, root velocity 225:228 and their
+    frame deltas, against a numpy formula; the other 288 dims do not enter it."""
+    p, t = _motion(seed=1), _motion(seed=0)
+    idx = [0, 1, 2, 75, 76, 77, 78, 79, 80, 225, 226, 227]
+    assert list(L.ROOT_DIMS) == idx
+    a, b = p.numpy()[..., idx], t.numpy()[..., idx]
+    expect = ((a - b) ** 2).mean() + ((np.diff(a, axis=-2) - np.diff(b, axis=-2)) ** 2).mean()
+    out = L.compute_losses(p, t, None, ("root",))
+    np.testing.assert_allclose(float(out["root"]), expect, rtol=1e-12)
+    q = p.clone()
+    q[..., 3:75] += 1.0
+    q[..., 81:225] -= 0.5
+    np.testing.assert_allclose(float(L.compute_losses(q, t, None, ("root",))["root"]), expect, rtol=1e-12)
+    # not one of the paper's weights
+    assert "root" not in L.PAPER_LOSS_WEIGHTS

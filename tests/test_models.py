@@ -422,3 +422,29 @@ def test_add_to_motion_puts_time_and_genre_on_every_motion_token():
         _model(add_to_motion=["genre"], use_genre=False)
     with pytest.raises(ValueError, match="pos_encoding"):
         _model(pos_encoding="rotary")
+
+
+def test_relative_ssl_embed_is_an_mlp_of_each_frame_and_the_first():
+    """ssl_embed=relative: SSL token i = MLP([dir_i, dir_0]) (unit directions), checked against
+    the MLP applied by hand; the release's linear embed is unchanged by the option existing."""
+    n = 5
+    x = _inputs(b=2, n=n)
+    m = _model(ssl_embed="relative")
+    assert isinstance(m.ssl_embed, torch.nn.Sequential) and m.ssl_embed[0].in_features == 6
+    h = _encoder_input(m, x)
+    d = x["ssl"] / x["ssl"].norm(dim=-1, keepdim=True)
+    feats = torch.cat((d, d[:, :1].expand(-1, n, -1)), dim=-1)
+    lin1, lin2 = m.ssl_embed[0], m.ssl_embed[2]
+    by_hand = torch.nn.functional.silu(feats @ lin1.weight.T + lin1.bias) @ lin2.weight.T + lin2.bias
+    np.testing.assert_allclose((h[:, n:2 * n] - m.pos_encoding.table[n:2 * n]).detach().numpy(),
+                               by_hand.detach().numpy(), atol=1e-5)
+    # a change of the first frame's SSL moves every SSL token (the linear embed: only frame 0's)
+    x2 = {**x, "ssl": x["ssl"].clone()}
+    x2["ssl"][:, 0] = torch.tensor([1.0, 0.0, 0.0])
+    moved = (_encoder_input(m, x2) - h)[:, n:2 * n].abs().amax(dim=(0, 2))
+    assert bool((moved > 1e-4).all())
+    lin = _model()
+    moved = (_encoder_input(lin, x2) - _encoder_input(lin, x))[:, n:2 * n].abs().amax(dim=(0, 2))
+    assert moved[0] > 1e-4 and bool((moved[1:] < 1e-6).all())
+    with pytest.raises(ValueError, match="ssl_embed"):
+        _model(ssl_embed="conv")

@@ -46,9 +46,9 @@ def read_metrics(run_dir: Path) -> list[dict]:
 
 
 def test_loss_weights_follow_the_paper_schedule(sam):
-    cfg = compose([*TINY, f"data.root={sam}", "loss=paper"])
+    cfg = compose([*TINY, f"data.root={sam}", "loss=paper", "loss.root_weight=0"])
     m = MotionDiffusionModule(cfg, audio_dim=10)
-    assert m.loss_weights(0) == {"data": 1, "geo": 1, "foot": 1, "traj": 1, "rot": 1}
+    assert m.loss_weights(0) == {"data": 1, "geo": 1, "foot": 1, "traj": 1, "rot": 1, "root": 0}
     # loss_weights takes Lightning's 0-based epoch; loss.schedule counts epochs from 1, as the
     # release's `if self.epoch >= 5000` (epoch = index + 1): the raise starts at index 4999.
     assert m.loss_weights(4998)["traj"] == 1 and m.loss_weights(4999)["traj"] == 3
@@ -175,7 +175,7 @@ class SpyNet(torch.nn.Module):
 def test_selection_quantity_is_the_same_across_the_schedule_switch(sam, monkeypatch):
     """val/loss changes when loss=paper raises traj and rot; val/loss_unweighted does not, and it
     counts a term that is off before the switch."""
-    cfg = compose([*TINY, f"data.root={sam}", "loss=paper", "loss.weights.traj=0.0"])
+    cfg = compose([*TINY, f"data.root={sam}", "loss=paper", "loss.weights.traj=0.0", "loss.root_weight=0"])
     m = MotionDiffusionModule(cfg, audio_dim=4).eval()
     assert m.selection_terms() == ("data", "geo", "foot", "traj", "rot")
     epoch = {"now": 4998}
@@ -191,7 +191,7 @@ def test_selection_quantity_is_the_same_across_the_schedule_switch(sam, monkeypa
     for k in m.selection_terms():
         torch.testing.assert_close(terms_before[k], terms_after[k])  # the unweighted terms do not
     # a term weighted 0 throughout is not in it
-    off = MotionDiffusionModule(compose([*TINY, "loss.weights.foot=0.0"]), audio_dim=4)
+    off = MotionDiffusionModule(compose([*TINY, "loss.weights.foot=0.0", "loss.root_weight=0"]), audio_dim=4)
     assert off.selection_terms() == ("data", "geo", "traj", "rot")
 
 
@@ -425,3 +425,26 @@ def test_root_from_velocity_integrates_the_root_velocity():
     torch.testing.assert_close(root_from_velocity(m)[..., 0:3], path)
     with pytest.raises(ValueError, match="root_from"):
         MotionDiffusionModule(compose(["experiment=demo", "model.root_from=jumps"]), audio_dim=8)
+
+
+def test_root_weight_adds_the_root_term_for_mospa_only():
+    """loss.root_weight: MOSPA's total gains w * root (the term of mospa.losses, checked by
+    recomputing it) and val/loss_unweighted counts it; EDGE, sharing the config, ignores it."""
+    from mospa.losses import compute_losses
+    from mospa.registry import build_module
+
+    cfg = compose([*TINY, "loss.root_weight=10.0"])
+    m = MotionDiffusionModule(cfg, audio_dim=4).eval()
+    assert m.loss_weights(0)["root"] == 10.0
+    assert m.selection_terms()[-1] == "root"
+    plain = MotionDiffusionModule(compose([*TINY, "loss.root_weight=0"]), audio_dim=4).eval()
+    assert plain.loss_weights(0)["root"] == 0.0 and "root" not in plain.selection_terms()
+    plain.load_state_dict(m.state_dict())
+    batch = _batch()
+    with torch.no_grad():
+        with_root, terms, _ = m._losses(m.net, batch, train=False)
+        without, _, _ = plain._losses(plain.net, batch, train=False)
+    torch.testing.assert_close(with_root - without, 10.0 * terms["root"])
+    assert float(terms["root"]) > 0
+    edge = build_module(compose(["model=edge", *[o for o in TINY if not o.startswith("model.")], "loss.root_weight=10.0"]), audio_dim=4)
+    assert "root" not in {k for k, v in edge.loss_weights(0).items() if v}

@@ -37,14 +37,21 @@ model:
 diffusion:
   steps: 1000
   sample_steps: 4
+# The release's five terms plus "root" (the body's own path: root position, rotation and
+# velocity) at weight 10: in the 300-d mean the turn is 6 of 300 dims and, at high noise, the
+# many dims no condition predicts drowned its gradient (docs/learning.md: turn-toward 0.05 ->
+# 0.95 at the same budget).
+# (loss.root_weight is read by MOSPA only, so model=edge keeps EDGE's own terms.)
+loss:
+  root_weight: 10.0
 optim:
   lr: 3.0e-3
   lr_min: 1.0e-4
   warmup_steps: 100
   ema_decay: 0.99
 trainer:
-  # 200 sequences: 160 training windows, 10 steps an epoch, 800 steps.
-  max_epochs: 80
+  # 200 sequences: 160 training windows, 10 steps an epoch, 600 steps.
+  max_epochs: 60
   gradient_clip_val: 1.0
   log_every_n_steps: 5
 train:

@@ -208,6 +208,9 @@ class ModelConfig:
     # The release has only the tokens: one timestep token among 3T + 2 that every motion
     # token must learn to attend to before the network can tell a noise level from another.
     add_to_motion: List[str] = field(default_factory=list)
+    # MOSPA only: "linear" (release) or "relative" (an MLP of frame i's SSL and the first
+    # frame's); see mospa.models.mospa.SSL_EMBEDS.
+    ssl_embed: str = "linear"
     # MOSPA: where a sample's root path comes from: position (the root channel, the release) or
     # velocity (frame 0's root plus the summed root velocity channel; no frame-to-frame jumps).
     root_from: str = "position"
@@ -260,6 +263,10 @@ class LossConfig:
     schedule: List[LossScheduleEntry] = field(default_factory=list)
     # Ground-truth foot speed (metres per 30-fps frame) under which a foot counts as planted.
     foot_threshold: float = 0.01
+    # MOSPA only (baselines ignore it, so it survives a model= switch): weight of the "root"
+    # term (root position, rotation and velocity, plus delta; mospa.losses), added to the
+    # terms above whatever the epoch. 0 = off (the release).
+    root_weight: float = 0.0
 
 
 @dataclass

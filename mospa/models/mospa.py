@@ -62,6 +62,10 @@ IMPLS: tuple[str, ...] = ("fused", "torch")
 SSL_EPS = 1e-8
 # pos_encoding: "sequence" (the release: one sinusoid over all 3T + 2 tokens) or "frame".
 POS_ENCODINGS: tuple[str, ...] = ("sequence", "frame")
+#: "linear": the release's Linear(3, d) of frame i's (normalised) SSL; "relative": an MLP of
+#: frame i's SSL and the window's first frame's, so the turn since the start (a function of
+#: both directions) is one small network away instead of an attention lookup of frame 0.
+SSL_EMBEDS: tuple[str, ...] = ("linear", "relative")
 # add_to_motion: condition tokens whose embedding is also added to every motion token.
 ADDABLE: tuple[str, ...] = ("time", "genre", "ssl", "audio")
 
@@ -115,6 +119,7 @@ class MOSPADenoiser(nn.Module):
         impl: str = "fused",
         pos_encoding: str = "sequence",
         add_to_motion: tuple[str, ...] | list[str] = (),
+        ssl_embed: str = "linear",
     ) -> None:
         """max_len: the most frames a forward accepts (None: seq_len); sizes the PE table.
         attn_dropout: dropout on the attention weights (None: `dropout`); impl: see the
@@ -183,6 +188,9 @@ class MOSPADenoiser(nn.Module):
                 f"MOSPADenoiser: add_to_motion takes {ADDABLE} (genre only with use_genre, ssl only "
                 f"with use_ssl); got {bad}"
             )
+        if ssl_embed not in SSL_EMBEDS:
+            raise ValueError(f"MOSPADenoiser: ssl_embed must be one of {SSL_EMBEDS}, got {ssl_embed!r}")
+        self.ssl_embed_kind = ssl_embed
         self.pos_encoding_kind = pos_encoding
         self.add_to_motion = add_to_motion
 
@@ -190,7 +198,12 @@ class MOSPADenoiser(nn.Module):
         self.audio_embed = nn.Sequential(
             nn.Linear(self.audio_dim, audio_hidden), nn.ReLU(), nn.Linear(audio_hidden, d)
         )
-        self.ssl_embed = nn.Linear(3, d) if self.use_ssl else None
+        if not self.use_ssl:
+            self.ssl_embed = None
+        elif ssl_embed == "linear":
+            self.ssl_embed = nn.Linear(3, d)
+        else:
+            self.ssl_embed = nn.Sequential(nn.Linear(6, d), nn.SiLU(), nn.Linear(d, d))
         # Row num_genres is the learned "null genre" used where drop["genre"] is True.
         self.genre_embed = nn.Embedding(self.num_genres + 1, d) if self.use_genre else None
         self.time_embed = TimestepEmbedding(d)
@@ -305,6 +318,8 @@ class MOSPADenoiser(nn.Module):
             s = normalize_ssl(ssl.to(dtype), self.ssl_norm)
             if "ssl" in drop:
                 s = s.masked_fill(drop["ssl"].to(s.device)[:, None, None], 0.0)
+            if self.ssl_embed_kind == "relative":  # [frame i's SSL, the first frame's]
+                s = torch.cat((s, s[:, :1, :].expand_as(s)), dim=-1)
             tokens.append(self.ssl_embed(s))
         genre_tok = None
         if self.use_genre:
@@ -359,6 +374,7 @@ __all__ = [
     "CONDITIONS",
     "IMPLS",
     "SSL_NORMS",
+    "SSL_EMBEDS",
     "MOSPADenoiser",
     "normalize_ssl",
 ]

@@ -51,6 +51,7 @@ def build_network(model_cfg, audio_dim: int, seq_len: int) -> nn.Module:
             impl=model_cfg.get("impl", "fused"),
             pos_encoding=model_cfg.get("pos_encoding", "sequence"),
             add_to_motion=tuple(model_cfg.get("add_to_motion") or ()),
+            ssl_embed=model_cfg.get("ssl_embed", "linear"),
         )
     raise ValueError(f"model.name={name!r} is not a known model; known: mospa")
 
@@ -214,7 +215,14 @@ class MotionDiffusionModule(L.LightningModule):
         so the paper's entry at 5000 is in force from index 4999 on."""
         epoch = self.current_epoch if epoch is None else epoch
         w = weights_at_epoch(dict(self.cfg.loss.weights), self._loss_schedule(), int(epoch) + 1, self.TERMS)
-        return {k: (float(w.get(k, 0.0)) if k in self.cfg.loss.terms else 0.0) for k in self.TERMS}
+        out = {k: (float(w.get(k, 0.0)) if k in self.cfg.loss.terms else 0.0) for k in self.TERMS}
+        if self._root_weight() > 0:  # loss.root_weight: the "root" term on top of loss.terms, every epoch
+            out["root"] = self._root_weight()
+        return out
+
+    def _root_weight(self) -> float:
+        """loss.root_weight where this module has the "root" term (MOSPA), else 0."""
+        return float(self.cfg.loss.get("root_weight", 0.0) or 0.0) if "root" in self.TERMS else 0.0
 
     def selection_terms(self) -> tuple[str, ...]:
         """The terms of ``val/loss_unweighted``: every term of loss.terms weighted above 0 at
@@ -227,7 +235,11 @@ class MotionDiffusionModule(L.LightningModule):
         for at in starts:
             w = weights_at_epoch(base, schedule, at, self.TERMS)
             live |= {k for k, v in w.items() if float(v) > 0}
-        return tuple(k for k in self.TERMS if k in self.cfg.loss.terms and k in live)
+        terms = set(self.cfg.loss.terms)
+        if self._root_weight() > 0:
+            terms.add("root")
+            live.add("root")
+        return tuple(k for k in self.TERMS if k in terms and k in live)
 
     def _noise_for(self, batch, x0: Tensor, generator: torch.Generator | None, per_sample_seed: bool):
         """Timesteps and noise: random in training; fixed per clip id in validation."""
