@@ -38,7 +38,7 @@ bench: venv
 	$(BIN)/python benchmarks/eval.py
 	$(BIN)/python benchmarks/render.py
 	$(BIN)/python benchmarks/baselines.py
-	$(BIN)/python benchmarks/learning.py --steps 800
+	$(BIN)/python benchmarks/learning.py --steps 495 --models mospa,edge
 
 demo: venv
 	$(BIN)/mospa demo --out $(DEMO_OUT)

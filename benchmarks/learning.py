@@ -1,6 +1,6 @@
 """Learning benchmark: does a model trained here turn toward the sound on clips it never saw?
 
-    python benchmarks/learning.py [--seed 4242] [--sequences 300] [--steps 900 | --minutes M]
+    python benchmarks/learning.py [--seed 4242] [--sequences 300] [--steps 495 | --minutes M]
         [--models mospa,edge] [--sample-steps 4,50] [--repeats 3] [--out DIR] [key=value ...]
 
 1. **data**: a synthetic set made with ``--seed`` (default 4242, a seed no test uses) of
@@ -80,7 +80,7 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--seed", type=int, default=4242)
     p.add_argument("--sequences", type=int, default=300)
-    p.add_argument("--steps", type=int, default=900, help="optimiser steps per model")
+    p.add_argument("--steps", type=int, default=495, help="optimiser steps per model")
     p.add_argument("--minutes", type=float, default=None, help="wall-clock budget per model instead of --steps")
     p.add_argument("--models", default="mospa", help="comma-separated model= choices (mospa, edge, popdg)")
     p.add_argument("--sample-steps", default="4,50", help="comma-separated sampler step counts")

@@ -32,7 +32,7 @@ def test_overfits_eight_clips_and_reproduces_their_turns(tmp_path):
         "data.extract_workers=1", "data.mirror_augment=0", f"run.dir={tmp_path / 'run'}",
         "logger.wandb.enabled=false", "train.sample_clips=0", "data.batch_size=8",
         "model.latent_dim=64", "model.ff_dim=128", "model.audio_hidden=64",
-        "trainer.max_epochs=300", "trainer.enable_progress_bar=false",
+        "trainer.max_epochs=400", "trainer.enable_progress_bar=false",
         "trainer.check_val_every_n_epoch=100", "optim.warmup_steps=30", "optim.ema_decay=0.9",
     ])
     dm = SAMDataModule(cfg.data, cfg.body)

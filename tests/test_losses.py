@@ -205,7 +205,7 @@ def test_gradients_finite():
     for p0 in (_motion(seed=1, dtype=torch.float32), t.clone()):
         p = p0.clone().requires_grad_(True)
         out = L.compute_losses(p, t, SK)
-        L.total_loss(out, L.PAPER_LOSS_WEIGHTS).backward()
+        L.total_loss(out, {**L.PAPER_LOSS_WEIGHTS, "root": 1.0}).backward()
         assert torch.isfinite(p.grad).all()
     assert p.grad.abs().sum() == 0  # at pred == target every term is at its minimum
     p = _motion(seed=1, dtype=torch.float32).requires_grad_(True)

@@ -73,7 +73,8 @@ def test_train_writes_run_folder_logs_and_checkpoints(sam, tmp_path):
     vals = [r for r in rows if r.get("val/loss_unweighted")]
     assert len(vals) == 2
     for r in vals:
-        parts = sum(float(r[f"val/{k}"]) for k in ("data", "geo", "foot", "traj", "rot"))
+        # experiment=demo's root term (loss.root_weight) counts, at weight 1, like the others
+        parts = sum(float(r[f"val/{k}"]) for k in ("data", "geo", "foot", "traj", "rot", "root"))
         assert float(r["val/loss_unweighted"]) == pytest.approx(parts, rel=1e-5)
     assert float(vals[1]["val/loss"]) > float(vals[1]["val/loss_unweighted"])  # traj counts 3x there
     for term in ("data", "geo", "foot", "traj", "rot"):
