@@ -111,24 +111,19 @@ def cosine_factor(step: int, total: int, floor: float) -> float:
     return floor + (1.0 - floor) * 0.5 * (1.0 + math.cos(math.pi * x))
 
 
-__all__ = ["Adan", "OPTIMIZERS", "build_optimizer", "cosine_factor", "warmup_cosine"]
-
-
 def warmup_cosine(opt, total: int, warmup: int, lr: float, lr_min: float):
-    """LambdaLR: linear warm-up from lr / warmup to lr over ``warmup`` steps, then cosine
-    annealing to ``lr_min`` at step ``total`` (flat at lr_min after it)."""
-    import math
-
-    import torch
-
+    """LambdaLR: linear warm-up from lr / warmup to lr over ``warmup`` steps, then
+    `cosine_factor` from lr to ``lr_min`` over the remaining ``total - warmup`` steps (flat at
+    lr_min after it)."""
     total, warmup = max(1, int(total)), max(0, int(warmup))
     floor = float(lr_min) / float(lr) if lr else 0.0
 
     def factor(step: int) -> float:
         if step < warmup:
             return (step + 1) / warmup
-        p = min(1.0, (step - warmup) / max(1, total - warmup))
-        return floor + (1.0 - floor) * 0.5 * (1.0 + math.cos(math.pi * p))
+        return cosine_factor(step - warmup, max(1, total - warmup), floor)
 
     return torch.optim.lr_scheduler.LambdaLR(opt, factor)
 
+
+__all__ = ["Adan", "OPTIMIZERS", "build_optimizer", "cosine_factor", "warmup_cosine"]

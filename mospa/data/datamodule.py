@@ -99,11 +99,11 @@ class WindowDataset(Dataset):
         ssl = np.array(s.ssl[sl], dtype=np.float32)
         if self.mirror > 0 and float(torch.rand(())) < self.mirror:
             from mospa.data.motion import mirror_vector
+            from mospa.metrics.spatial import mirror_audio_features, mirror_ssl
 
             motion = mirror_vector(motion).astype(np.float32)
-            half = audio.shape[1] // 2
-            audio = np.concatenate((audio[:, half:], audio[:, :half]), axis=1)
-            ssl[:, 0] = -ssl[:, 0]
+            audio = mirror_audio_features(audio)
+            ssl = mirror_ssl(ssl)
         if self.stats is not None:
             motion = self.stats.normalize(motion)
         return {
@@ -242,14 +242,15 @@ class SAMDataModule(L.LightningDataModule):
         if kind not in ("per_dim", "per_part"):
             raise DatasetError(f"data.motion_std={kind!r}: expected per_dim or per_part")
         path = cache_dir(self.data_cfg) / f"motion_stats-{self.fingerprint}-{int(self.data_cfg.canonicalize)}.npz"
+        stats = None
         if path.is_file():
             try:
                 stats = MotionStats.load(path)
-                return stats.grouped() if kind == "per_part" else stats
             except Exception:
-                pass
-        stats = MotionStats.from_vectors(s.motion for s in self.splits["train"])
-        stats.save(path)
+                stats = None
+        if stats is None:
+            stats = MotionStats.from_vectors(s.motion for s in self.splits["train"])
+            stats.save(path)
         return stats.grouped() if kind == "per_part" else stats
 
     def _world_size(self) -> int:

@@ -71,10 +71,10 @@ def root_from_velocity(motion: Tensor) -> Tensor:
     ``model.root_from=velocity``: the absolute root channel carries 0.3 m per normalised unit,
     so a sample's per-frame noise there is a jump of metres; the velocity channel's unit is
     millimetres a frame, so its noise integrates to a smooth path."""
-    from mospa.data.motion import ROOT_POS
+    from mospa.data.motion import ROOT_POS, VEL
 
     out = motion.clone()
-    vel = motion[..., 225:228]
+    vel = motion[..., VEL.start:VEL.start + 3]  # the root's (joint 0's) velocity
     out[..., 1:, ROOT_POS] = motion[..., :1, ROOT_POS] + torch.cumsum(vel[..., :-1, :], dim=-2)
     return out
 
