@@ -99,7 +99,7 @@ class WindowDataset(Dataset):
         ssl = np.array(s.ssl[sl], dtype=np.float32)
         if self.mirror > 0 and float(torch.rand(())) < self.mirror:
             from mospa.data.motion import mirror_vector
-            from mospa.metrics.spatial import mirror_audio_features, mirror_ssl
+            from mospa.data.mirror import mirror_audio_features, mirror_ssl
 
             motion = mirror_vector(motion).astype(np.float32)
             audio = mirror_audio_features(audio)

@@ -26,7 +26,7 @@ Condition mirroring for the swap test: `mirror_audio_features` (swap the ears),
 from __future__ import annotations
 
 import math
-from typing import Any, Iterable
+from typing import Any
 
 import numpy as np
 import torch
@@ -35,6 +35,7 @@ from torchmetrics import Metric
 
 from mospa.body.joints import MIRROR, NUM_JOINTS
 from mospa.body.rotations import sixd_to_matrix
+from mospa.data.mirror import mirror_audio_features, mirror_ssl  # noqa: F401 (re-exported)
 from mospa.data.motion import MOTION_DIM, MOTION_FPS, ROOT_POS, ROOT_ROT, facing_direction
 from mospa.metrics.base import as_tensor, check_joints, check_same_shape
 
@@ -66,42 +67,6 @@ def ssl_to_world(ssl_local: Any, vectors: Any) -> Tensor:
     s, v = s.to(dtype), v.to(device=s.device, dtype=dtype)
     rot = sixd_to_matrix(v[..., ROOT_ROT])
     return (rot @ s[..., None])[..., 0] + v[..., ROOT_POS]
-
-
-def mirror_audio_features(audio: Any, parts: str | Iterable[str] | None = None) -> Any:
-    """Swap the ears: the feature vector (..., F) is [left | right] with equal halves.
-
-    Works for any part selection (both halves have the width of the selected parts); with
-    `parts` given the width is checked against `mospa.data.audio.feature_dims(parts)`.
-    numpy in, numpy out; tensors in, tensors out.
-    """
-    width = audio.shape[-1]
-    if parts is not None:
-        from mospa.data.audio import feature_dims  # librosa is slow to import: only here
-
-        if width != feature_dims(parts):
-            raise ValueError(
-                f"audio: expected {feature_dims(parts)} features for parts {parts!r}, "
-                f"got {width}"
-            )
-    if width % 2:
-        raise ValueError(f"audio: expected an even feature width [left | right], got {width}")
-    half = width // 2
-    if torch.is_tensor(audio):
-        return torch.cat((audio[..., half:], audio[..., :half]), dim=-1)
-    a = np.asarray(audio)
-    return np.concatenate((a[..., half:], a[..., :half]), axis=-1)
-
-
-def mirror_ssl(ssl: Any) -> Any:
-    """Mirror sound-source locations left/right: x -> -x (..., 3). numpy or torch."""
-    if ssl.shape[-1] != 3:
-        raise ValueError(f"ssl: expected shape (..., 3), got {tuple(ssl.shape)}")
-    sign = [-1.0, 1.0, 1.0]
-    if torch.is_tensor(ssl):
-        return ssl * ssl.new_tensor(sign)
-    a = np.asarray(ssl)
-    return a * np.asarray(sign, dtype=a.dtype if np.issubdtype(a.dtype, np.floating) else None)
 
 
 def mirror_joints(joints: Any) -> Any:
