@@ -39,7 +39,7 @@ RUN pip install --quiet ${TORCH_INDEX:+--index-url "$TORCH_INDEX"} torch==2.13.0
 # Editable, as in the Makefile: mospa reads its configs/ beside the package source.
 COPY . /opt/mospa
 WORKDIR /opt/mospa
-RUN pip install --quiet -e '.[dev]' \
+RUN pip install --quiet -e '.[dev,live]' \
  && git config --system --add safe.directory /opt/mospa
 
 # Runs, data and models live under /work (mount it): data/SAM, models/smplx, runs/ are the

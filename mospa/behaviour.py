@@ -63,19 +63,39 @@ def active_frames(audio: Tensor, parts) -> Tensor | None:
 
 
 def reaction_eval(module, dm, *, steps: int | None = None, seed: int = 0, batch_size: int = 16,
-                  limit: int | None = None, swap: bool = True, test: dict | None = None) -> dict[str, Any]:
-    """Sample the test clips (and their mirrors) and score the reaction; see the module doc."""
+                  limit: int | None = None, swap: bool = True, test: dict | None = None, ssl: str = "gt",
+                  hops=None) -> dict[str, Any]:
+    """Sample the test clips (and their mirrors) and score the reaction; see the module doc.
+
+    ``ssl``: ``gt`` feeds each clip's ground-truth local track (the paper's protocol); ``world``
+    places the ground truth's source in the world and closes the loop (`mospa.world`, with
+    ``hops``; the mirror gets the mirrored world source)."""
     from mospa.metrics.reaction import reaction_summary
     from mospa.metrics.spatial import mirror_audio_features, mirror_ssl
 
     parts = list(module.cfg.data.feature_parts)
     test = test if test is not None else stack_test(dm, limit)
     t0 = time.perf_counter()
-    motion = generate_batched(module, test, steps=steps, seed=seed, batch_size=batch_size)
+    if ssl not in ("gt", "world"):
+        raise ValueError(f"ssl must be 'gt' or 'world', got {ssl!r}")
+
+    def gen(cond: dict) -> Tensor:
+        if ssl == "gt":
+            return generate_batched(module, cond, steps=steps, seed=seed, batch_size=batch_size)
+        from mospa.world import generate_world_batched, world_sources
+
+        src, _ = world_sources(cond["ssl"], cond["motion"])
+        return generate_world_batched(module, cond, src, hops=hops, steps=steps, batch_size=batch_size,
+                                      generator=torch.Generator().manual_seed(int(seed)))
+
+    motion = gen(test)
     mirrored = None
     if swap:
-        mc = {**test, "audio": mirror_audio_features(test["audio"], parts), "ssl": mirror_ssl(test["ssl"])}
-        mirrored = fk_joints(generate_batched(module, mc, steps=steps, seed=seed, batch_size=batch_size))
+        from mospa.data.motion import mirror_vector
+
+        mc = {**test, "audio": mirror_audio_features(test["audio"], parts), "ssl": mirror_ssl(test["ssl"]),
+              "motion": torch.as_tensor(mirror_vector(test["motion"].numpy())).float()}
+        mirrored = fk_joints(gen(mc))
     seconds = time.perf_counter() - t0
     joints = fk_joints(motion)
     gt = fk_joints(test["motion"])

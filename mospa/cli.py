@@ -234,6 +234,14 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--input-dir", help="folder of {clip}_l.wav/{clip}_r.wav pairs (optional {clip}_ssl.npy)")
     sp.add_argument("--source", help="static source position x,y,z (metres, character's local frame)")
     sp.add_argument("--source-file", help="per-frame source positions (N, 3) .npy, resampled to the clip")
+    sp.add_argument("--source-world", help="static source x,y,z in the world (metres, the output motion's "
+                    "coordinates, as trans): the SSL loop is closed hop by hop (mospa.world)")
+    sp.add_argument("--source-path", help="a moving source: per-frame world positions (N, 3) .npy, resampled "
+                    "to the clip; closed-loop like --source-world")
+    sp.add_argument("--hop", type=int, help="closed loop: new frames per pass (default the checkpoint's sample.hop)")
+    sp.add_argument("--context", type=int, help="closed loop: frames kept pinned before each hop (default window - hop)")
+    sp.add_argument("--refresh", action="store_true",
+                    help="closed loop: refresh the new frames' SSL from the x0 estimate after every step")
     sp.add_argument("--genre", default="neutral", help="dull | neutral | sensitive")
     sp.add_argument("--steps", type=int, help="sampling steps (default: the checkpoint's diffusion.sample_steps)")
     sp.add_argument("--guidance", type=float, help="classifier-free guidance scale (1.0 = off)")

@@ -61,6 +61,14 @@ def _stack_split(ds, limit: int | None = None) -> dict[str, Any]:
     return out
 
 
+SSL_MODES = ("gt", "world")
+SSL_DESCRIPTIONS = {
+    "gt": "gt (each frame's ground-truth local source track, the paper's protocol; it encodes the ground-truth turn)",
+    "world": "world (the ground truth's source placed in the world, {moving} of {n} clips moving; the model closes "
+             "the loop: hops of {hop} frames, {context} of context, {refresh})",
+}
+
+
 def _batched(fn: Callable[[dict], Tensor], data: dict, batch_size: int) -> Tensor:
     n = data["audio"].shape[0]
     outs = []
@@ -244,6 +252,8 @@ def _table_markdown(result: dict) -> str:
         lines.append(f"| {r['method']} | " + " | ".join(cells) + " |")
     note = (f"\nProtocol: {result['protocol']}; {result['repeats']} repeats, mean ± 95% t-interval; "
             f"{result['clips']} test clips; sampling {result['sampling']}; evaluator {result['evaluator']}.\n")
+    if "ssl" in result:
+        note += f"SSL: {result['ssl']}.\n"
     if "scoring" in result:
         note += f"Scoring: {result['scoring']}.\n"
     if "floor" in result:
@@ -331,6 +341,16 @@ def evaluate(module, dm, evaluator, cfg, out: Path, progress: bool = True, evalu
     if n < 2:
         raise EvaluationError(f"the test split has {n} clip(s); evaluation needs at least 2")
     source_world = ssl_to_world(test["ssl"].double(), test["motion"].double())
+    ssl_mode = str(e.get("ssl", "gt"))
+    if ssl_mode not in SSL_MODES:
+        raise EvaluationError(f"eval.ssl={ssl_mode!r}: choose one of {', '.join(SSL_MODES)} "
+                              f"(gt: the ground-truth local track, the paper's; world: the source placed in the world)")
+    hops = moving = None
+    if ssl_mode == "world":
+        from mospa.world import Hops, world_sources
+
+        hops = Hops.from_cfg(cfg)
+        test["source_world"], moving = world_sources(test["ssl"], test["motion"], float(e.get("static_tolerance", 0.05)))
     # The ground truth is scored like every prediction: under fk, its FK on the same skeleton.
     test["motion"] = score(test["motion"])
     audio_emb = real_emb = None
@@ -352,6 +372,12 @@ def evaluate(module, dm, evaluator, cfg, out: Path, progress: bool = True, evalu
 
     def generate(batch: dict, gen: torch.Generator) -> Tensor:
         """The model's samples as they are scored."""
+        if ssl_mode == "world":
+            from mospa.world import generate_world
+
+            m, _ = generate_world(module, batch["audio"], batch["source_world"], batch["genre"], hops=hops, steps=steps,
+                                  guidance=guidance, sampler=sampler, generator=gen)
+            return score(m.float())
         return score(module.generate(batch, generator=gen, steps=steps, guidance=guidance, sampler=sampler).float())
 
     train_ds = dm.datasets["train"]
@@ -398,6 +424,8 @@ def evaluate(module, dm, evaluator, cfg, out: Path, progress: bool = True, evalu
             t0 = time.perf_counter()
             mirrored = {**test, "audio": mirror_audio_features(test["audio"], list(cfg.data.feature_parts)),
                         "ssl": mirror_ssl(test["ssl"])}
+            if ssl_mode == "world":  # the world source mirrored (the frame-0 pose is canonical, facing +z)
+                mirrored["source_world"] = mirror_ssl(test["source_world"])
             # the same start noise as this repeat's own samples, mirrored conditions
             g2 = torch.Generator().manual_seed(seed)
             flipped = _batched(lambda b: generate(b, g2), mirrored, e.batch_size)
@@ -446,6 +474,10 @@ def evaluate(module, dm, evaluator, cfg, out: Path, progress: bool = True, evalu
         "repeats": int(e.repeats),
         "clips": n,
         "sampling": f"{sampler}, {steps} steps, guidance {guidance}",
+        "ssl": SSL_DESCRIPTIONS[ssl_mode] if ssl_mode == "gt" else
+               SSL_DESCRIPTIONS[ssl_mode].format(hop=hops.resolved(module.seq_len)[0], context=hops.resolved(module.seq_len)[1],
+                                                 refresh="x0 refresh" if hops.refresh else "held pose",
+                                                 moving=int(moving.sum()), n=n),
         "seconds": {**{k: round(v, 2) for k, v in timings.items()}, "total": round(time.perf_counter() - t_start, 2)},
         "metric_order": [k for k in order + extra],
         "rows": result_rows,

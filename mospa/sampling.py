@@ -67,16 +67,48 @@ def load_checkpoint(path: str | Path, device: str | torch.device = "cpu"):
     return module.to(device).eval()
 
 
-def parse_source(text: str) -> np.ndarray:
+def parse_source(text: str, flag: str = "--source") -> np.ndarray:
     try:
         vals = [float(v) for v in text.split(",")]
     except ValueError:
         vals = []
+    frame = "in the world, the output motion's coordinates" if flag == "--source-world" else "in the character's local frame"
     if len(vals) != 3 or not all(np.isfinite(vals)):
-        raise SamplingError(
-            f"--source must be three finite numbers x,y,z (metres, in the character's local frame), got {text!r}"
-        )
+        raise SamplingError(f"{flag} must be three finite numbers x,y,z (metres, {frame}), got {text!r}")
     return np.asarray(vals, np.float32)
+
+
+SOURCE_FLAGS = ("--source", "--source-file", "--source-world", "--source-path")
+
+
+def source_flags(args) -> list[str]:
+    """The source flags given (each of :data:`SOURCE_FLAGS` that is set)."""
+    return [f for f in SOURCE_FLAGS if getattr(args, f[2:].replace("-", "_"), None)]
+
+
+def load_path(path: str | Path, frames: int, flag: str) -> np.ndarray:
+    """(frames, 3) positions from an (N, 3) .npy, resampled to the clip."""
+    path = Path(path)
+    if not path.is_file():
+        raise SamplingError(f"{flag} {path} does not exist")
+    try:
+        arr = np.load(path)
+    except Exception as e:
+        raise SamplingError(f"{path}: not a readable .npy ({type(e).__name__}: {e}); {flag} takes an (N, 3) array") from None
+    if arr.ndim == 1 and arr.shape == (3,):
+        arr = arr[None]
+    if arr.ndim != 2 or arr.shape[1] != 3 or not np.isfinite(arr).all():
+        raise SamplingError(f"{path}: expected (frames, 3) finite source positions, got shape {arr.shape}")
+    return resample_frames(arr, frames)
+
+
+def load_world_source(args, frames: int) -> np.ndarray | None:
+    """(frames, 3) world positions for --source-world / --source-path; None for a local source."""
+    if getattr(args, "source_world", None):
+        return np.repeat(parse_source(args.source_world, "--source-world")[None], frames, axis=0)
+    if getattr(args, "source_path", None):
+        return load_path(args.source_path, frames, "--source-path")
+    return None
 
 
 def resample_frames(x: np.ndarray, frames: int) -> np.ndarray:
@@ -96,15 +128,7 @@ def load_source(source: str | None, source_file: str | None, frames: int) -> np.
         raise SamplingError("give exactly one of --source x,y,z or --source-file ssl.npy")
     if source:
         return np.repeat(parse_source(source)[None], frames, axis=0)
-    path = Path(source_file)
-    if not path.is_file():
-        raise SamplingError(f"--source-file {path} does not exist")
-    arr = np.load(path)
-    if arr.ndim == 1 and arr.shape == (3,):
-        arr = arr[None]
-    if arr.ndim != 2 or arr.shape[1] != 3 or not np.isfinite(arr).all():
-        raise SamplingError(f"{path}: expected (frames, 3) finite source positions, got shape {arr.shape}")
-    return resample_frames(arr, frames)
+    return load_path(source_file, frames, "--source-file")
 
 
 def genre_index(genre: str | int) -> int:
@@ -178,7 +202,25 @@ def generate_long(module, audio: np.ndarray, ssl: np.ndarray, genre: int, frames
     return motion[:frames].numpy()
 
 
-def write_motion_npz(path: str | Path, motion: np.ndarray, ssl: np.ndarray, genre: int, skeleton=None) -> Path:
+def generate_world_clip(module, audio: np.ndarray, source_world: np.ndarray, genre: int, frames: int, *, hops=None,
+                        steps=None, guidance=None, sampler=None, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """(motion (frames, 300), fed local track (frames, 3)) for one clip whose source is placed in
+    the world (``mospa.world.generate_world``)."""
+    from mospa.world import WorldSourceError, generate_world
+
+    gen = torch.Generator(device=module.device).manual_seed(int(seed))
+    try:
+        motion, fed = generate_world(
+            module, torch.from_numpy(np.asarray(audio[:frames], np.float32))[None],
+            torch.from_numpy(np.asarray(source_world[:frames], np.float32))[None], torch.tensor([genre]), frames,
+            hops=hops, steps=steps, guidance=guidance, sampler=sampler, generator=gen, progress=True)
+    except WorldSourceError as e:
+        raise SamplingError(str(e)) from None
+    return motion[0].cpu().numpy(), fed[0].cpu().numpy()
+
+
+def write_motion_npz(path: str | Path, motion: np.ndarray, ssl: np.ndarray, genre: int, skeleton=None,
+                     extra: dict | None = None) -> Path:
     from mospa.body.skeleton import Skeleton
     from mospa.data.motion import vector_to_sam
     from mospa.utils.io import atomic_path
@@ -197,6 +239,7 @@ def write_motion_npz(path: str | Path, motion: np.ndarray, ssl: np.ndarray, genr
                 joints=np.asarray(sam["joints"], np.float32),
                 fps=np.int64(30),
                 genre=np.int64(genre),
+                **{k: np.asarray(v) for k, v in (extra or {}).items()},
             )
     return Path(path)
 
@@ -217,8 +260,23 @@ def check_sample_args(args) -> None:
             f"--steps must be a whole number >= 1 (at most the checkpoint's diffusion.steps), got {args.steps}; "
             f"leave it out for the checkpoint's diffusion.sample_steps"
         )
+    given = source_flags(args)
+    if len(given) > 1:
+        raise SamplingError(f"give one source, not {' and '.join(given)}: --source x,y,z or --source-file F.npy "
+                            f"(local, held as given), or --source-world x,y,z or --source-path P.npy (world, closed loop)")
     if args.source:
         parse_source(args.source)
+    if getattr(args, "source_world", None):
+        parse_source(args.source_world, "--source-world")
+    if getattr(args, "source_path", None) and not Path(args.source_path).is_file():
+        raise SamplingError(f"--source-path {args.source_path} does not exist")
+    world = bool(getattr(args, "source_world", None) or getattr(args, "source_path", None))
+    for flag in ("hop", "context"):
+        v = getattr(args, flag, None)
+        if v is not None and not world:
+            raise SamplingError(f"--{flag} sets the closed loop of --source-world / --source-path; give one of those")
+    if getattr(args, "refresh", False) and not world:
+        raise SamplingError("--refresh sets the closed loop of --source-world / --source-path; give one of those")
     genre_index(args.genre)
     if args.device != "cpu":
         try:
@@ -231,9 +289,9 @@ def check_sample_args(args) -> None:
         folder = Path(args.input_dir)
         if not folder.is_dir():
             raise SamplingError(f"--input-dir {folder} is not a folder")
-        if args.left or args.right or args.stereo or args.source_file:
+        if args.left or args.right or args.stereo or args.source_file or getattr(args, "source_path", None):
             raise SamplingError("--input-dir takes its ears (and *_ssl.npy sources) from the folder; "
-                                "leave out --left, --right, --stereo and --source-file")
+                                "leave out --left, --right, --stereo, --source-file and --source-path")
         lefts = sorted(folder.glob("*_l.wav"))
         if not lefts:
             raise SamplingError(f"{folder}: no *_l.wav / *_r.wav ear pairs found")
@@ -241,8 +299,9 @@ def check_sample_args(args) -> None:
             clip = left.name[: -len("_l.wav")]
             if not left.with_name(f"{clip}_r.wav").is_file():
                 raise SamplingError(f"{left}: its right ear {clip}_r.wav is missing in {folder}")
-            if not args.source and not (folder / f"{clip}_ssl.npy").is_file():
-                raise SamplingError(f"{folder}: clip {clip} has no {clip}_ssl.npy; give --source x,y,z for all clips")
+            if not (args.source or world) and not (folder / f"{clip}_ssl.npy").is_file():
+                raise SamplingError(f"{folder}: clip {clip} has no {clip}_ssl.npy; give --source x,y,z "
+                                    f"(or --source-world x,y,z) for all clips")
         problem = output_problem(args.out, folder=True)
     else:
         if args.stereo and (args.left or args.right):
@@ -252,8 +311,9 @@ def check_sample_args(args) -> None:
         for flag, wav in (("--stereo", args.stereo), ("--left", args.left), ("--right", args.right)):
             if wav and not Path(wav).is_file():
                 raise SamplingError(f"{flag} {wav}: audio file not found")
-        if bool(args.source) == bool(args.source_file):
-            raise SamplingError("give exactly one of --source x,y,z or --source-file ssl.npy")
+        if not given:
+            raise SamplingError("give a source: --source x,y,z or --source-file ssl.npy (local), or "
+                                "--source-world x,y,z or --source-path path.npy (world, closed loop)")
         if args.source_file and not Path(args.source_file).is_file():
             raise SamplingError(f"--source-file {args.source_file} does not exist")
         problem = output_problem(args.out)
@@ -280,6 +340,19 @@ def sample_command(args) -> int:
     check_steps(args.steps, module)
     cfg = module.cfg
     g = genre_index(args.genre)
+    world = bool(getattr(args, "source_world", None) or getattr(args, "source_path", None))
+    hops = None
+    if world:
+        from mospa.world import Hops, WorldSourceError
+
+        base = Hops.from_cfg(cfg)
+        hops = Hops(hop=args.hop if args.hop is not None else base.hop,
+                    context=args.context if args.context is not None else base.context,
+                    refresh=bool(args.refresh or base.refresh))
+        try:
+            hops.resolved(module.seq_len)
+        except WorldSourceError as e:
+            raise SamplingError(str(e).replace("sample.hop", "--hop").replace("sample.context", "--context")) from None
     jobs: list[tuple[str, np.ndarray, Path, str | None]] = []
     if args.input_dir:
         folder = Path(args.input_dir)
@@ -289,7 +362,7 @@ def sample_command(args) -> int:
             right = left.with_name(f"{clip}_r.wav")
             ssl_file = folder / f"{clip}_ssl.npy"
             jobs.append((clip, load_ears(left, right), out_dir / f"{clip}.npz",
-                         str(ssl_file) if ssl_file.is_file() and not args.source else None))
+                         str(ssl_file) if ssl_file.is_file() and not (args.source or world) else None))
     else:
         ears = load_stereo(args.stereo) if args.stereo else load_ears(args.left, args.right)
         jobs.append(("clip", ears, Path(args.out), args.source_file))
@@ -298,10 +371,17 @@ def sample_command(args) -> int:
     for clip, ears, out, ssl_file in track(jobs, description="sampling clips"):
         feats, frames = clip_features(ears, list(cfg.data.feature_parts), module.seq_len,
                                       recipe=recipe_options(cfg.data))
-        ssl = load_source(args.source if not ssl_file else None, ssl_file, len(feats))
-        motion = generate_long(module, feats, ssl, g, frames, steps=args.steps, guidance=args.guidance,
-                               sampler=args.sampler, seed=args.seed)
-        write_motion_npz(out, motion, ssl[:frames], g, module.skeleton)
+        if world:
+            source_world = load_world_source(args, frames)
+            motion, ssl = generate_world_clip(module, feats, source_world, g, frames, hops=hops, steps=args.steps,
+                                              guidance=args.guidance, sampler=args.sampler, seed=args.seed)
+            write_motion_npz(out, motion, ssl, g, module.skeleton,
+                             extra={"source_world": source_world, "hop": np.int64(hops.resolved(module.seq_len)[0])})
+        else:
+            ssl = load_source(args.source if not ssl_file else None, ssl_file, len(feats))
+            motion = generate_long(module, feats, ssl, g, frames, steps=args.steps, guidance=args.guidance,
+                                   sampler=args.sampler, seed=args.seed)
+            write_motion_npz(out, motion, ssl[:frames], g, module.skeleton)
         save_config(cfg, config_beside(out) if not args.input_dir else Path(args.out) / "config.yaml")
         print(f"wrote {out}: {frames} frames at 30 fps")
     return 0

@@ -16,7 +16,7 @@ from mospa.body.skeleton import Skeleton
 from mospa.cli import main
 from mospa.config import compose
 from mospa.data.motion import vector_from_rotations
-from mospa.evaluation import MetricSuite, evaluate
+from mospa.evaluation import EvaluationError, MetricSuite, evaluate
 from mospa.metrics.stats import mean_ci
 
 TINY = [
@@ -312,3 +312,43 @@ def test_training_validation_scores_samples_like_mospa_eval(scoring):
     module.validation_step(batch, 0)
     want = 0.0 if scoring == "fk" else 1000 * 0.2 * np.sqrt(3) * 24 / 25
     assert logged["val/recon_mpjpe_mm"] == pytest.approx(want, abs=1e-2)
+
+
+def test_eval_ssl_world_closes_the_loop_and_the_table_names_the_mode(tmp_path):
+    """eval.ssl=world: the model is never given the ground-truth local track; every pass is fed
+    the world source seen from the motion it generated itself. eval.ssl=gt feeds the track."""
+    from mospa.registry import build_module
+
+    def spied(*over):
+        cfg = compose(["experiment=demo", "model.latent_dim=16", "model.num_layers=1", "model.num_heads=2",
+                       "model.ff_dim=32", "model.audio_hidden=16", f"data.window={T_CLIP}", "data.feature_parts=[rms]", "eval.repeats=2",
+                       f"eval.batch_size={N_TEST}", "eval.steps=2", "sample.hop=8", *over])
+        module = build_module(cfg, audio_dim=2).eval()
+        fed, real_generate = [], module.generate
+
+        def generate(cond, **kw):
+            fed.append(cond["ssl"].clone())
+            return real_generate(cond, **kw)
+
+        module.generate = generate
+        root = tmp_path / "data" / "splits"
+        root.mkdir(parents=True, exist_ok=True)
+        dm = StubData(tmp_path / "data", cfg.data)
+        res = evaluate(module, dm, None, cfg, tmp_path / cfg.eval.ssl, progress=False)
+        return res, fed
+
+    ones, mirrored = torch.ones(N_TEST, T_CLIP, 3), torch.tensor([-1.0, 1.0, 1.0]).expand(N_TEST, T_CLIP, 3)
+    res, fed = spied("eval.ssl=gt")
+    assert res["ssl"].startswith("gt") and len(fed) == 3  # repeat 0, its swap test, repeat 1
+    assert torch.equal(fed[0], ones) and torch.equal(fed[1], mirrored) and torch.equal(fed[2], ones)
+    res, fed = spied("eval.ssl=world")
+    assert res["ssl"].startswith("world (the ground truth's source placed in the world, ") and "hops of 8 frames" in res["ssl"]
+    assert not any(torch.equal(f, ones) or torch.equal(f, mirrored) for f in fed)
+    # a preliminary pass and one pass a hop (24 frames, hops of 8), for each of 2 repeats + the swap test
+    assert len(fed) == 3 * (1 + 3)
+    model = _model(res)
+    for key in ("facing_error_deg", "facing_error_last_deg", "approach_accuracy", "swap_mirror"):
+        assert key in model, key
+    assert "SSL: world (" in (tmp_path / "world" / "eval.md").read_text()
+    with pytest.raises(EvaluationError, match="eval.ssl='local'"):
+        spied("eval.ssl=local")

@@ -86,7 +86,7 @@ class EDGEModule(NormalizedLayoutMixin, BaselineModule):
     # ------------------------------------------------------------ sampling
     @torch.no_grad()
     def generate(self, cond_batch, generator=None, steps=None, guidance=None, sampler=None,
-                 step_callback=None, noise=None) -> Tensor:
+                 step_callback=None, noise=None, x0_callback=None) -> Tensor:
         from mospa.diffusion.sampling import sample
 
         audio = cond_batch["audio"]
@@ -94,8 +94,8 @@ class EDGEModule(NormalizedLayoutMixin, BaselineModule):
         net = self.sampling_nets()["denoiser"]
         x = sample(
             self.diffusion, self.cond_model_fn(net), shape, cond=self.cond_of(cond_batch),
-            generator=generator, noise=noise, step_callback=step_callback, device=audio.device,
-            **self.sample_kwargs(steps, guidance, sampler),
+            generator=generator, noise=noise, step_callback=step_callback, x0_callback=x0_callback,
+            device=audio.device, **self.sample_kwargs(steps, guidance, sampler),
         )
         return self.from_model_space(x)
 

@@ -63,6 +63,10 @@ class DataConfig:
     # Probability that a training window is served mirrored left/right (motion mirrored, ears
     # swapped, SSL x negated): every turn is seen both ways. 0 = never (the release).
     mirror_augment: float = 0.0
+    # Probability that a training window's SSL is held from a random frame k on (frames k..
+    # see the source from frame k's pose): the track a closed loop (mospa.world, eval.ssl=world)
+    # feeds for frames not yet generated. 0 = never (the release: the full ground-truth track).
+    ssl_hold: float = 0.0
     # Rotate/translate each sequence to face +z and start at the origin before use.
     canonicalize: bool = False
     # Worker processes for feature extraction in prepare_data.
@@ -448,6 +452,30 @@ class EvalConfig:
     # foot joint (7, 8, 10, 11) height.
     floor: Optional[float] = None
     floor_percentile: float = 5.0
+    # The SSL the model is given: gt = each frame's ground-truth local track (the paper's
+    # protocol; it already encodes the ground-truth turn); world = the source's world position
+    # from the ground truth (static: the first frame's; moving: the world path) and the model
+    # closes the loop itself (mospa.world, settings sample.*).
+    ssl: str = "gt"
+    # With ssl=world: a source whose world path strays further than this (metres) from its
+    # first-frame position is moving (fed its path); otherwise static.
+    static_tolerance: float = 0.05
+
+
+@dataclass
+class SampleConfig:
+    """Generation with a source placed in the world (``mospa sample --source-world`` /
+    ``--source-path``, ``eval.ssl=world``, ``mospa live``): closed-loop SSL, hop by hop
+    (mospa.world explains the choice of defaults)."""
+
+    # New frames generated per pass (30 = 1 s at 30 fps).
+    hop: int = 30
+    # Frames already generated that each pass keeps pinned in front of the new ones; null = the
+    # rest of the window (window - hop).
+    context: Optional[int] = None
+    # Recompute the new frames' local source from the denoiser's x0 estimate after every
+    # sampling step (false: seen from the pose held at the hop's start).
+    refresh: bool = False
 
 
 @dataclass
@@ -462,6 +490,7 @@ class RootConfig:
     trainer: TrainerConfig = field(default_factory=TrainerConfig)
     logger: LoggerConfig = field(default_factory=LoggerConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
+    sample: SampleConfig = field(default_factory=SampleConfig)
     run: RunConfig = field(default_factory=RunConfig)
     evaluator: EvaluatorConfig = field(default_factory=EvaluatorConfig)
     # Which file of each group was chosen (filled in by compose; informational).

@@ -78,14 +78,17 @@ class WindowDataset(Dataset):
     """Fixed-length windows over whole sequences."""
 
     def __init__(self, sequences: list[Sequence], windows: list[tuple[int, int]], length: int, stats=None,
-                 mirror: float = 0.0):
+                 mirror: float = 0.0, ssl_hold: float = 0.0):
         """mirror: probability that an item is served mirrored left/right (training only): motion
-        through `mospa.data.motion.mirror_vector`, the ears swapped, the SSL's x negated."""
+        through `mospa.data.motion.mirror_vector`, the ears swapped, the SSL's x negated.
+        ssl_hold: probability that an item's SSL is served held from a random frame k on (see
+        :func:`hold_ssl`), what a closed loop (`mospa.world`) feeds for frames not yet made."""
         self.sequences = sequences
         self.windows = windows  # (sequence index, start frame)
         self.length = length
         self.stats = stats
         self.mirror = float(mirror)
+        self.ssl_hold = float(ssl_hold)
 
     def __len__(self) -> int:
         return len(self.windows)
@@ -104,6 +107,8 @@ class WindowDataset(Dataset):
             motion = mirror_vector(motion).astype(np.float32)
             audio = mirror_audio_features(audio)
             ssl = mirror_ssl(ssl)
+        if self.ssl_hold > 0 and float(torch.rand(())) < self.ssl_hold:
+            ssl = hold_ssl(ssl, motion, int(torch.randint(0, self.length, ())))
         if self.stats is not None:
             motion = self.stats.normalize(motion)
         return {
@@ -114,6 +119,24 @@ class WindowDataset(Dataset):
             "id": s.id,
             "start": torch.tensor(start, dtype=torch.long),
         }
+
+
+def hold_ssl(ssl: np.ndarray, motion: np.ndarray, k: int) -> np.ndarray:
+    """The local track (T, 3) with frames k.. seen from frame k's root pose:
+    ``R(k)^T (s_world(t) - p(k))``, ``s_world(t) = R(t) s_local(t) + p(t)`` (motion (T, 300) in
+    metres). Frames before k keep their own pose's view. This is the track a closed loop feeds
+    while frames k.. are being generated (`mospa.world`); trained on it, a model cannot read the
+    turn off the future track and must predict it from where the source is."""
+    from mospa.body.rotations import sixd_to_matrix
+    from mospa.data.motion import ROOT_POS, ROOT_ROT
+
+    m = torch.as_tensor(np.asarray(motion, np.float64))
+    s = torch.as_tensor(np.asarray(ssl, np.float64))
+    rot = sixd_to_matrix(m[:, ROOT_ROT])
+    world = (rot[k:] @ s[k:, :, None])[..., 0] + m[k:, ROOT_POS]
+    out = s.clone()
+    out[k:] = (world - m[k, ROOT_POS]) @ rot[k]
+    return out.numpy().astype(np.float32)
 
 
 def train_windows(lengths: list[int], window: int, stride: int) -> list[tuple[int, int]]:
@@ -233,7 +256,9 @@ class SAMDataModule(L.LightningDataModule):
             if short:
                 warnings.warn(f"{split}: {short} sequence(s) shorter than {w} frames are left out", stacklevel=2)
             mirror = float(self.data_cfg.get("mirror_augment", 0.0)) if split == "train" else 0.0
-            self.datasets[split] = WindowDataset(self.splits[split], windows, w, self.stats, mirror=mirror)
+            hold = float(self.data_cfg.get("ssl_hold", 0.0)) if split == "train" else 0.0
+            self.datasets[split] = WindowDataset(self.splits[split], windows, w, self.stats, mirror=mirror,
+                                                 ssl_hold=hold)
 
     def _motion_stats(self):
         from mospa.data.motion import MotionStats

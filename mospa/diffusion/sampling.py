@@ -204,6 +204,7 @@ def sample(
     noise: Tensor | None = None,
     clip: float | None = None,
     step_callback: StepCallback | None = None,
+    x0_callback: Callable[[Tensor, int], None] | None = None,
     progress: bool = False,
     device: torch.device | str | None = None,
     dtype: torch.dtype = torch.float32,
@@ -222,6 +223,9 @@ def sample(
       generator reproduces a sample. noise: the start x_T instead of drawing it.
     - clip: clamp pred_x0 to [-clip, clip] each step (EDGE 1.0; MOSPA None).
     - step_callback: see the module docstring.
+    - x0_callback(pred_x0, i): called after every model call with that step's x0 estimate (in
+      the sampling space); it may change the tensors in `cond` in place, which the next step
+      reads (the closed-loop SSL of `mospa.world` refreshes the source track this way).
     Runs under torch.no_grad(); returns a tensor of `dtype` on `device` (noise's device when
     given, else the generator's, else CPU).
     """
@@ -263,6 +267,8 @@ def sample(
                     x = edited
             out = fn(x, t, cond)
             pm = diff.p_mean_variance(out, x, idx, clip=clip)
+            if x0_callback is not None:
+                x0_callback(pm.pred_x0, i)
             if sampler == "ddpm":
                 if i > 0:
                     z = randn_like_with(tuple(shape), generator, device, dtype)

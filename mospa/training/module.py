@@ -358,7 +358,7 @@ class MotionDiffusionModule(L.LightningModule):
     @torch.no_grad()
     def generate(self, cond_batch: Mapping[str, Any], generator: torch.Generator | None = None,
                  steps: int | None = None, guidance: float | None = None, sampler: str | None = None,
-                 step_callback=None, noise: Tensor | None = None) -> Tensor:
+                 step_callback=None, noise: Tensor | None = None, x0_callback=None) -> Tensor:
         """Sample motion (B, T, 300) in metres for the batch's conditions."""
         d = self.cfg.diffusion
         audio = cond_batch["audio"]
@@ -377,8 +377,13 @@ class MotionDiffusionModule(L.LightningModule):
             noise=noise,
             clip=d.clip,
             step_callback=step_callback,
+            x0_callback=x0_callback,
             device=audio.device,
         )
+        return self.from_model_space(x)
+
+    def from_model_space(self, x: Tensor) -> Tensor:
+        """The sampling space -> 300-d motion in metres (the inverse of :meth:`to_model_space`)."""
         return root_from_velocity(self.denormalize(x)) if self.cfg.model.get("root_from") == "velocity" \
             else self.denormalize(x)
 
