@@ -612,3 +612,177 @@ def test_evaluator_records_the_options():
     cfg.features.window, cfg.features.beat_pool = "symmetric", "max"
     with pytest.raises(EvaluatorError, match=r"data\.features\.beat_pool"):
         check_compatible(dict(meta), dm)
+
+
+# --------------------------------------------------------------------------------------------
+# the causal variant (causal=True)
+# --------------------------------------------------------------------------------------------
+
+
+def _bursts(seed: int, tones: tuple[float, float]) -> np.ndarray:
+    """Noise bursts of random onsets, lengths and levels over two tones that start and stop
+    mid-clip, and a faint noise floor: something changes in every part all the time."""
+    rng = np.random.default_rng(seed)
+    n = int(DURATION * SR)
+    t = np.arange(n) / SR
+    y = 0.2 * np.sin(2 * np.pi * tones[0] * t) * (t > 0.4)
+    y += 0.1 * np.sin(2 * np.pi * tones[1] * t) * (t < 1.7)
+    for start in rng.integers(0, n - 3000, 8):
+        length = int(rng.integers(500, 3000))
+        y[start : start + length] += rng.uniform(0.2, 0.8) * rng.standard_normal(length)
+    y += 0.005 * rng.standard_normal(n)
+    return y.astype(np.float32)
+
+
+BURSTS = (_bursts(11, (261.6, 880.0)), _bursts(12, (392.0, 1500.0)))
+#: Prefix lengths (samples), none on a frame boundary (a multiple of HOP).
+PREFIXES = (int(0.9 * SR) + 77, int(1.6 * SR) + 131, int(2.2 * SR) + 201)
+#: Look-ahead allowed past the end of a frame (half an STFT window, 33 ms).
+LOOKAHEAD = A.N_FFT // 2
+
+
+def _settled_frames(n: int) -> int:
+    """Frames of a prefix y[:n] whose end (t * HOP + N_FFT // 2) lies LOOKAHEAD or more
+    samples before n: the frames a causal recipe must already give as in the whole signal."""
+    return (n - A.N_FFT // 2 - LOOKAHEAD) // A.HOP + 1
+
+
+def _prefix_mismatches(causal: bool, parts=None) -> dict[str, float]:
+    """part -> worst relative |prefix - whole| over PREFIXES and both ears, for the parts whose
+    settled prefix frames are not those of the whole signal (tolerance 1e-5 of the part's
+    largest value; exact for the one-hot and threshold parts)."""
+    whole = A.extract_features(*BURSTS, fps=120, parts=parts, causal=causal)
+    bad: dict[str, float] = {}
+    for n in PREFIXES:
+        prefix = A.extract_features(*(y[:n] for y in BURSTS), fps=120, parts=parts, causal=causal)
+        k = _settled_frames(n)
+        assert 0 < k < len(prefix) <= len(whole)
+        for part, cols in A.part_slices(parts).items():
+            for c in cols:
+                got, want = prefix[:k, c].astype(np.float64), whole[:k, c]
+                scale = max(float(np.abs(want).max()), 1e-12)
+                err = float(np.abs(got - want).max()) / scale
+                limit = 0.0 if part in ("beats", "active") else 1e-5
+                if err > limit:
+                    bad[part] = max(bad.get(part, 0.0), err)
+    return bad
+
+
+def test_causal_prefix_gives_the_first_frames():
+    """The defining property: with causal=True the features of y[:n] are the first frames of
+    the features of y, for every frame that ends at least 1024 samples before n, in every part
+    (at three prefix lengths, none a multiple of the hop)."""
+    assert _prefix_mismatches(causal=True) == {}
+
+
+def test_default_recipe_fails_the_prefix_property():
+    """The check above has teeth: the default recipe's clip-wide dB reference (mfcc), centred
+    HPSS and top_db clip (onset) and centred window (tempogram) change the settled frames of a
+    prefix far beyond the tolerance."""
+    parts = ("mfcc", "onset", "tempogram")
+    bad = _prefix_mismatches(causal=False, parts=parts)
+    assert set(bad) == set(parts), bad
+    assert min(bad.values()) > 1e-3, bad
+
+
+@pytest.fixture(scope="module")
+def causal():
+    """name -> extract_features(causal=True) at 120 fps, for two of the test signals."""
+    names = ("different", "clicks")
+    return {n: A.extract_features(*SIGNALS[n], fps=120, causal=True) for n in names}
+
+
+def test_causal_shapes_match_the_default(causal, fast):
+    """Same frames, parts and dims per part as the default, at 120 and 30 fps and for a part
+    selection; rms and active are the default's (per-frame already), bit for bit; the other
+    parts are not a copy of the default's."""
+    slices = A.part_slices()
+    for name, got in causal.items():
+        want = fast[name]
+        assert got.shape == want.shape == (int(DURATION * SR) // A.HOP + 1, 2272)
+        assert got.dtype == np.float32 and np.isfinite(got).all()
+        for part, cols in slices.items():
+            for c in cols:
+                assert got[:, c].shape == want[:, c].shape, part
+                if part in ("rms", "active"):
+                    np.testing.assert_array_equal(got[:, c], want[:, c])
+    for part in ("mfcc", "chroma_cqt", "chroma_stft", "onset", "tempogram"):
+        assert not np.allclose(causal["different"][:, slices[part][0]],
+                               fast["different"][:, slices[part][0]], atol=1e-3), part
+    beats = causal["clicks"][:, slices["beats"][0]][:, 0]
+    # the 2-Hz clicks at samples 15360 k: a beat on the first frame whose window holds each
+    # (frame 60 k - 3, 4 frames before librosa's delayed onset envelope peaks)
+    assert np.flatnonzero(beats).tolist() == [57, 117, 177, 237]
+    parts = ("mfcc_delta", "chroma_cqt", "beats")
+    sub = A.extract_features(*SIGNALS["different"], parts=parts, causal=True)
+    assert sub.shape == (len(causal["different"][::4]), A.feature_dims(parts))
+    full_slices = A.part_slices()
+    for part, cols in A.part_slices(parts).items():
+        for ear, c in enumerate(cols):
+            want = causal["different"][::4, full_slices[part][ear]]
+            np.testing.assert_array_equal(sub[:, c], want)
+
+
+def test_causal_option_in_the_config_and_refused_values():
+    """data.features.causal reaches recipe_options (and so the cache key and extract_features);
+    at its default it is left out, so the default recipe's options are unchanged; a value that
+    is not a bool is refused, naming the option."""
+    from types import SimpleNamespace
+
+    from omegaconf import OmegaConf
+
+    from mospa.config.schema import DataConfig
+
+    cfg = OmegaConf.structured(DataConfig)
+    assert cfg.features.causal is False
+    default = A.recipe_options(cfg)
+    assert default == {"window": "symmetric", "beat_pool": "decimate"}
+    cfg.features.causal = True
+    on = A.recipe_options(cfg)
+    assert on == {"window": "symmetric", "beat_pool": "decimate", "causal": True} != default
+    tone = [y[: SR // 2] for y in SIGNALS["different"]]
+    np.testing.assert_array_equal(A.extract_features(*tone, **on),
+                                  A.extract_features(*tone, causal=True))
+    for bad in ("false", 1):  # a string or number is refused, not read as its truth value
+        features = SimpleNamespace(window="symmetric", beat_pool="decimate", causal=bad)
+        with pytest.raises(ValueError, match="causal must be true or false"):
+            A.recipe_options(SimpleNamespace(features=features))
+    with pytest.raises(ValueError, match="causal must be true or false"):
+        A.extract_features(*tone, causal="yes")
+
+
+def test_causal_helpers_match_what_they_stand_for():
+    """The causal steps against independent oracles: the trailing median / maximum against a
+    loop over the windows, the causal tempogram against librosa's ``center=False`` tempogram
+    (whose window starts at the frame) of the envelope delayed by a window, and the causal CQT
+    against librosa's CQT on a steady tone (the same filters, applied as trailing windows)."""
+    rng = np.random.default_rng(3)
+    x = rng.random((2, 5, 80), dtype=np.float32)
+    med, top = A._trailing_median(x, 31), A._trailing_max(x, 31)
+    zeros = np.concatenate([np.zeros((2, 5, 30), np.float32), x], axis=-1)
+    for t in (0, 7, 30, 79):
+        np.testing.assert_array_equal(med[..., t], np.median(zeros[..., t : t + 31], axis=-1))
+        np.testing.assert_array_equal(top[..., t], x[..., max(0, t - 30) : t + 1].max(axis=-1))
+    onset = rng.random((2, 300), dtype=np.float32)
+    win = A.TEMPOGRAM_WIN
+    np.testing.assert_allclose(
+        A._tempogram(onset, win, causal=True),
+        librosa.feature.tempogram(
+            onset_envelope=np.pad(onset, [(0, 0), (win - 1, 0)]), sr=SR, hop_length=A.HOP,
+            win_length=win, center=False,
+        ),
+        rtol=0, atol=1e-12,
+    )
+    for freq in (65.0, 440.0, 3000.0):  # octaves decimated 5, 3 and 0 times
+        y = _tone(freq)
+        n_frames = len(y) // A.HOP + 1
+        got = A._causal_cqt_magnitude(y, SR, n_frames)
+        want = np.abs(librosa.cqt(y, sr=SR, hop_length=A.HOP, n_bins=252, bins_per_octave=36,
+                                  tuning=0.0))
+        # after the longest filter (1.6 s) has filled: frame 250 ends at 2.08 s; librosa's
+        # steady frame 150 (1.25 s, clear of both ends)
+        # (within 1 % of the peak: librosa's soxr octaves come out 0.7 % louder than the FIR's)
+        assert got.shape == want.shape
+        assert np.abs(got[:, 250] - want[:, 150]).max() <= 0.01 * want[:, 150].max(), freq
+        assert np.argmax(got[:, 250]) == np.argmax(want[:, 150])
+        assert not got[:, 0].any()  # frame 0 sees only the silence before the clip

@@ -65,6 +65,22 @@ def test_cached_features_are_the_clip_features(sam):
     assert int(item["genre"]) == {"0": 0, "1": 1, "2": 2}[sid[-1]]
 
 
+def test_the_causal_recipe_has_its_own_cache_entries(sam):
+    root, splits = sam
+    dm, cfg = _dm(root, "data.feature_parts=[mfcc,onset,rms]")
+    dmc, cfgc = _dm(root, "data.feature_parts=[mfcc,onset,rms]", "data.features.causal=true")
+    for d in (dm, dmc):
+        d.prepare_data()
+        d.setup()
+    sid = splits["test"][0]
+    direct = features_from_files(root / "audio" / f"{sid}_l.wav", root / "audio" / f"{sid}_r.wav",
+                                 parts=["mfcc", "onset", "rms"], causal=True)
+    np.testing.assert_allclose(dmc.datasets["test"][0]["audio"].numpy(), direct[:240], rtol=0, atol=1e-6)
+    a, c = dm.datasets["test"][0]["audio"].numpy(), dmc.datasets["test"][0]["audio"].numpy()
+    assert np.abs(a - c).max() > 1e-3  # other numbers, not the default's entry served again
+    assert len(list((root / "cache" / "features").glob(f"{sid}-*.npy"))) >= 2
+
+
 def test_feature_parts_change_width(sam):
     root, _ = sam
     dm, _ = _dm(root, "data.feature_parts=[mfcc,mfcc_delta,rms]")

@@ -246,6 +246,13 @@ def test_check_compatible_refuses_other_features_and_other_data(trained, sam, tm
         check_compatible(ev, {**ev.meta, "recipe_version": "mospa-audio-1136-v0"})
     # the same parts in another order are the same features
     assert check_compatible(ev, {**ev.meta, "feature_parts": ["active", "mfcc", "rms"]}) is ev
+    # the causal recipe is other features; an evaluator recorded before the option is the default's
+    assert ev.meta["causal_features"] is False
+    causal = compose([*TINY, f"data.root={sam}", "data.features.causal=true"])
+    with pytest.raises(EvaluatorError, match=r"causal feature recipe \(data.features.causal\): evaluator False, data True"):
+        check_compatible(ev, SAMDataModule(causal.data, causal.body))
+    old = {k: v for k, v in ev.meta.items() if k != "causal_features"}
+    assert check_compatible(old, ev.meta) == old
 
 
 def test_front_is_frozen_after_the_reconstruction_epochs(sam, tmp_path):

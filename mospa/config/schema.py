@@ -35,6 +35,12 @@ class FeaturesConfig:
     # How the beat one-hot goes from 120 to 30 fps: decimate (every 4th frame like every part,
     # the release) or max (max-pooled over each 4 frames, so no beat is lost).
     beat_pool: str = "decimate"
+    # true: the causal variant of the recipe (for live / streaming use): the features of frame
+    # t depend only on the audio up to at most 1024 samples (33 ms) past that frame's end and
+    # on no clip-wide statistic (at most the last ~18 s), so a clip's prefix gives the clip's
+    # first frames. Other numbers than the default (false, the release's) for every part but
+    # rms/active; see mospa.data.audio.
+    causal: bool = False
 
 
 @dataclass

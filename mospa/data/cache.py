@@ -31,16 +31,19 @@ def cache_key(
     fps: int,
     window: str = "symmetric",
     beat_pool: str = "decimate",
+    causal: bool = False,
 ) -> str:
     from mospa.data.audio import RECIPE_VERSION, check_options, normalize_parts
 
     parts = normalize_parts(parts)
-    check_options(window, beat_pool)
+    check_options(window, beat_pool, causal)
     h = hashlib.blake2b(digest_size=12)
     _file_digest(seq.left, h)
     _file_digest(seq.right, h)
     h.update(f"|{RECIPE_VERSION}|{','.join(parts)}|{fps}".encode())
     h.update(f"|window={window}|beat_pool={beat_pool}".encode())
+    if causal:  # only when set: the default recipe's keys (and caches) stay what they were
+        h.update(b"|causal=True")
     return h.hexdigest()
 
 
@@ -71,12 +74,13 @@ def _one_blas_thread() -> None:
     threadpool_limits(1)
 
 
-def _extract(job: tuple[str, str, str, tuple[str, ...], int, str, str]) -> str:
-    left, right, out, parts, fps, window, beat_pool = job
+def _extract(job: tuple[str, str, str, tuple[str, ...], int, str, str, bool]) -> str:
+    left, right, out, parts, fps, window, beat_pool, causal = job
     from mospa.data.audio import features_from_files
 
+    options = {"causal": True} if causal else {}
     feats = features_from_files(
-        left, right, parts=list(parts), fps=fps, window=window, beat_pool=beat_pool
+        left, right, parts=list(parts), fps=fps, window=window, beat_pool=beat_pool, **options
     )
     save_npy_atomic(out, np.ascontiguousarray(feats, dtype=np.float32))
     return out
@@ -91,6 +95,7 @@ def build_feature_cache(
     progress: bool = True,
     window: str = "symmetric",
     beat_pool: str = "decimate",
+    causal: bool = False,
 ) -> dict[str, Path]:
     """Make sure every sequence has a valid cache entry; returns id -> path."""
     from mospa.data.audio import feature_dims
@@ -99,11 +104,11 @@ def build_feature_cache(
     paths: dict[str, Path] = {}
     jobs = []
     for seq in sequences:
-        path = cache_path(cache_dir, seq, cache_key(seq, parts, fps, window, beat_pool))
+        path = cache_path(cache_dir, seq, cache_key(seq, parts, fps, window, beat_pool, causal))
         paths[seq.id] = path
         if load_entry(path, dims) is None:
             jobs.append((str(seq.left), str(seq.right), str(path), tuple(parts), int(fps),
-                         window, beat_pool))
+                         window, beat_pool, bool(causal)))
     if not jobs:
         return paths
     Path(cache_dir, "features").mkdir(parents=True, exist_ok=True)

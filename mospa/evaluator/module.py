@@ -273,12 +273,13 @@ def load_evaluator(path: str | Path, device: str | torch.device = "cpu") -> Eval
 
 # ---------------------------------------------------------------- compatibility
 # What an evaluator's embeddings depend on, besides its weights; compared by check_compatible.
-COMPAT_KEYS = ("recipe_version", "feature_window", "beat_pool", "feature_parts", "audio_dim", "fingerprint",
-               "fps", "canonicalize")
+COMPAT_KEYS = ("recipe_version", "feature_window", "beat_pool", "causal_features", "feature_parts", "audio_dim",
+               "fingerprint", "fps", "canonicalize")
 _WHAT = {
     "recipe_version": "audio feature recipe version",
     "feature_window": "audio feature window (data.features.window)",
     "beat_pool": "beat pooling to 30 fps (data.features.beat_pool)",
+    "causal_features": "the causal feature recipe (data.features.causal)",
     "feature_parts": "audio feature parts (data.feature_parts)",
     "audio_dim": "audio feature width",
     "fingerprint": "dataset fingerprint (split membership and file sizes)",
@@ -297,6 +298,7 @@ def data_meta(datamodule) -> dict[str, Any]:
         "recipe_version": RECIPE_VERSION,
         "feature_window": options["window"],
         "beat_pool": options["beat_pool"],
+        "causal_features": bool(options.get("causal", False)),
         "feature_parts": list(normalize_parts(list(c.feature_parts))),
         "audio_dim": int(datamodule.audio_dim),
         "fingerprint": datamodule.fingerprint,
@@ -307,6 +309,8 @@ def data_meta(datamodule) -> dict[str, Any]:
 
 
 def _normalised(key: str, value: Any) -> Any:
+    if key == "causal_features":  # evaluators from before the option: the default recipe
+        return bool(value)
     if key == "feature_parts" and value is not None:
         from mospa.data.audio import normalize_parts
 
