@@ -128,7 +128,8 @@ def test_root_group_defaults_list_and_order(tmp_path):
     assert compose(["experiment=e", "ablation=x", "data=a"], root=root).data.batch_size == 4
 
 
-@pytest.mark.parametrize("name", ["ablation_paper.yaml", "hparams.yaml", "smoke.yaml", "baselines.yaml"])
+@pytest.mark.parametrize("name", ["ablation_paper.yaml", "hparams.yaml", "smoke.yaml", "baselines.yaml",
+                                  "ssl_modes.yaml"])
 def test_every_point_of_every_sweep_file_composes(name, tmp_path):
     """Each run's overrides, plus what the runner adds, is a valid mospa config (keys exist)."""
     sweep = load(SWEEPS / name)
@@ -139,6 +140,12 @@ def test_every_point_of_every_sweep_file_composes(name, tmp_path):
         assert cfg.run.dir == str(tmp_path / run.id)
         assert cfg.logger.wandb.group == sweep.name and cfg.logger.wandb.mode == "offline"
         assert cfg.train.resume == "last"
+
+
+def test_the_ssl_modes_sweep_crosses_models_modes_and_trainings():
+    runs = expand(load(SWEEPS / "ssl_modes.yaml"))
+    points = {(r.params["model"], r.params["eval.ssl"], float(r.params["data.ssl_hold"])) for r in runs}
+    assert points == {(m, s, h) for m in ("mospa", "edge") for s in ("gt", "world") for h in (0.0, 0.5)}
 
 
 def test_sweep_files_are_plain_wandb_configs():

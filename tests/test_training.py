@@ -359,6 +359,66 @@ def test_sample_folder_mode(trained, tmp_path):
     assert (out / "config.yaml").is_file()
 
 
+def fed_track_matches_the_generated_root(z, hop: int) -> None:
+    """The npz's fed local track, hop by hop, against the source seen from the root of the
+    last frame generated before the hop: R^T (s - p), R from the root's axis-angle (scipy), p the
+    root joint."""
+    from scipy.spatial.transform import Rotation
+
+    joints, poses, fed, world = z["joints"].astype(np.float64), z["poses"].astype(np.float64), z["sound_source"], z["source_world"]
+    frames = len(joints)
+    assert fed.shape == world.shape == (frames, 3)
+    checked = 0
+    for h in range(hop, frames, hop):
+        rot = Rotation.from_rotvec(poses[h - 1, 0]).as_matrix()
+        n = min(hop, frames - h)
+        ref = (world[h:h + n] - joints[h - 1, 0]) @ rot
+        np.testing.assert_allclose(fed[h:h + n], ref, atol=2e-4)
+        checked += n
+    assert checked == frames - hop
+
+
+def test_sample_with_a_source_in_the_world(trained, tmp_path):
+    from mospa.cli import main
+
+    sr = 30720
+    t = np.arange(int(3 * sr)) / sr
+    y = (0.3 * np.sin(2 * np.pi * 330 * t)).astype(np.float32)
+    sf.write(tmp_path / "st.wav", np.stack([y, 0.5 * y], 1), sr)
+    base = ["sample", "--ckpt", str(trained), "--stereo", str(tmp_path / "st.wav"), "--steps", "2"]
+    assert main([*base, "--source-world", "2,1.2,0.5", "--hop", "20", "--out", str(tmp_path / "w.npz")]) == 0
+    z = np.load(tmp_path / "w.npz")
+    assert z["motion"].shape == (90, 300) and int(z["hop"]) == 20
+    np.testing.assert_allclose(z["source_world"], np.tile([2, 1.2, 0.5], (90, 1)), atol=1e-6)
+    fed_track_matches_the_generated_root(z, 20)
+    # a moving source: its path resampled to the clip, each frame fed its own world position
+    np.save(tmp_path / "path.npy", np.linspace([-2, 1, 1], [2, 1, 1], 5).astype(np.float32))
+    assert main([*base, "--source-path", str(tmp_path / "path.npy"), "--refresh", "--out", str(tmp_path / "p.npz")]) == 0
+    z = np.load(tmp_path / "p.npz")
+    np.testing.assert_allclose(z["source_world"][[0, -1]], [[-2, 1, 1], [2, 1, 1]], atol=1e-5)
+    assert int(z["hop"]) == 30 and np.isfinite(z["sound_source"]).all()
+
+
+def test_world_source_errors(trained, tmp_path, capsys):
+    from mospa.cli import main
+
+    sr = 30720
+    sf.write(tmp_path / "m.wav", np.zeros((sr, 2), np.float32), sr)
+    base = ["sample", "--ckpt", str(trained), "--stereo", str(tmp_path / "m.wav"), "--out", str(tmp_path / "o.npz")]
+    cases = [
+        (["--source-world", "1,2"], "--source-world must be three finite numbers"),
+        (["--source", "0,0,1", "--source-world", "1,1,1"], "give one source, not --source and --source-world"),
+        (["--source", "0,0,1", "--hop", "10"], "--hop sets the closed loop"),
+        (["--source-world", "1,1,1", "--hop", "0"], "--hop=0: choose 1..240"),
+        (["--source-world", "1,1,1", "--hop", "10", "--context", "235"], "--context=235"),
+        (["--source-path", str(tmp_path / "nope.npy")], "--source-path"),
+    ]
+    for extra, message in cases:
+        assert main([*base, *extra]) != 0, extra
+        assert message in capsys.readouterr().err, extra
+    assert not (tmp_path / "o.npz").exists()
+
+
 def test_sample_errors(trained, tmp_path, capsys):
     from mospa.cli import main
 
