@@ -1,7 +1,8 @@
 """Learning benchmark: does a model trained here turn toward the sound on clips it never saw?
 
     python benchmarks/learning.py [--seed 4242] [--sequences 300] [--steps 495 | --minutes M]
-        [--models mospa,edge] [--sample-steps 4,50] [--repeats 3] [--out DIR] [key=value ...]
+        [--models mospa,edge] [--sample-steps 4,50] [--ssl gt,world] [--repeats 3] [--out DIR]
+        [key=value ...]
 
 1. **data**: a synthetic set made with ``--seed`` (default 4242, a seed no test uses) of
    ``--sequences`` sequences (8:1:1 split), and its feature cache;
@@ -11,7 +12,9 @@
 3. **react**: its last checkpoint samples every test clip (and its mirror, ears swapped and SSL
    mirrored) at each of ``--sample-steps``: turn-toward rate, yaw ratio, swap mirror,
    approach/avoid agreement, APD / real APD, fastest root, and per genre the speed and the
-   reaction latency (`mospa.behaviour`, `mospa.metrics.reaction`);
+   reaction latency (`mospa.behaviour`, `mospa.metrics.reaction`); with ``--ssl`` world (the
+   default gt,world), at the first setting also with the source placed in the world and the
+   loop closed by the model (`mospa.world`; no ground-truth track given);
 4. **eval**: at the first sampler setting, `mospa eval`'s table with the Real motion, Random
    training motion and Mean pose rows (FID, R-precision, Diversity with 95% intervals over
    ``--repeats``), with an evaluator trained once on this set's train + val splits.
@@ -89,6 +92,9 @@ def main(argv=None) -> int:
     p.add_argument("--data", type=Path, default=None, help="synthetic data folder (default OUT/data-SEED-N)")
     p.add_argument("--out", type=Path, default=Path("outputs/learning"))
     p.add_argument("--reuse", action="store_true", help="evaluate an existing run folder instead of training")
+    p.add_argument("--ssl", default="gt,world",
+                   help="comma-separated SSL modes: gt (the ground-truth local track, the paper's) and world (the "
+                        "source placed in the world, the model closing the loop; at the first sampler setting)")
     args, extra = p.parse_known_args(argv)
     args.out = args.out.resolve()
     args.data = (args.data or args.out / f"data-{args.seed}-{args.sequences}").resolve()
@@ -103,6 +109,9 @@ def main(argv=None) -> int:
     results = []
     models = [m.strip() for m in args.models.split(",") if m.strip()]
     sample_steps = [int(s) for s in args.sample_steps.split(",") if s.strip()]
+    modes = [m.strip() for m in args.ssl.split(",") if m.strip()]
+    if not set(modes) <= {"gt", "world"} or not modes:
+        p.error(f"--ssl takes gt and/or world, got {args.ssl!r}")
     cfg0 = compose_for(models[0], args, extra)
     t = time.perf_counter()
     ensure_synthetic(cfg0.data)
@@ -130,7 +139,7 @@ def main(argv=None) -> int:
             r = reaction_eval(module, dm, steps=st, seed=args.seed, test=test)
             r.update(spatial_extra(module, dm, r.pop("motion"), test))
             phases[f"react {model} {st} steps"] = time.perf_counter() - t
-            row = {"model": model, "sample_steps": st, "train_seconds": round(phases[f"train {model}"], 1),
+            row = {"model": model, "ssl": "gt", "sample_steps": st, "train_seconds": round(phases[f"train {model}"], 1),
                    "run_dir": str(run_dir), **{k2: v for k2, v in r.items()}}
             if k == 0 and not args.no_eval:
                 t = time.perf_counter()
@@ -150,6 +159,19 @@ def main(argv=None) -> int:
                                for r_ in res["rows"]}
                 phases[f"eval {model} {st} steps"] = time.perf_counter() - t
             results.append(row)
+            if k == 0 and "world" in modes:
+                from mospa.world import Hops
+
+                t = time.perf_counter()
+                w = reaction_eval(module, dm, steps=st, seed=args.seed, test=test, ssl="world",
+                                  hops=Hops.from_cfg(module.cfg))
+                w.update(spatial_extra(module, dm, w.pop("motion"), test))
+                phases[f"react {model} {st} steps world"] = time.perf_counter() - t
+                results.append({"model": model, "ssl": "world", "sample_steps": st, "run_dir": str(run_dir), **w})
+                print(f"[{model} {st} steps world] " + json.dumps(
+                    {k2: v for k2, v in results[-1].items() if k2 != "per_genre"}, default=str), flush=True)
+            if "gt" not in modes:
+                results.remove(row)
             print(f"[{model} {st} steps] " + json.dumps({k2: v for k2, v in row.items() if k2 not in ("eval", "per_genre")},
                                                         default=str), flush=True)
     print_table(results, args, phases)
@@ -164,14 +186,14 @@ def main(argv=None) -> int:
 def print_table(results: list[dict], args, phases: dict) -> None:
     print(f"\nLearning benchmark: synthetic seed {args.seed}, {args.sequences} sequences, "
           f"{'%s min' % args.minutes if args.minutes else '%d steps' % args.steps} per model\n")
-    cols = ["model", "steps", "turn-toward", "GT", "yaw ratio", "swap mirror", "approach acc", "APD/real",
-            "max root m/s", "speed order", "latency order"]
+    cols = ["model", "ssl", "steps", "turn-toward", "GT", "agreement", "yaw ratio", "swap mirror", "approach acc",
+            "APD/real", "max root m/s", "speed order", "latency order"]
     print("| " + " | ".join(cols) + " |")
     print("|" + "---|" * len(cols))
     for r in results:
         print("| " + " | ".join([
-            r["model"], str(r["sample_steps"]), _fmt(r["turn_toward"]), _fmt(r["gt_turn_toward"]),
-            _fmt(r["yaw_ratio"]), _fmt(r.get("swap_mirror")), _fmt(r["approach_accuracy"]), _fmt(r["apd_ratio"]),
+            r["model"], r.get("ssl", "gt"), str(r["sample_steps"]), _fmt(r["turn_toward"]), _fmt(r["gt_turn_toward"]),
+            _fmt(r.get("turn_agreement")), _fmt(r["yaw_ratio"]), _fmt(r.get("swap_mirror")), _fmt(r["approach_accuracy"]), _fmt(r["apd_ratio"]),
             _fmt(r["max_root_speed_mps"], 1), _fmt(r.get("speed_ordered")), _fmt(r.get("latency_ordered")),
         ]) + " |")
     evals = [r for r in results if "eval" in r]

@@ -122,6 +122,8 @@ def reaction_lines_from_eval(result: dict[str, Any]) -> list[str]:
 
     lines = [
         f"turn toward the source: {val(model, 'turn_toward')} of the turning clips (ground truth {val(real, 'turn_toward')})",
+        f"turns the way the ground truth turns: {val(model, 'turn_agreement')} of the turning clips "
+        f"(where the data turns away, turning toward is wrong)",
         f"yaw ratio (model |turn| / ground truth |turn|): {val(model, 'yaw_ratio')} (ground truth 1.00)",
     ]
     if "swap_mirror" in model:

@@ -159,8 +159,8 @@ class MetricSuite:
 
         if "ssl" in self.test:
             react = reaction_summary(joints, gt_joints, self.test["ssl"])
-            out["turn_toward"] = react["turn_toward"]
-            out["yaw_ratio"] = react["yaw_ratio"]
+            for key in ("turn_toward", "turn_agreement", "yaw_ratio"):
+                out[key] = react[key]
         return out
 
     def encode(self, motion: Tensor) -> Tensor:

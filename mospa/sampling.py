@@ -9,6 +9,17 @@ The checkpoint's own saved config rebuilds the model and the feature recipe. Win
   (EDGE's long-form scheme), so the motion continues instead of restarting; the new frames
   are appended. The SSL and audio conditions of each window are the clip's own frames.
 
+The source, in one of two frames of reference:
+
+- ``--source x,y,z`` / ``--source-file F.npy``: the local track as given (the paper's input),
+  held for the whole clip however the body turns, i.e. a source that turns with the body;
+- ``--source-world x,y,z`` / ``--source-path P.npy``: the source placed in the world (the output
+  motion's coordinates, the space of ``trans``; a path is resampled to the clip). Generation
+  runs hop by hop with the local track computed from the generated root pose (`mospa.world`;
+  ``--hop``, ``--context``, ``--refresh`` or the checkpoint's ``sample.*``). The npz's
+  ``sound_source`` is the local track that was fed, ``source_world`` the world source per frame
+  and ``hop`` the hop length, so the one can be checked against the generated ``joints``.
+
 Outputs a SAM-style npz at 30 fps: ``poses`` (T, 55, 3), ``trans`` (T, 3), ``betas`` (300,),
 ``sound_source`` (T, 3), plus ``motion`` (T, 300), ``joints`` (T, 25, 3), ``fps``, ``genre``.
 """

@@ -14,6 +14,7 @@ from mospa.metrics.reaction import (
     mirrored_turn,
     reaction_latency_s,
     reaction_summary,
+    same_turn,
     source_azimuth_deg,
     turns_toward,
     yaw_change_deg,
@@ -73,6 +74,21 @@ def test_summary_rates_ratio_and_swap():
     still = _clips([0.0] * 4)
     r0 = reaction_summary(still, gt, ssl, mirrored_joints=still)
     assert (r0["turn_toward"], r0["yaw_ratio"], r0["swap_mirror"]) == (0.0, 0.0, 0.0)
+    assert r0["turn_agreement"] == 0.0
+
+
+def test_turn_agreement_follows_the_ground_truths_direction_not_the_source():
+    assert same_turn(torch.tensor([30.0, -30.0, 10.0, -40.0]), torch.tensor([50.0, 50.0, 50.0, -25.0])).tolist() \
+        == [True, False, False, True]
+    # clip 1 flees: its ground truth turns away from a source on its right
+    gt = _clips([60.0, 70.0, 45.0])
+    ssl = torch.tensor([[1.0, 0, 1], [-1.0, 0, 1], [1.0, 0, 0.2]], dtype=torch.float64)
+    toward = _clips([50.0, -50.0, 40.0])  # always toward the source
+    r = reaction_summary(toward, gt, ssl)
+    assert r["gt_turn_toward"] == pytest.approx(2 / 3) and r["turn_toward"] == pytest.approx(1.0)
+    assert r["turn_agreement"] == pytest.approx(2 / 3)
+    r = reaction_summary(gt, gt, ssl)
+    assert r["turn_agreement"] == pytest.approx(1.0) and r["turn_toward"] == pytest.approx(2 / 3)
 
 
 def test_speed_latency_and_genre_order():

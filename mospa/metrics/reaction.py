@@ -8,6 +8,10 @@ the demo print; each is also meaningful on the ground truth, which is always pri
 - **turn-toward rate**: among the clips whose ground truth turns by more than ``turn_deg``
   (net yaw change over the clip), the fraction whose motion turns by more than ``turn_deg`` in
   the direction of the source's azimuth at frame 0 (a source on the left needs a left turn).
+- **turn agreement**: among the same turning clips, the fraction whose motion turns by more
+  than ``turn_deg`` in the ground truth's own direction. Where the data turns away (a
+  character fleeing a blast), turning toward is wrong and this counts it so; the turn-toward
+  rate of the ground truth itself is then below 1.
 - **yaw ratio**: mean |net yaw change| of the motion over mean |net yaw change| of the ground
   truth, over every clip (1 = turns as much as the data; a mean pose gives 0).
 - **swap mirror rate**: among the same turning clips, the fraction where the motion for the
@@ -55,6 +59,11 @@ def source_azimuth_deg(ssl_local: Tensor) -> Tensor:
 def turns_toward(yaw_deg: Tensor, azimuth_deg: Tensor, turn_deg: float = TURN_DEG) -> Tensor:
     """(N,) bool: turned by more than ``turn_deg`` toward the side the source was on."""
     return (yaw_deg.abs() > turn_deg) & (torch.sign(yaw_deg) == torch.sign(azimuth_deg))
+
+
+def same_turn(yaw_deg: Tensor, gt_yaw_deg: Tensor, turn_deg: float = TURN_DEG) -> Tensor:
+    """(N,) bool: turned by more than ``turn_deg`` in the ground truth's direction."""
+    return (yaw_deg.abs() > turn_deg) & (torch.sign(yaw_deg) == torch.sign(gt_yaw_deg))
 
 
 def mirrored_turn(yaw_deg: Tensor, yaw_mirrored_deg: Tensor, turn_deg: float = TURN_DEG) -> Tensor:
@@ -116,7 +125,7 @@ def reaction_summary(
     """Every number of the module docstring for one set of motions (and the ground truth's own).
 
     Keys: ``clips``, ``turning_clips``, ``turn_toward`` and ``gt_turn_toward`` (rates over the
-    turning clips), ``yaw_ratio``, ``mean_abs_yaw_deg`` and ``gt_mean_abs_yaw_deg``,
+    turning clips), ``turn_agreement``, ``yaw_ratio``, ``mean_abs_yaw_deg`` and ``gt_mean_abs_yaw_deg``,
     ``swap_mirror`` (when ``mirrored_joints``), and with ``genre``: ``per_genre`` {name: {speed,
     gt_speed, latency_s, gt_latency_s}}, ``speed_ordered`` / ``gt_speed_ordered`` (dull <
     neutral < sensitive) and, with ``active``, ``latency_ordered`` / ``gt_latency_ordered``.
@@ -138,6 +147,7 @@ def reaction_summary(
         "turning_clips": k,
         "turn_toward": rate(turns_toward(dy, az, turn_deg)),
         "gt_turn_toward": rate(turns_toward(dy_gt, az, turn_deg)),
+        "turn_agreement": rate(same_turn(dy, dy_gt, turn_deg)),
         "yaw_ratio": float(dy.abs().mean()) / gt_mean if gt_mean > 0 else math.nan,
         "mean_abs_yaw_deg": float(dy.abs().mean()),
         "gt_mean_abs_yaw_deg": gt_mean,
