@@ -30,6 +30,9 @@ def test_overfits_eight_clips_and_reproduces_their_turns(tmp_path):
     cfg = compose([
         "experiment=demo", f"data.synth.dir={root}", "data.synth.sequences=10", "data.synth.seed=7",
         "data.extract_workers=1", "data.mirror_augment=0", f"run.dir={tmp_path / 'run'}",
+        # the full ground-truth track (the paper's input), served as it is to sample from below;
+        # the held-track recipe of experiment=demo is measured by benchmarks/learning.py
+        "data.ssl_hold=0",
         "logger.wandb.enabled=false", "train.sample_clips=0", "data.batch_size=8",
         "model.latent_dim=64", "model.ff_dim=128", "model.audio_hidden=64",
         "trainer.max_epochs=400", "trainer.enable_progress_bar=false",

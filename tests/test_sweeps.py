@@ -145,7 +145,7 @@ def test_every_point_of_every_sweep_file_composes(name, tmp_path):
 def test_the_ssl_modes_sweep_crosses_models_modes_and_trainings():
     runs = expand(load(SWEEPS / "ssl_modes.yaml"))
     points = {(r.params["model"], r.params["eval.ssl"], float(r.params["data.ssl_hold"])) for r in runs}
-    assert points == {(m, s, h) for m in ("mospa", "edge") for s in ("gt", "world") for h in (0.0, 0.5)}
+    assert points == {(m, s, h) for m in ("mospa", "edge") for s in ("gt", "world") for h in (0.0, 1.0)}
 
 
 def test_sweep_files_are_plain_wandb_configs():

@@ -149,3 +149,29 @@ def test_hop_settings_and_one_window_models_are_refused():
                          audio_dim=12)
     with pytest.raises(WorldSourceError, match="continues by inpainting"):
         generate_world(lodge, torch.zeros(1, 48, 12), torch.zeros(1, 3), torch.tensor([0]))
+
+
+def test_the_window_dataset_serves_held_tracks():
+    from mospa.data.datamodule import Sequence, WindowDataset
+
+    t = 30
+    yaw = np.linspace(0, np.pi / 2, t)
+    c, s = np.cos(yaw), np.sin(yaw)
+    motion = np.zeros((t, 300), np.float32)
+    motion[:, 75:81] = np.stack([c, np.zeros(t), -s, np.zeros(t), np.ones(t), np.zeros(t)], 1)
+    motion[:, 1] = 0.9
+    local = numpy_local(np.array([2.0, 1.2, 0.5]), motion[:, 75:81], motion[:, 0:3]).astype(np.float32)
+    seq = Sequence(id="0000", genre=0, audio=np.zeros((t, 4), np.float32), ssl=local, motion=motion)
+    torch.manual_seed(0)
+    start = WindowDataset([seq], [(0, 0)], t, ssl_hold=1.0, ssl_hold_start=1.0)
+    for _ in range(3):
+        np.testing.assert_allclose(start[0]["ssl"].numpy(), hold_ssl(local, motion, 0), atol=1e-6)
+    anywhere = WindowDataset([seq], [(0, 0)], t, ssl_hold=1.0)
+    served = [anywhere[0]["ssl"].numpy() for _ in range(20)]
+    for x in served:  # each is the track held from some frame k
+        k = int(np.argmax(np.abs(x - local).max(axis=1) > 1e-5)) - 1
+        k = max(k, 0) if np.abs(x - local).max() > 1e-5 else t - 1
+        np.testing.assert_allclose(x, hold_ssl(local, motion, k), atol=1e-5)
+    assert len({round(float(x[-1, 0]), 4) for x in served}) > 3  # from several frames
+    never = WindowDataset([seq], [(0, 0)], t)
+    np.testing.assert_array_equal(never[0]["ssl"].numpy(), local)

@@ -11,6 +11,13 @@ data:
   motion_std: per_part
   # Every turn seen both ways: without it the model learned right turns only.
   mirror_augment: 0.5
+  # The SSL of every training window held from a frame k on (frames k.. see the source from
+  # frame k's pose; k = 0 for half of them): what a closed loop feeds for frames not yet made
+  # (mospa.world). Trained on the full track the model reads the turn off it and, with a source
+  # placed in the world, never turns (docs/world.md: turn-toward 0.00 -> 0.90 in eval.ssl=world,
+  # 0.90 -> 0.86 with the ground-truth track).
+  ssl_hold: 1.0
+  ssl_hold_start: 0.5
   feature_parts: [mfcc, mfcc_delta, chroma_stft, onset, beats, rms, active]
   synth:
     # 240 training windows: trained 600 steps, 160 windows (200 sequences) turned toward the

@@ -73,6 +73,9 @@ class DataConfig:
     # see the source from frame k's pose): the track a closed loop (mospa.world, eval.ssl=world)
     # feeds for frames not yet generated. 0 = never (the release: the full ground-truth track).
     ssl_hold: float = 0.0
+    # Of the held windows, the fraction held from frame 0 (the whole window sees the source from
+    # its first pose, as a closed loop's first pass does); the rest from a uniform frame.
+    ssl_hold_start: float = 0.0
     # Rotate/translate each sequence to face +z and start at the origin before use.
     canonicalize: bool = False
     # Worker processes for feature extraction in prepare_data.

@@ -78,17 +78,20 @@ class WindowDataset(Dataset):
     """Fixed-length windows over whole sequences."""
 
     def __init__(self, sequences: list[Sequence], windows: list[tuple[int, int]], length: int, stats=None,
-                 mirror: float = 0.0, ssl_hold: float = 0.0):
+                 mirror: float = 0.0, ssl_hold: float = 0.0, ssl_hold_start: float = 0.0):
         """mirror: probability that an item is served mirrored left/right (training only): motion
         through `mospa.data.motion.mirror_vector`, the ears swapped, the SSL's x negated.
         ssl_hold: probability that an item's SSL is served held from a random frame k on (see
-        :func:`hold_ssl`), what a closed loop (`mospa.world`) feeds for frames not yet made."""
+        :func:`hold_ssl`), what a closed loop (`mospa.world`) feeds for frames not yet made;
+        ssl_hold_start: of those, the fraction held from frame 0 (k = 0: the whole window sees the
+        source from its first pose, as a loop's first pass), the rest from a uniform k."""
         self.sequences = sequences
         self.windows = windows  # (sequence index, start frame)
         self.length = length
         self.stats = stats
         self.mirror = float(mirror)
         self.ssl_hold = float(ssl_hold)
+        self.ssl_hold_start = float(ssl_hold_start)
 
     def __len__(self) -> int:
         return len(self.windows)
@@ -108,7 +111,8 @@ class WindowDataset(Dataset):
             audio = mirror_audio_features(audio)
             ssl = mirror_ssl(ssl)
         if self.ssl_hold > 0 and float(torch.rand(())) < self.ssl_hold:
-            ssl = hold_ssl(ssl, motion, int(torch.randint(0, self.length, ())))
+            from_start = self.ssl_hold_start > 0 and float(torch.rand(())) < self.ssl_hold_start
+            ssl = hold_ssl(ssl, motion, 0 if from_start else int(torch.randint(0, self.length, ())))
         if self.stats is not None:
             motion = self.stats.normalize(motion)
         return {
@@ -258,7 +262,7 @@ class SAMDataModule(L.LightningDataModule):
             mirror = float(self.data_cfg.get("mirror_augment", 0.0)) if split == "train" else 0.0
             hold = float(self.data_cfg.get("ssl_hold", 0.0)) if split == "train" else 0.0
             self.datasets[split] = WindowDataset(self.splits[split], windows, w, self.stats, mirror=mirror,
-                                                 ssl_hold=hold)
+                                                 ssl_hold=hold, ssl_hold_start=float(self.data_cfg.get("ssl_hold_start", 0.0)))
 
     def _motion_stats(self):
         from mospa.data.motion import MotionStats
