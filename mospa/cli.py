@@ -113,6 +113,15 @@ def cmd_sample(args):
     return sample_command(args)
 
 
+def cmd_live(args):
+    from mospa.live import live_command
+
+    if args.overrides:
+        raise CLIError(f"mospa live takes no config overrides (got {' '.join(args.overrides)}); "
+                       f"the checkpoint's own config is used")
+    return live_command(args)
+
+
 def cmd_eval(args):
     from mospa.evaluation import eval_command
 
@@ -249,6 +258,37 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--seed", type=int, default=0)
     sp.add_argument("--device", default="cpu")
     sp.add_argument("--out", required=True, help="output .npz (a folder with --input-dir)")
+
+    sp = add(sub, "live", cmd_live, "a character that reacts live to binaural audio (a file at its own pace, or "
+             "raw PCM on stdin), shown in the browser with a draggable sound source")
+    sp.add_argument("--ckpt", required=True, help="checkpoint written by mospa train")
+    sp.add_argument("--stereo", help="one stereo wav (channel 0 = left ear), played at its own pace")
+    sp.add_argument("--left", help="left-ear mono wav")
+    sp.add_argument("--right", help="right-ear mono wav")
+    sp.add_argument("--stdin", action="store_true",
+                    help="read raw s16le interleaved stereo PCM (left, right) at --rate Hz from stdin as it arrives")
+    sp.add_argument("--rate", type=int, help="--stdin: the PCM's sample rate in Hz (default 30720; others are resampled)")
+    sp.add_argument("--source-world", help="the sound source x,y,z in the world (metres, the output motion's "
+                    "coordinates, as trans); drag it in the view to move it")
+    sp.add_argument("--genre", default="neutral", help="dull | neutral | sensitive")
+    sp.add_argument("--hop", type=int, help="new frames per closed-loop pass (default the checkpoint's sample.hop)")
+    sp.add_argument("--steps", type=int, help="sampling steps (default: the checkpoint's diffusion.sample_steps)")
+    sp.add_argument("--seed", type=int, default=0)
+    sp.add_argument("--buffer", type=float,
+                    help="seconds of trailing audio the features of each hop are computed on (default the model's "
+                         "window + 2 s; with the causal recipe at least 10 s, 19 s with the tempogram)")
+    sp.add_argument("--device", default="cpu")
+    sp.add_argument("--threads", type=int,
+                    help="torch threads for sampling (default torch's; 1 is much faster on a busy machine)")
+    sp.add_argument("--host", default="127.0.0.1", help="address the view is served on (0.0.0.0: every interface)")
+    sp.add_argument("--port", type=int, default=8080,
+                    help="port of the view (if taken, the next free one; the URL is printed)")
+    sp.add_argument("--no-view", action="store_true", help="no browser view (motion to --out only)")
+    sp.add_argument("--fast", action="store_true",
+                    help="feed a file as fast as it computes instead of at its own pace (tests, benchmarks)")
+    sp.add_argument("--out", help="write the motion as a SAM-style .npz at the end (as mospa sample)")
+    sp.add_argument("--linger", type=float,
+                    help="seconds the view stays up after the audio ends (default 30; Ctrl-C quits)")
 
     sp = add(sub, "eval", cmd_eval, "evaluate a checkpoint on the test split: every metric, mean and 95%% CI")
     sp.add_argument("--ckpt", required=True, help="checkpoint written by mospa train")

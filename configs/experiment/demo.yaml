@@ -19,6 +19,11 @@ data:
   ssl_hold: 1.0
   ssl_hold_start: 0.5
   feature_parts: [mfcc, mfcc_delta, chroma_stft, onset, beats, rms, active]
+  # The causal recipe (mospa.data.audio): frame t's features from the audio up to it, so
+  # `mospa live` computes them on a trailing buffer and gets the numbers the model was
+  # trained on; also 1.7x faster to extract than the release's recipe.
+  features:
+    causal: true
   synth:
     # 240 training windows: trained 600 steps, 160 windows (200 sequences) turned toward the
     # source on 0.76 of the unseen turning clips, 240 windows (the learning benchmark's set) on 1.00.

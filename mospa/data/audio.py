@@ -92,8 +92,8 @@ part            causal variant
 ==============  ==========================================================================
 mfcc            ``power_to_db(ref=np.max)`` and its ``top_db`` floor use the clip's maximum
                 -> the running maximum of the frame maxima over the last
-                :data:`CAUSAL_REF_WIN` = 1068 frames (8.9 s; a trailing window, not a
-                cumulative maximum, so the memory is bounded and a finite live buffer
+                :data:`CAUSAL_REF_WIN` = 120 frames (1 s; a trailing window, not a
+                cumulative maximum, so the memory is bounded and a short live buffer
                 reproduces it); floor ``TOP_DB`` = 80 dB below that
 mfcc_delta      centred ``delta(width=3)`` (reads frame t+1) -> backward difference
                 ``mfcc[t] - mfcc[t-1]``, 0 at frame 0 (no delay; half a frame of phase lag)
@@ -124,8 +124,10 @@ beats           ``beat_track`` (clip-wide tempo, dynamic programming over the cl
 rms, active     per frame, centred: they end at the frame's end; kept (bit for bit)
 ==============  ==========================================================================
 
-Memory: no part reaches further back than about 18 s (the tempogram's 8.9-s window of onset
-values, each with the 8.9-s running maximum under its dB floor); the beat picker's ``wait``
+Memory: without the tempogram no part reaches further back than about 1.3 s (the 1-s running
+maximum of the dB references plus the 31-frame HPSS median); the tempogram reaches about 10 s
+(its 8.9-s window of onset values, each with the 1-s running maximum under its dB floor); the
+beat picker's ``wait``
 chains each pick to the previous one, and the chain restarts after 100 ms without a candidate.
 
 There is no librosa oracle for it: the steps it replaces are librosa's own centred or
@@ -248,10 +250,11 @@ BEAT_POOLS = ("decimate", "max")
 #: ``power_to_db``'s ``top_db``: the dB floor below the reference level (librosa's default).
 TOP_DB = 80.0
 #: Trailing window, in 120-fps frames, of the running maximum that replaces the clip's maximum
-#: as the dB reference of the mfcc and the ``top_db`` floor of the onset envelope: the
-#: tempogram's 8.9 s (a trailing window rather than a cumulative maximum, so the memory stays
-#: bounded).
-CAUSAL_REF_WIN = TEMPOGRAM_WIN
+#: as the dB reference of the mfcc and the ``top_db`` floor of the onset envelope: 1 s (a
+#: trailing window rather than a cumulative maximum, so the memory stays bounded, and short, so
+#: a live session recomputes each hop's features on a buffer of the hop plus about 1.5 s rather
+#: than 10 s; an automatic gain of one second).
+CAUSAL_REF_WIN = FEATURE_FPS
 #: ``librosa.util.peak_pick`` parameters (120-fps frames) of the causal beats: a frame is a
 #: beat when its onset strength is the largest of the last 100 ms (``pre_max`` 12, and
 #: ``post_max`` 1: no frame after it), at least ``delta`` dB above the mean of the last 100 ms

@@ -1,0 +1,265 @@
+"""``mospa live`` speed: real-time factor, hop compute time and onset-to-motion latency.
+
+    python benchmarks/live.py [--size demo,paper] [--hops 15,30] [--steps 4] [--seconds 20]
+        [--threads 1] [--ckpt C] [--causal] [--buffer S,...] [--out live.json]
+
+For each model size (``demo`` = the ``experiment=demo`` config's model, ``paper`` =
+``experiment=paper``; freshly initialised, which times the same as trained weights, or
+``--ckpt`` for a trained one, whose own config then sets the size) and hop length, one
+:class:`mospa.live.LiveSession` is fed a synthetic 20-s binaural clip (silence, then sounds
+with sharp onsets at irregular times, louder on the left; the source 2 m to the left) as fast as
+it computes (``--fast``), with 4-step sampling. Reported:
+
+- RTF: seconds of audio per second of compute (features + sampling, summed over hops);
+- hop compute, mean / max ms (features + sampling; the first hop runs the loop's preliminary
+  pass too), and the mean of each part;
+- pipeline latency, mean / max s: from a sound onset's arrival to the emission of the first
+  frame at or after it, over an onset at every frame of the clip. Simulated at real pace: hop
+  k's audio is complete at its last sample's time (``(k + 1) * hop * 1024 + lookahead``
+  samples), it starts when that audio is there and the previous hop is done, and takes its
+  measured compute time. So latency = the wait for the rest of the hop + any backlog +
+  compute: about hop / 2 / 30 s + compute on average, hop / 30 s + compute at most;
+- with ``--ckpt``: reaction latency at the clip's onsets, to the emission of the first frame
+  whose root yaw differs by more than 5 degrees from the yaw at the onset (a trained model
+  turns toward the source; "-" where it did not within the sound).
+
+The goal, stated in the table's header: at demo size RTF >= 1.5 and latency <= 1 s.
+
+Threads: ``--threads 1`` (default) runs torch single-threaded. On 2 shared, busy cores two
+torch threads spin against the other jobs: a tiny model's 4-step pass took 250 ms with 2
+threads against 15 ms with 1 (mospa live's ``--threads``).
+
+Measured (2 shared x86_64 cores, busy with other jobs: load average 1.3-3.6; torch CPU, 1
+thread; 20-s clip, 4 steps, the default recipe; one run each; a fresh demo model, and
+experiment=paper's):
+
+| size | hop | buffer s | RTF | hop ms mean / max | features / sampling ms | latency s mean / max |
+|---|---|---|---|---|---|---|
+| demo | 15 | 10 (default) | 0.54 | 926 / 1165 | 802 / 124 | 7.60 / 18.33 (backlog) |
+| demo | 30 | 10 (default) | 1.05 | 955 / 1148 | 833 / 122 | 1.82 / 3.22 |
+| demo | 15 | 4 | 0.75 | 666 / 732 | 524 / 142 | 4.02 / 7.89 (backlog) |
+| demo | 30 | 4 | 1.55 | 647 / 708 | 506 / 140 | 1.16 / 1.71 |
+| demo | 15 | 1 | 1.42 | 351 / 394 | 187 / 164 | 0.62 / 0.89 |
+| demo | 30 | 1 | 2.79 | 359 / 448 | 191 / 167 | 0.88 / 1.45 |
+| paper | 30 | 10 (default) | 0.41 | 2440 / 2894 | 1113 / 1327 | 15.85 / 30.82 (backlog) |
+| paper | 15 | 10 (default) | 0.22 | 2239 / 2774 | 1028 / 1211 | 34.46 / 70.58 (backlog) |
+
+The goal is missed at the default 10-s buffer: the features, recomputed on the whole trailing
+buffer every hop, are 85% of a hop (about 170 ms + 80 ms per second of buffer for the demo's
+parts; the causal recipe about 110 ms + 50 ms/s: RTF 0.74 / 1.48 at hops 15 / 30). Only a
+1-s buffer meets it (hop 15: RTF 1.42-1.52 over two runs, latency 0.6 / 0.9 s), with features
+computed on 1 s of context instead of the 8 s the model's window holds. A trained demo
+checkpoint (``--ckpt``, source 2 m to the left) turned more than 5 degrees after 1-2 of the 6
+onsets, 3.6-18 s after them: the turn toward a static source happens once, so later onsets
+have nothing to turn toward, and the times include the backlog of the slow rows.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from mospa.live import SAMPLE_RATE, SAMPLES_PER_FRAME, LiveSession, file_chunks  # noqa: E402
+
+GOAL_RTF = 1.5
+GOAL_LATENCY_S = 1.0
+SOURCE = (2.0, 1.2, 0.3)  # to the character's left (+x), about ear height
+YAW_DEG = 5.0
+
+
+def clip(seconds: float, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """(2, n) binaural-ish test audio at 30720 Hz and its onset sample indices: 2 s of silence,
+    then bursts (noise + a tone + clicks) 1.2-2.5 s long with 0.7-1.8 s gaps, louder left."""
+    rng = np.random.default_rng(seed)
+    n = int(seconds * SAMPLE_RATE)
+    y = 0.002 * rng.standard_normal((2, n))
+    onsets = []
+    t = 2.0 + rng.uniform(0, 0.5)
+    while t < seconds - 1.0:
+        dur = rng.uniform(1.2, 2.5)
+        a, b = int(t * SAMPLE_RATE), min(n, int((t + dur) * SAMPLE_RATE))
+        k = np.arange(b - a) / SAMPLE_RATE
+        s = 0.15 * rng.standard_normal(b - a) * np.exp(-4 * k) + 0.2 * np.sin(2 * np.pi * rng.uniform(200, 900) * k)
+        s[:: SAMPLE_RATE // 4] += 0.8
+        y[0, a:b] += s
+        y[1, a:b] += 0.35 * s
+        onsets.append(a)
+        t += dur + rng.uniform(0.7, 1.8)
+    return y.astype(np.float32), np.asarray(onsets)
+
+
+def build(size: str | None, ckpt: str | None, causal: bool):
+    if ckpt:
+        from mospa.sampling import load_checkpoint
+
+        return load_checkpoint(ckpt)
+    from mospa.config import compose
+    from mospa.data.audio import feature_dims
+    from mospa.registry import build_module
+
+    over = [f"experiment={size}", "logger.wandb.enabled=false"]
+    if causal:
+        over.append("data.features.causal=true")
+    cfg = compose(over)
+    torch.manual_seed(0)
+    return build_module(cfg, audio_dim=feature_dims(list(cfg.data.feature_parts))).eval()
+
+
+def schedule(s: LiveSession) -> np.ndarray:
+    """Emission times of each hop at real pace (see the module docstring)."""
+    done = 0.0
+    out = []
+    for r in s.records:
+        ready = min(r.end_sample, s.n) / SAMPLE_RATE
+        done = max(ready, done) + r.compute_s
+        out.append(done)
+    return np.asarray(out)
+
+
+def hop_of_frame(s: LiveSession) -> np.ndarray:
+    idx = np.zeros(s.frames, int)
+    for r in s.records:
+        idx[r.start:r.start + r.frames] = r.index
+    return idx
+
+
+def yaw(motion: np.ndarray) -> np.ndarray:
+    from mospa.body.rotations import sixd_to_matrix
+
+    rot = sixd_to_matrix(torch.from_numpy(motion[:, 75:81]).double()).numpy()
+    fwd = rot[:, :, 2]  # the body's +z (facing) in the world: world = R local + p
+    return np.degrees(np.arctan2(fwd[:, 0], fwd[:, 2]))
+
+
+def measure(module, hop: int, steps: int, seconds: float, buffer_s: float | None, reacts: bool) -> dict:
+    from mospa.world import Hops
+
+    y, onsets = clip(seconds)
+    s = LiveSession(module, SOURCE, hops=Hops(hop=hop), steps=steps, seed=0,
+                    buffer_frames=None if buffer_s is None else math.ceil(buffer_s * 30))
+    s.warm_up()
+    t0 = time.perf_counter()
+    s.run(file_chunks(y, realtime=False, chunk=SAMPLES_PER_FRAME))
+    wall = time.perf_counter() - t0
+    emitted = schedule(s)
+    hop_idx = hop_of_frame(s)
+    frame_t = np.arange(s.frames) * SAMPLES_PER_FRAME / SAMPLE_RATE
+    latency = emitted[hop_idx] - frame_t  # an onset at every frame's first sample
+    comp = np.array([r.compute_s for r in s.records])
+    row = {
+        "hop": hop, "steps": steps, "frames": s.frames, "hops": len(s.records),
+        "buffer_s": s.buffer_frames / 30, "audio_s": s.n / SAMPLE_RATE, "wall_s": wall,
+        "rtf": (s.n / SAMPLE_RATE) / comp.sum(),
+        "hop_ms_mean": 1000 * comp.mean(), "hop_ms_max": 1000 * comp.max(),
+        "features_ms_mean": 1000 * np.mean([r.features_s for r in s.records]),
+        "sampling_ms_mean": 1000 * np.mean([r.sampling_s for r in s.records]),
+        "latency_s_mean": float(latency.mean()), "latency_s_max": float(latency.max()),
+        "onsets": len(onsets),
+    }
+    if reacts:
+        yw = yaw(s.motion)
+        react = []
+        for o in onsets:
+            f0 = -(-int(o) // SAMPLES_PER_FRAME)
+            d = np.abs((yw[f0:] - yw[f0] + 180) % 360 - 180)
+            hit = np.nonzero(d > YAW_DEG)[0]
+            react.append(float(emitted[hop_idx[f0 + hit[0]]] - o / SAMPLE_RATE) if len(hit) else None)
+        got = [r for r in react if r is not None]
+        row["react_s"] = react
+        row["react_s_mean"] = float(np.mean(got)) if got else None
+        row["reacted"] = f"{len(got)}/{len(react)}"
+    return row
+
+
+def goal(r: dict) -> str:
+    def ok(good: bool) -> str:
+        return "ok" if good else "no"
+
+    return (f"RTF {ok(r['rtf'] >= GOAL_RTF)}, latency mean {ok(r['latency_s_mean'] <= GOAL_LATENCY_S)} "
+            f"/ max {ok(r['latency_s_max'] <= GOAL_LATENCY_S)}")
+
+
+def size_of(module) -> str:
+    """demo / paper when the model's width and depth are those configs', else custom."""
+    from mospa.config import compose
+
+    m = module.cfg.model
+    for size in ("demo", "paper"):
+        c = compose([f"experiment={size}"]).model
+        if (c.latent_dim, c.num_layers, c.ff_dim) == (m.latent_dim, m.num_layers, m.ff_dim):
+            return size
+    return "custom"
+
+
+def table(rows: list[dict], reacts: bool) -> str:
+    head = (f"Goal: at demo size RTF >= {GOAL_RTF} and onset-to-motion latency <= {GOAL_LATENCY_S:.0f} s "
+            f"({platform.processor() or platform.machine()}, {torch.get_num_threads()} torch thread(s), "
+            f"{rows[0]['audio_s']:.0f}-s clip fed with --fast)\n\n")
+    cols = ["size", "params", "recipe", "hop", "steps", "buffer s", "RTF", "hop ms mean / max",
+            "features / sampling ms", "latency s mean / max", "goal"]
+    if reacts:
+        cols.insert(-1, "yaw > 5 deg s (reacted)")
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for r in rows:
+        cells = [r["size"], f"{r['params'] / 1e6:.2f} M", r["recipe"], str(r["hop"]), str(r["steps"]),
+                 f"{r['buffer_s']:.1f}", f"{r['rtf']:.2f}", f"{r['hop_ms_mean']:.0f} / {r['hop_ms_max']:.0f}",
+                 f"{r['features_ms_mean']:.0f} / {r['sampling_ms_mean']:.0f}",
+                 f"{r['latency_s_mean']:.2f} / {r['latency_s_max']:.2f}",
+                 goal(r) if r["size"].startswith("demo") else "-"]
+        if reacts:
+            m = r.get("react_s_mean")
+            cells.insert(-1, f"{m:.2f} ({r['reacted']})" if m is not None else f"- ({r.get('reacted', '0/0')})")
+        lines.append("| " + " | ".join(cells) + " |")
+    return head + "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--size", default="demo", help="comma-separated: demo, paper (ignored with --ckpt)")
+    p.add_argument("--hops", default="15,30", help="comma-separated hop lengths in frames")
+    p.add_argument("--steps", type=int, default=4)
+    p.add_argument("--seconds", type=float, default=20.0)
+    p.add_argument("--threads", type=int, default=1, help="torch threads (default 1: see the docstring)")
+    p.add_argument("--ckpt", help="a trained checkpoint (its config sets the size; adds the yaw reaction)")
+    p.add_argument("--causal", action="store_true", help="data.features.causal=true (fresh models only)")
+    p.add_argument("--buffer", default="", help="comma-separated feature buffer seconds, a row each (default: "
+                   "mospa live's, the window + 2 s)")
+    p.add_argument("--out", help="write the rows as JSON here")
+    args = p.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    from mospa.data.audio import recipe_options
+
+    rows = []
+    sizes = [args.ckpt] if args.ckpt else args.size.split(",")
+    for size in sizes:
+        module = build(None if args.ckpt else size, args.ckpt, args.causal)
+        params = sum(p.numel() for p in getattr(module, "net", module).parameters())
+        recipe = "causal" if recipe_options(module.cfg.data).get("causal") else "default"
+        buffers = [float(b) for b in args.buffer.split(",") if b] or [None]
+        for hop, buf in ((int(h), b) for b in buffers for h in args.hops.split(",")):
+            row = measure(module, hop, args.steps, args.seconds, buf, reacts=bool(args.ckpt))
+            label = f"{size_of(module)} ({Path(size).name})" if args.ckpt else size
+            row.update(size=label, params=params, recipe=recipe, threads=torch.get_num_threads())
+            print(f"{row['size']} hop {hop}: RTF {row['rtf']:.2f}, hop {row['hop_ms_mean']:.0f} ms, "
+                  f"latency {row['latency_s_mean']:.2f} / {row['latency_s_max']:.2f} s ({row['wall_s']:.0f} s)",
+                  file=sys.stderr, flush=True)
+            rows.append(row)
+    print(table(rows, reacts=bool(args.ckpt)))
+    if args.out:
+        Path(args.out).write_text(json.dumps({"goal": {"rtf": GOAL_RTF, "latency_s": GOAL_LATENCY_S},
+                                              "rows": rows}, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
