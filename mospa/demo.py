@@ -194,6 +194,9 @@ def demo_command(out: str | Path, overrides: list[str] | None = None) -> int:
     reaction = reaction_lines_from_eval(result)
     for line in reaction:
         print(f"   {line}")
+    world = world_reaction_lines(module, dm)
+    for line in world:
+        print(f"   {line}")
     print(f"   {time.perf_counter() - t:.1f} s")
 
     t = _step(7, "videos of two sample clips, and the report")
@@ -215,6 +218,22 @@ def demo_command(out: str | Path, overrides: list[str] | None = None) -> int:
     print(f"  videos    {out / 'videos'}")
     print(f"  report    {report}")
     print("Does the demo model react to where the sound is (test clips, scored by FK of its rotations)?")
-    for line in reaction:
+    for line in reaction + world:
         print(f"  {line}")
     return 0
+
+
+def world_reaction_lines(module, dm) -> list[str]:
+    """The reaction with each test clip's source placed in the world and the loop closed by the
+    model (`mospa.world`: no ground-truth track given; the mirror gets the mirrored source)."""
+    from mospa.behaviour import reaction_eval
+    from mospa.world import Hops
+
+    hops = Hops.from_cfg(module.cfg)
+    r = reaction_eval(module, dm, ssl="world", hops=hops, seed=int(module.cfg.eval.seed))
+    f = lambda v: "-" if v != v else f"{v:.2f}"  # noqa: E731
+    return [
+        f"with the source placed in the world (the model closes the loop, hops of {hops.resolved(module.seq_len)[0]} "
+        f"frames): turn toward {f(r['turn_toward'])} (ground truth {f(r['gt_turn_toward'])}), turns the way the "
+        f"ground truth turns {f(r['turn_agreement'])}, yaw ratio {f(r['yaw_ratio'])}, swap mirror {f(r['swap_mirror'])}",
+    ]

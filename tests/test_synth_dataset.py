@@ -147,3 +147,6 @@ def test_demo_end_to_end_small(tmp_path, capsys):
     assert samples and np.load(samples[0])["motion"].shape == (240, 300)
     assert (out / "config.yaml").is_file()
     assert "| model |" in text and (out / "eval" / "eval.json").is_file()
+    # the reaction, with the ground-truth track and with the source placed in the world
+    assert "turn toward the source:" in text and "turns the way the ground truth turns:" in text
+    assert "with the source placed in the world (the model closes the loop, hops of 30 frames): turn toward" in text
