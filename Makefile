@@ -39,6 +39,7 @@ bench: venv
 	$(BIN)/python benchmarks/render.py
 	$(BIN)/python benchmarks/baselines.py
 	$(BIN)/python benchmarks/learning.py --steps 495 --models mospa,edge
+	$(BIN)/python benchmarks/live.py
 
 demo: venv
 	$(BIN)/mospa demo --out $(DEMO_OUT)

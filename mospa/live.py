@@ -666,7 +666,7 @@ class LiveView:
 # ---------------------------------------------------------------------- the command
 def check_live_args(args) -> None:
     """Every flag of ``mospa live`` that can be judged before loading the checkpoint."""
-    from mospa.sampling import genre_index, parse_source
+    from mospa.sampling import check_device, genre_index, parse_source
     from mospa.utils.io import output_problem
 
     if not args.ckpt:
@@ -709,13 +709,7 @@ def check_live_args(args) -> None:
         raise SamplingError(f"--port must be 0..65535 (0: any free port), got {args.port}")
     if args.linger is not None and not (math.isfinite(args.linger) and args.linger >= 0):
         raise SamplingError(f"--linger must be a number of seconds >= 0, got {args.linger}")
-    if args.device != "cpu":
-        try:
-            dev = torch.device(args.device)
-        except RuntimeError:
-            raise SamplingError(f"--device must be cpu, cuda or cuda:N, got {args.device!r}") from None
-        if dev.type == "cuda" and not torch.cuda.is_available():
-            raise SamplingError(f"--device {args.device}: no CUDA device is available here; use --device cpu")
+    check_device(args.device)
     if args.out:
         problem = output_problem(args.out)
         if problem:

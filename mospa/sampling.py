@@ -255,6 +255,18 @@ def write_motion_npz(path: str | Path, motion: np.ndarray, ssl: np.ndarray, genr
     return Path(path)
 
 
+def check_device(device: str) -> None:
+    """``--device``: cpu, or a CUDA device that this machine has."""
+    if device == "cpu":
+        return
+    try:
+        dev = torch.device(device)
+    except RuntimeError:
+        raise SamplingError(f"--device must be cpu, cuda or cuda:N, got {device!r}") from None
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise SamplingError(f"--device {device}: no CUDA device is available here; use --device cpu")
+
+
 def check_sample_args(args) -> None:
     """Every flag of ``mospa sample`` that can be judged without the checkpoint or the audio
     (the step count's upper bound is the checkpoint's; see :func:`check_steps`)."""
@@ -289,13 +301,7 @@ def check_sample_args(args) -> None:
     if getattr(args, "refresh", False) and not world:
         raise SamplingError("--refresh sets the closed loop of --source-world / --source-path; give one of those")
     genre_index(args.genre)
-    if args.device != "cpu":
-        try:
-            dev = torch.device(args.device)
-        except RuntimeError:
-            raise SamplingError(f"--device must be cpu, cuda or cuda:N, got {args.device!r}") from None
-        if dev.type == "cuda" and not torch.cuda.is_available():
-            raise SamplingError(f"--device {args.device}: no CUDA device is available here; use --device cpu")
+    check_device(args.device)
     if args.input_dir:
         folder = Path(args.input_dir)
         if not folder.is_dir():

@@ -1,7 +1,8 @@
-"""Helpers shared by the network tests (imported by name; pytest picks the fixture up)."""
+"""Helpers shared by the tests (imported by name; pytest picks the fixture up)."""
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 
@@ -37,3 +38,15 @@ def other_conditions(x: dict, audio_dim: int, seed: int = 7) -> dict:
         ssl=torch.randn(b, n, 3, generator=g) * 3.0,
         genre=(x["genre"] + 1) % 3,
     )
+
+
+def numpy_local(source: np.ndarray, rot6: np.ndarray, pos: np.ndarray) -> np.ndarray:
+    """R^T (s - p), the 6D -> matrix step done here with Gram-Schmidt in numpy (rows a, b: the
+    convention of mospa.body.rotations)."""
+    a, b = rot6[..., :3], rot6[..., 3:]
+    x = a / np.linalg.norm(a, axis=-1, keepdims=True)
+    b = b - (x * b).sum(-1, keepdims=True) * x
+    y = b / np.linalg.norm(b, axis=-1, keepdims=True)
+    z = np.cross(x, y)
+    rot = np.stack([x, y, z], axis=-2)
+    return np.einsum("...ji,...j->...i", rot, source - pos)

@@ -22,6 +22,7 @@ import soundfile as sf
 import torch
 
 from fakesam import write_fake_sam
+from helpers import numpy_local
 from mospa.config import compose
 from mospa.live import SAMPLE_RATE, LiveSession, LiveView, file_chunks, pcm_chunks
 from mospa.training.run import train
@@ -36,18 +37,6 @@ TINY = [
     "trainer.deterministic=true", "trainer.log_every_n_steps=1",
 ]
 SOURCE = np.array([1.5, 1.2, 0.5])
-
-
-def numpy_local(source: np.ndarray, rot6: np.ndarray, pos: np.ndarray) -> np.ndarray:
-    """R^T (s - p), the 6D -> matrix step done here with Gram-Schmidt in numpy (rows a, b: the
-    convention of mospa.body.rotations). (A copy of tests/test_world.py's.)"""
-    a, b = rot6[..., :3], rot6[..., 3:]
-    x = a / np.linalg.norm(a, axis=-1, keepdims=True)
-    b = b - (x * b).sum(-1, keepdims=True) * x
-    y = b / np.linalg.norm(b, axis=-1, keepdims=True)
-    z = np.cross(x, y)
-    rot = np.stack([x, y, z], axis=-2)
-    return np.einsum("...ji,...j->...i", rot, source - pos)
 
 
 def check_closed_loop(motion: np.ndarray, fed: np.ndarray, source_world: np.ndarray, hop: int) -> int:

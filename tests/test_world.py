@@ -14,23 +14,13 @@ from mospa.data.motion import ROOT_POS, ROOT_ROT
 from mospa.registry import build_module
 from mospa.world import Hops, WorldSourceError, generate_world, local_track, world_sources
 
+from helpers import numpy_local
+
 TINY = [
     "experiment=demo",
     "model.latent_dim=32", "model.num_layers=1", "model.num_heads=2", "model.ff_dim=64", "model.audio_hidden=32",
     "model.popdg.joint_dim=8", "data.window=40", "diffusion.sample_steps=2",
 ]
-
-
-def numpy_local(source: np.ndarray, rot6: np.ndarray, pos: np.ndarray) -> np.ndarray:
-    """R^T (s - p), the 6D -> matrix step done here with Gram-Schmidt in numpy (rows a, b: the
-    convention of mospa.body.rotations)."""
-    a, b = rot6[..., :3], rot6[..., 3:]
-    x = a / np.linalg.norm(a, axis=-1, keepdims=True)
-    b = b - (x * b).sum(-1, keepdims=True) * x
-    y = b / np.linalg.norm(b, axis=-1, keepdims=True)
-    z = np.cross(x, y)
-    rot = np.stack([x, y, z], axis=-2)
-    return np.einsum("...ji,...j->...i", rot, source - pos)
 
 
 def test_local_track_is_the_numpy_formula():

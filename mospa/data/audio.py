@@ -656,6 +656,14 @@ def _istft(spec: np.ndarray, length: int, window: object = "hann") -> np.ndarray
     return out
 
 
+def _rms_parts(magnitude: np.ndarray, out: list[dict]) -> None:
+    """``rms`` and ``active`` of each ear's STFT magnitude into ``out[ear]``."""
+    for e in range(len(out)):
+        rms = librosa.feature.rms(S=magnitude[e], frame_length=N_FFT, hop_length=HOP)
+        out[e]["rms"] = rms
+        out[e]["active"] = (rms > ACTIVE_THRESHOLD).astype(np.float32)
+
+
 def _ears_features(
     ears: np.ndarray, sr: int, names: tuple[str, ...], window: str = "symmetric"
 ) -> list[dict[str, np.ndarray]]:
@@ -682,10 +690,7 @@ def _ears_features(
                 out[e]["mfcc_delta"] = librosa.feature.delta(mfcc, width=DELTA_WIDTH)
 
     if want & _RMS_PARTS:
-        for e in range(n_ears):
-            rms = librosa.feature.rms(S=magnitude[e], frame_length=N_FFT, hop_length=HOP)
-            out[e]["rms"] = rms
-            out[e]["active"] = (rms > ACTIVE_THRESHOLD).astype(np.float32)
+        _rms_parts(magnitude, out)
 
     if not (harmonic or percussive):
         return out
@@ -1015,10 +1020,7 @@ def _ears_features_causal(
                 out[e]["mfcc_delta"] = np.diff(mfcc, axis=-1, prepend=mfcc[:, :1])
 
     if want & _RMS_PARTS:  # per frame already (centred: 1024 samples past the centre)
-        for e in range(n_ears):
-            rms = librosa.feature.rms(S=magnitude[e], frame_length=N_FFT, hop_length=HOP)
-            out[e]["rms"] = rms
-            out[e]["active"] = (rms > ACTIVE_THRESHOLD).astype(np.float32)
+        _rms_parts(magnitude, out)
 
     if not (harmonic or percussive):
         return out
