@@ -548,14 +548,27 @@ def eval_command(ckpt: str, evaluator_path: str | None, repeats: int | None, out
     return 0
 
 
+def evaluator_cache_key(cfg) -> str:
+    """The cached evaluator's key beside the dataset fingerprint: its config, the feature parts
+    and, when not the default, the feature recipe (the causal recipe is other features)."""
+    import hashlib
+
+    from omegaconf import OmegaConf
+
+    from mospa.data.audio import recipe_options
+
+    spec = {"ev": OmegaConf.to_container(cfg.evaluator), "parts": list(cfg.data.feature_parts)}
+    options = recipe_options(cfg.data)
+    if options.get("causal"):  # only when set: the default recipe's evaluators keep their folders
+        spec["recipe"] = options
+    return hashlib.sha1(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:10]
+
+
 def ensure_evaluator(cfg, dm):
     """``evaluator.path`` if set; otherwise an evaluator for this data and evaluator config,
     trained once and cached under ``<feature cache>/evaluators/`` (a lock file keeps parallel
     sweep workers from training it twice)."""
     import fcntl
-    import hashlib
-
-    from omegaconf import OmegaConf
 
     from mospa.evaluator import check_compatible, load_evaluator, train_evaluator
 
@@ -566,9 +579,7 @@ def ensure_evaluator(cfg, dm):
         return ev, edm
     from mospa.data.datamodule import cache_dir
 
-    key = hashlib.sha1(json.dumps(
-        {"ev": OmegaConf.to_container(cfg.evaluator), "parts": list(cfg.data.feature_parts)}, sort_keys=True
-    ).encode()).hexdigest()[:10]
+    key = evaluator_cache_key(cfg)
     folder = cache_dir(cfg.data) / "evaluators" / f"{dm.fingerprint}-{key}"
     path = folder / "evaluator.ckpt"
     folder.mkdir(parents=True, exist_ok=True)

@@ -352,3 +352,13 @@ def test_eval_ssl_world_closes_the_loop_and_the_table_names_the_mode(tmp_path):
     assert "SSL: world (" in (tmp_path / "world" / "eval.md").read_text()
     with pytest.raises(EvaluationError, match="eval.ssl='local'"):
         spied("eval.ssl=local")
+
+
+def test_the_cached_evaluator_is_keyed_by_the_feature_recipe():
+    from mospa.evaluation import evaluator_cache_key
+
+    base = evaluator_cache_key(compose([]))
+    assert evaluator_cache_key(compose(["data.features.causal=false"])) == base
+    assert evaluator_cache_key(compose(["data.features.causal=true"])) != base
+    assert evaluator_cache_key(compose(["data.feature_parts=[mfcc]"])) != base
+    assert evaluator_cache_key(compose(["evaluator.max_epochs=3"])) != base
