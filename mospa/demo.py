@@ -236,4 +236,6 @@ def world_reaction_lines(module, dm) -> list[str]:
         f"with the source placed in the world (the model closes the loop, hops of {hops.resolved(module.seq_len)[0]} "
         f"frames): turn toward {f(r['turn_toward'])} (ground truth {f(r['gt_turn_toward'])}), turns the way the "
         f"ground truth turns {f(r['turn_agreement'])}, yaw ratio {f(r['yaw_ratio'])}, swap mirror {f(r['swap_mirror'])}",
+        "  (a model trained on the full ground-truth track copies the turn off it and turns little here; "
+        "data.ssl_hold=1 data.ssl_hold_start=0.5 trains for the closed loop: docs/world.md)",
     ]

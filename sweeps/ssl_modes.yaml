@@ -3,9 +3,9 @@
 # encodes the ground-truth turn) and with the source placed in the world (eval.ssl=world: the
 # ground truth's world position, and the model closes the SSL loop itself, hop by hop;
 # mospa.world, settings sample.*). Each is trained with the release's full-track SSL
-# (data.ssl_hold=0) and with the held-track augmentation a closed loop needs (data.ssl_hold=1,
-# experiment=demo's: every training window sees the source from one frame's pose on, from the
-# first frame for half of them, data.ssl_hold_start=0.5).
+# (data.ssl_hold=0) and with the held-track augmentation a closed loop needs (data.ssl_hold=1:
+# every training window sees the source from one frame's pose on, from the first frame for
+# half of them, data.ssl_hold_start=0.5).
 # The spatial columns of the report (turn toward, yaw ratio, swap mirror, approach agreement,
 # facing error) are the comparison; the table's "SSL:" line names the mode.
 #
@@ -34,3 +34,5 @@ parameters:
     values: [gt, world]
   data.ssl_hold:
     values: [0.0, 1.0]
+  data.ssl_hold_start:
+    value: 0.5

@@ -11,19 +11,11 @@ data:
   motion_std: per_part
   # Every turn seen both ways: without it the model learned right turns only.
   mirror_augment: 0.5
-  # The SSL of every training window held from a frame k on (frames k.. see the source from
-  # frame k's pose; k = 0 for half of them): what a closed loop feeds for frames not yet made
-  # (mospa.world). Trained on the full track the model reads the turn off it and, with a source
-  # placed in the world, never turns (docs/world.md: turn-toward 0.00 -> 0.90 in eval.ssl=world,
-  # 0.90 -> 0.86 with the ground-truth track).
-  ssl_hold: 1.0
-  ssl_hold_start: 0.5
+  # The full ground-truth SSL track, as the release trains (data.ssl_hold 0). For a source
+  # placed in the world (a closed loop: --source-world, eval.ssl=world, mospa live) train with
+  # data.ssl_hold=1 data.ssl_hold_start=0.5 instead: turn-toward in the world 0.00 -> 0.90, but
+  # FID 0.17 -> 6.06 (a stiller body; docs/world.md).
   feature_parts: [mfcc, mfcc_delta, chroma_stft, onset, beats, rms, active]
-  # The causal recipe (mospa.data.audio): frame t's features from the audio up to it, so
-  # `mospa live` computes them on a trailing buffer and gets the numbers the model was
-  # trained on; also 1.7x faster to extract than the release's recipe.
-  features:
-    causal: true
   synth:
     # 240 training windows: trained 600 steps, 160 windows (200 sequences) turned toward the
     # source on 0.76 of the unseen turning clips, 240 windows (the learning benchmark's set) on 1.00.
