@@ -29,29 +29,31 @@ Threads: ``--threads 1`` (default) runs torch single-threaded. On 2 shared, busy
 torch threads spin against the other jobs: a tiny model's 4-step pass took 250 ms with 2
 threads against 15 ms with 1 (mospa live's ``--threads``).
 
-Measured (2 shared x86_64 cores, busy with other jobs: load average 1.3-3.6; torch CPU, 1
-thread; 20-s clip, 4 steps, the default recipe; one run each; a fresh demo model, and
-experiment=paper's):
+Measured (2 x86_64 cores, torch CPU, 1 thread; 4 steps; the release's feature recipe; one run
+each). The demo-size rows are a trained checkpoint of ``experiment=demo data.ssl_hold=1
+data.ssl_hold_start=0.5`` (the recipe that turns in a closed loop, docs/world.md) on a 20-s clip;
+the paper-size rows a fresh ``experiment=paper`` model on a 12-s clip:
 
-| size | hop | buffer s | RTF | hop ms mean / max | features / sampling ms | latency s mean / max |
-|---|---|---|---|---|---|---|
-| demo | 15 | 10 (default) | 0.54 | 926 / 1165 | 802 / 124 | 7.60 / 18.33 (backlog) |
-| demo | 30 | 10 (default) | 1.05 | 955 / 1148 | 833 / 122 | 1.82 / 3.22 |
-| demo | 15 | 4 | 0.75 | 666 / 732 | 524 / 142 | 4.02 / 7.89 (backlog) |
-| demo | 30 | 4 | 1.55 | 647 / 708 | 506 / 140 | 1.16 / 1.71 |
-| demo | 15 | 1 | 1.42 | 351 / 394 | 187 / 164 | 0.62 / 0.89 |
-| demo | 30 | 1 | 2.79 | 359 / 448 | 191 / 167 | 0.88 / 1.45 |
-| paper | 30 | 10 (default) | 0.41 | 2440 / 2894 | 1113 / 1327 | 15.85 / 30.82 (backlog) |
-| paper | 15 | 10 (default) | 0.22 | 2239 / 2774 | 1028 / 1211 | 34.46 / 70.58 (backlog) |
+| size | hop | buffer s | RTF | hop ms mean / max | features / sampling ms | latency s mean / max | yaw > 5 deg after the onset, s (reacted) |
+|---|---|---|---|---|---|---|---|
+| demo 0.44 M | 15 | 10 | 0.71 | 701 / 1090 | 579 / 122 | 4.22 / 10.66 (backlog) | 6.33 (6/6) |
+| demo | 30 | 10 | 1.50 | 665 / 908 | 551 / 114 | 1.18 / 1.91 | 1.59 (6/6) |
+| demo | 15 | 4 | 1.34 | 374 / 412 | 264 / 110 | 0.64 / 0.91 | 1.94 (6/6) |
+| demo | 30 | 4 | 2.54 | 394 / 427 | 278 / 116 | 0.91 / 1.43 | 1.28 (6/6) |
+| demo | 15 (default) | 1.5 (default) | **2.10** | 239 / 269 | 124 / 115 | **0.51 / 0.77** | 1.79 (6/6) |
+| demo | 30 | 1.5 | 3.99 | 251 / 325 | 128 / 122 | 0.77 / 1.33 | 1.14 (6/6) |
+| paper 12.1 M | 15 | 1.5 | 0.31 | 1619 / 2831 | 197 / 1421 | 15.44 / 27.87 (backlog) | - |
+| paper | 30 | 1.5 | 0.62 | 1602 / 2712 | 159 / 1443 | 5.98 / 9.25 (backlog) | - |
 
-The goal is missed at the default 10-s buffer: the features, recomputed on the whole trailing
-buffer every hop, are 85% of a hop (about 170 ms + 80 ms per second of buffer for the demo's
-parts; the causal recipe about 110 ms + 50 ms/s: RTF 0.74 / 1.48 at hops 15 / 30). Only a
-1-s buffer meets it (hop 15: RTF 1.42-1.52 over two runs, latency 0.6 / 0.9 s), with features
-computed on 1 s of context instead of the 8 s the model's window holds. A trained demo
-checkpoint (``--ckpt``, source 2 m to the left) turned more than 5 degrees after 1-2 of the 6
-onsets, 3.6-18 s after them: the turn toward a static source happens once, so later onsets
-have nothing to turn toward, and the times include the backlog of the slow rows.
+The features, recomputed on the whole trailing buffer every hop, are most of a hop's cost at
+demo size (about 60 ms + 55 ms per second of buffer); sampling is at paper size (1.4 s a
+4-step pass on one thread). The goal is met at demo size with a 1.5-s buffer and hops of 15
+frames (RTF 2.1, latency 0.5 s on average and 0.8 s at most); hops of 30 frames meet the RTF
+and the mean latency but not the maximum (a whole hop, 1 s, plus compute). A 1.5-s buffer
+gives the release's recipe 1.5 s of context (mospa live's default: the hop plus 1.5 s, hops of
+15 frames); with the causal recipe (``data.features.causal``) that buffer makes the features
+exact. Every onset got a turn of more than 5 degrees, 1.1-1.9 s after it at the
+faster settings (the onset's wait for its hop, the compute and the model's own reaction).
 """
 
 from __future__ import annotations
@@ -233,7 +235,7 @@ def main(argv=None) -> int:
     p.add_argument("--ckpt", help="a trained checkpoint (its config sets the size; adds the yaw reaction)")
     p.add_argument("--causal", action="store_true", help="data.features.causal=true (fresh models only)")
     p.add_argument("--buffer", default="", help="comma-separated feature buffer seconds, a row each (default: "
-                   "mospa live's, the window + 2 s)")
+                   "mospa live's, the hop + 1.5 s)")
     p.add_argument("--out", help="write the rows as JSON here")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)

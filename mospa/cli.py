@@ -8,6 +8,7 @@ Every command takes OmegaConf dotlist overrides (``data.root=/data/SAM``) and gr
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 from typing import Callable, Sequence
 
@@ -271,12 +272,12 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--source-world", help="the sound source x,y,z in the world (metres, the output motion's "
                     "coordinates, as trans); drag it in the view to move it")
     sp.add_argument("--genre", default="neutral", help="dull | neutral | sensitive")
-    sp.add_argument("--hop", type=int, help="new frames per closed-loop pass (default the checkpoint's sample.hop)")
+    sp.add_argument("--hop", type=int, help="new frames per closed-loop pass (default 15, half a second)")
     sp.add_argument("--steps", type=int, help="sampling steps (default: the checkpoint's diffusion.sample_steps)")
     sp.add_argument("--seed", type=int, default=0)
     sp.add_argument("--buffer", type=float,
-                    help="seconds of trailing audio the features of each hop are computed on (default the model's "
-                         "window + 2 s; with the causal recipe at least 10 s, 19 s with the tempogram)")
+                    help="seconds of trailing audio the features of each hop are computed on (default the hop + "
+                         "1.5 s, + 10.5 s with the tempogram: what the causal recipe remembers)")
     sp.add_argument("--device", default="cpu")
     sp.add_argument("--threads", type=int,
                     help="torch threads for sampling (default torch's; 1 is much faster on a busy machine)")
@@ -348,9 +349,26 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+#: Flags whose value is a position x,y,z: "-1.5,1.2,1" (a source on the right) is their value,
+#: not a flag (argparse takes it for one: it is no plain negative number).
+POSITION_FLAGS = ("--source", "--source-world")
+
+
+def _join_positions(argv: list[str]) -> list[str]:
+    out, i = [], 0
+    while i < len(argv):
+        if argv[i] in POSITION_FLAGS and i + 1 < len(argv) and re.match(r"-[\d.]", argv[i + 1]):
+            out.append(f"{argv[i]}={argv[i + 1]}")
+            i += 2
+        else:
+            out.append(argv[i])
+            i += 1
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    argv = list(sys.argv[1:] if argv is None else argv)
+    argv = _join_positions(list(sys.argv[1:] if argv is None else argv))
     args, extra = parser.parse_known_args(argv)
     bad = [t for t in extra if "=" not in t or t.startswith("-")]
     if bad:

@@ -15,8 +15,7 @@ samples up to ``e * 1024 + lookahead`` have arrived.
 
 Features. Each hop computes the recipe (``recipe_options(cfg.data)``, whatever the checkpoint
 was trained with) on a trailing buffer of :attr:`LiveSession.buffer_frames` frames (default:
-the model's window plus 2 s; the hop plus 1.5 s with the causal recipe,
-:func:`default_buffer_frames`) ending at that sample: the buffer
+the hop plus 1.5 s, :func:`default_buffer_frames`) ending at that sample: the buffer
 starts on a frame boundary, ``b = max(0, e - buffer_frames)`` (the clip's start while the
 clip is shorter), so buffer frame j is clip frame ``b + j`` and the hop's new frames are the
 buffer's last ones. Each frame's features are kept as first computed (the per-frame
@@ -96,14 +95,14 @@ CAUSAL_REACH_TEMPOGRAM_S = 10.5
 
 def default_buffer_frames(window: int, parts: Iterable[str] = (), causal: bool = False, fps: int = FPS,
                           hop: int | None = None) -> int:
-    """The trailing buffer each hop's features are computed on. The causal recipe: the hop plus
-    as far back as the recipe remembers (:data:`CAUSAL_REACH_S`), so the live features are the
-    clip's own. The default recipe (centred and clip-wide steps, never exact on a buffer): the
-    model's window plus 2 s."""
-    if causal:
-        reach = CAUSAL_REACH_TEMPOGRAM_S if "tempogram" in list(parts) else CAUSAL_REACH_S
-        return int(hop if hop is not None else window) + math.ceil(reach * fps)
-    return int(window) + 2 * int(fps)
+    """The trailing buffer each hop's features are computed on: the hop plus as far back as the
+    causal recipe remembers (:data:`CAUSAL_REACH_S`, 1.5 s; 10.5 s with the tempogram). With the
+    causal recipe the live features are then the clip's own. The release's recipe (centred and
+    clip-wide steps) is exact on no buffer; it gets the same 1.5 s: with it the demo-size model
+    still turned after every onset of benchmarks/live.py's clip, and a 10-s buffer cost RTF 0.71
+    at hops of 15 frames against 2.1 (``--buffer`` sets another)."""
+    reach = CAUSAL_REACH_TEMPOGRAM_S if "tempogram" in list(parts) else CAUSAL_REACH_S
+    return int(hop if hop is not None else window) + math.ceil(reach * fps)
 
 
 @dataclass
@@ -718,12 +717,19 @@ def check_live_args(args) -> None:
         import_viser()
 
 
+#: Frames per hop of ``mospa live`` unless ``--hop`` says otherwise (0.5 s): the view lags by up
+#: to one hop plus its compute, and at 15 frames the demo-size model meets the 1-s latency goal
+#: on 2 cores (benchmarks/live.py); ``mospa sample``'s clips keep the checkpoint's sample.hop.
+LIVE_HOP = 15
+
+
 def live_hops(module, hop: int | None):
-    """The checkpoint's ``sample.*`` closed loop with ``--hop``, checked against its window."""
+    """The checkpoint's ``sample.*`` closed loop with ``--hop`` (default :data:`LIVE_HOP`),
+    checked against its window."""
     from mospa.world import Hops, WorldSourceError
 
     base = Hops.from_cfg(module.cfg)
-    hops = Hops(hop=hop if hop is not None else base.hop, context=None if hop is not None else base.context,
+    hops = Hops(hop=hop if hop is not None else min(LIVE_HOP, module.seq_len), context=None,
                 refresh=base.refresh)
     try:
         hops.resolved(module.seq_len)

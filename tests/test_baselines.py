@@ -247,6 +247,20 @@ def test_edge_family_trains_resumes_and_samples_through_the_cli_path(sam, tmp_pa
     torch.testing.assert_close(m3.normalizer.lo, m.normalizer.lo)
     ck3 = torch.load(ck, map_location="cpu", weights_only=False)
     assert ck3["epoch"] == 2
+    # mospa sample with the source in the world: the fed track is the source seen from the root
+    import soundfile as sf
+    from test_training import fed_track_matches_the_generated_root
+
+    from mospa.cli import main
+
+    sr = 30720
+    y = (0.3 * np.sin(2 * np.pi * 330 * np.arange(int(2.5 * sr)) / sr)).astype(np.float32)
+    sf.write(tmp_path / "st.wav", np.stack([y, 0.4 * y], 1), sr)
+    assert main(["sample", "--ckpt", str(ck), "--stereo", str(tmp_path / "st.wav"), "--source-world", "-1.5,1.2,1",
+                 "--hop", "25", "--steps", "2", "--out", str(tmp_path / "w.npz")]) == 0
+    z = np.load(tmp_path / "w.npz")
+    assert z["motion"].shape == (75, 300)
+    fed_track_matches_the_generated_root(z, 25)
 
 
 def test_a_non_finite_loss_names_the_stage_clips_and_terms():

@@ -47,3 +47,13 @@ def test_config_show_applies_overrides(capsys):
     assert main(["config", "show", "experiment=paper", "optim.lr=3e-4"]) == 0
     out = capsys.readouterr().out
     assert "lr: 0.0003" in out and "batch_size: 128" in out and "epoch: 5000" in out
+
+
+def test_a_source_on_the_right_is_a_value_not_a_flag():
+    from mospa.cli import _join_positions
+
+    assert _join_positions(["sample", "--source-world", "-1.5,1.2,1", "--hop", "25"]) == \
+        ["sample", "--source-world=-1.5,1.2,1", "--hop", "25"]
+    assert _join_positions(["sample", "--source", "-.5,0,1"]) == ["sample", "--source=-.5,0,1"]
+    assert _join_positions(["sample", "--source", "--steps", "2"]) == ["sample", "--source", "--steps", "2"]
+    assert _join_positions(["sample", "--steps", "-1"]) == ["sample", "--steps", "-1"]
