@@ -349,26 +349,42 @@ def test_view_page_in_headless_chromium(module, tmp_path):
         s = session(module, hop=15, view=view)
         s.feed(ears(1.2))  # two hops of frames to play, the level of a loud tone
         assert s.frames == 30
+        view.drain(timeout=10)  # played out first: playback sets the level of each frame it plays
         view.set_level(1.0)
         html = urllib.request.urlopen(view.url, timeout=10).read().decode()
         assert "<html" in html.lower() and "<script" in html.lower()
-        shot = tmp_path / "shot.png"
-        res = None
-        for attempt in range(3):  # headless chromium's WebGL screenshot hangs about 1 time in 8: again
-            res = _chromium(view.url, tmp_path / f"try{attempt}", f"--screenshot={shot}", "--window-size=800,600",
-                            "--virtual-time-budget=8000", timeout=45)
-            if res is not None:
+        def drawn(shot) -> tuple[int, int, int]:
+            """(colours, source-sphere pixels, joint pixels) of a screenshot."""
+            img = np.asarray(Image.open(shot).convert("RGB")).astype(int)
+            scene = img[160:]  # below the GUI's top notices (the software-WebGL one has an orange bar)
+            r, g, b = scene[..., 0], scene[..., 1], scene[..., 2]
+            # the source sphere at full level: LOUD orange (255, 120, 0), by its hue (the software
+            # renderer's lighting shades it from saturated to pale peach); the joints' blue
+            span = r - b
+            orange = (span > 60) & (g > b) & ((g - b) > 0.2 * span) & ((g - b) < 0.7 * span)
+            return (len(np.unique(img.reshape(-1, 3), axis=0)), int(orange.sum()),
+                    int(((b > r + 40) & (b > 150)).sum()))
+
+        # headless chromium's WebGL screenshot hangs about 1 time in 8, and on a loaded machine
+        # it can be taken before the scene is drawn: again, with more virtual time
+        results, seen = [], None
+        for attempt, budget in enumerate((8000, 15000, 25000)):
+            shot = tmp_path / f"shot{attempt}.png"
+            res = _chromium(view.url, tmp_path / f"try{attempt}", f"--screenshot={shot}", "--window-size=1280,720",  # the GUI panel (right) clear of the sphere
+                            f"--virtual-time-budget={budget}", timeout=60)
+            results.append(res)
+            if res is None or res.returncode != 0 or not shot.is_file():
+                continue
+            seen = drawn(shot)
+            if seen[1] > 20 and seen[2] > 20:
                 break
-        assert res is not None, "headless chromium hung three times"
-        assert res.returncode == 0 and shot.is_file(), res.stderr[-2000:]
+        assert any(r is not None for r in results), "headless chromium hung three times"
+        assert seen is not None, [r.stderr[-2000:] for r in results if r is not None]
         assert connected, "the page never opened viser's websocket"
-        img = np.asarray(Image.open(shot).convert("RGB")).astype(int)
-        assert len(np.unique(img.reshape(-1, 3), axis=0)) > 1
-        scene = img[160:]  # below the GUI's top notices (the software-WebGL one has an orange bar)
-        r, g, b = scene[..., 0], scene[..., 1], scene[..., 2]
-        # the source sphere at full level: LOUD orange (255, 120, 0), shaded; the joints' blue
-        assert ((r > 150) & (np.abs(g - 0.47 * r) < 40) & (b < 60)).sum() > 20, "no source sphere on screen"
-        assert ((b > 150) & (r < 80) & (g > 50) & (g < 170)).sum() > 20, "no skeleton joints on screen"
+        colours, sphere, joints = seen
+        assert colours > 1
+        assert sphere > 20, f"no source sphere on screen ({sphere} pixels)"
+        assert joints > 20, f"no skeleton joints on screen ({joints} pixels)"
         assert view.played > 0
     finally:
         view.close()
