@@ -113,6 +113,11 @@ def load_path(path: str | Path, frames: int, flag: str) -> np.ndarray:
     return resample_frames(arr, frames)
 
 
+def is_world_source(args) -> bool:
+    """Whether the flags place the source in the world (--source-world / --source-path)."""
+    return bool(getattr(args, "source_world", None) or getattr(args, "source_path", None))
+
+
 def load_world_source(args, frames: int) -> np.ndarray | None:
     """(frames, 3) world positions for --source-world / --source-path; None for a local source."""
     if getattr(args, "source_world", None):
@@ -293,7 +298,7 @@ def check_sample_args(args) -> None:
         parse_source(args.source_world, "--source-world")
     if getattr(args, "source_path", None) and not Path(args.source_path).is_file():
         raise SamplingError(f"--source-path {args.source_path} does not exist")
-    world = bool(getattr(args, "source_world", None) or getattr(args, "source_path", None))
+    world = is_world_source(args)
     for flag in ("hop", "context"):
         v = getattr(args, flag, None)
         if v is not None and not world:
@@ -357,7 +362,7 @@ def sample_command(args) -> int:
     check_steps(args.steps, module)
     cfg = module.cfg
     g = genre_index(args.genre)
-    world = bool(getattr(args, "source_world", None) or getattr(args, "source_path", None))
+    world = is_world_source(args)
     hops = None
     if world:
         from mospa.world import Hops, WorldSourceError

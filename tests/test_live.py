@@ -213,12 +213,8 @@ def test_causal_features_streamed_are_the_clips():
     from mospa.registry import build_module
     from mospa.world import Hops
 
-    try:
-        cfg = compose([*TINY, "data.feature_parts=[mfcc,onset,rms]", "data.features.causal=true"])
-    except Exception as e:  # the recipe option is not there (another mospa)
-        pytest.skip(f"data.features.causal is not available: {e}")
-    if not recipe_options(cfg.data).get("causal"):
-        pytest.skip("recipe_options does not pass data.features.causal on")
+    cfg = compose([*TINY, "data.feature_parts=[mfcc,onset,rms]", "data.features.causal=true"])
+    assert recipe_options(cfg.data).get("causal") is True
     torch.manual_seed(0)
     module = build_module(cfg, audio_dim=feature_dims(list(cfg.data.feature_parts))).eval()
     y = ears(13.0)
