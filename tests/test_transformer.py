@@ -59,6 +59,40 @@ def test_fused_encoder_is_the_torch_function(norm_first):
         torch.testing.assert_close(q.grad, p.grad, rtol=1e-4, atol=1e-7, msg=name)
 
 
+@pytest.mark.parametrize("norm_first", [False, True])
+def test_encoder_last_computes_the_last_tokens_only(norm_first):
+    """Encoder(x, last=Q) gives forward(x)[:, -Q:] (values and gradients) while the last
+    layer's queries, feed-forward and norms see Q tokens only; the denoiser uses it."""
+    torch.manual_seed(0)
+    norm = torch.nn.LayerNorm(16) if norm_first else None
+    enc = transformer.Encoder(transformer.EncoderLayer(16, 4, 24, dropout=0.0, activation="gelu",
+                                                       norm_first=norm_first), 3, norm=norm)
+    x = torch.randn(2, 11, 16, dtype=torch.float64, requires_grad=True)
+    enc = enc.double()
+    seen = []
+    enc.layers[-1].linear1.register_forward_hook(lambda mod, inp, out: seen.append(inp[0].shape[1]))
+    enc.layers[0].linear1.register_forward_hook(lambda mod, inp, out: seen.append(inp[0].shape[1]))
+    for mode in (False, True):
+        enc.train(mode)
+        seen.clear()
+        full, part = enc(x)[:, -4:], enc(x, last=4)
+        assert seen == [11, 11, 11, 4]  # (first, last) layer of the full call, then of last=4
+        assert part.shape == (2, 4, 16)
+        torch.testing.assert_close(part, full, rtol=1e-12, atol=1e-12)
+        w = torch.randn_like(full)
+        g_full = torch.autograd.grad((full * w).sum(), [x, *enc.parameters()], allow_unused=True)
+        g_part = torch.autograd.grad((part * w).sum(), [x, *enc.parameters()], allow_unused=True)
+        for a, b in zip(g_full, g_part):
+            torch.testing.assert_close(b, a, rtol=1e-10, atol=1e-12)
+    assert torch.equal(enc(x, last=11), enc(x)) and torch.equal(enc(x, last=50), enc(x))
+    # MOSPA's denoiser reads its T motion tokens off the end: its last layer runs on T of 3T + 2
+    m = MOSPADenoiser(**SMALL).eval()
+    ff_tokens = []
+    m.encoder.layers[-1].linear1.register_forward_hook(lambda mod, inp, out: ff_tokens.append(inp[0].shape[1]))
+    m(**denoiser_inputs(2, 10, 300, A))
+    assert ff_tokens == [10]
+
+
 def test_checkpoints_load_both_ways():
     torch.manual_seed(1)
     old = MOSPADenoiser(**SMALL, impl="torch", dropout=0.2).eval()
@@ -114,8 +148,11 @@ def _qkv(b=2, h=3, n=13, d=5, dtype=torch.float64, seed=0):
     return [torch.randn(b, h, n, d, generator=g, dtype=dtype).requires_grad_() for _ in range(3)]
 
 
-@pytest.mark.parametrize("chunk_elements", [1 << 21, 2 * 13 * 13])  # one chunk; 2 heads + a rest
-def test_dropout_attention_is_attention_with_that_mask(monkeypatch, chunk_elements):
+@pytest.mark.parametrize("chunk_elements, nq", [
+    (1 << 21, 13), (2 * 13 * 13, 13),  # one chunk; 2 heads + a rest
+    (1 << 21, 4), (2 * 4 * 13, 4),  # the last 4 tokens' queries only (Encoder(last=4))
+])
+def test_dropout_attention_is_attention_with_that_mask(monkeypatch, chunk_elements, nq):
     monkeypatch.setattr(transformer, "_CHUNK_ELEMENTS", chunk_elements)
     masks = []
 
@@ -126,10 +163,12 @@ def test_dropout_attention_is_attention_with_that_mask(monkeypatch, chunk_elemen
 
     monkeypatch.setattr(transformer, "keep_mask", recording_mask)
     q, k, v = _qkv()
+    q = q[:, :, 13 - nq:].detach().requires_grad_()
     p = 0.3
     out = dropout_attention(q, k, v, p)
+    assert out.shape == (2, 3, nq, 5)
     grads = torch.autograd.grad(out.mul(torch.arange(5.0, dtype=q.dtype)).sum(), (q, k, v))
-    mask = torch.cat(masks).view(2, 3, 13, 13)
+    mask = torch.cat(masks).view(2, 3, nq, 13)
     assert 0 < mask.sum() < mask.numel()
     attn = (q @ k.transpose(-2, -1) / 5**0.5).softmax(-1)
     ref = (attn * mask / (1 - p)) @ v

@@ -345,8 +345,9 @@ class MOSPADenoiser(nn.Module):
             h = self.pos_encoding(torch.cat(tokens, dim=1))
         else:
             h = self.pos_encoding.dropout(torch.cat(self._frame_positions(tokens, n), dim=1))
-        h = self.encoder(h)
-        return self.output(h[:, -n:, :])
+        if self.impl == "fused":  # the last layer computes the motion tokens only
+            return self.output(self.encoder(h, last=n))
+        return self.output(self.encoder(h)[:, -n:, :])
 
     def _frame_positions(self, tokens: list[Tensor], n: int) -> list[Tensor]:
         """pos_encoding="frame": audio, SSL and motion tokens of frame i all get the sinusoid of

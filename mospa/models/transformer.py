@@ -19,6 +19,11 @@ What is different is only how attention runs:
 - on other devices with p > 0: `F.scaled_dot_product_attention(dropout_p=p)` (CUDA's fused
   kernels support dropout).
 
+`Encoder.forward(x, last=Q)` returns only the last Q tokens' outputs, the values of
+`forward(x)[:, -Q:]`, and the last layer then computes queries, attention rows, norms and the
+feed-forward for those Q tokens alone (MOSPA reads its prediction off the last T of 3T + 2
+tokens: at T = 240 this skips about two thirds of the last layer's work).
+
 The residual and feed-forward dropouts are `mospa.models.dropout.Dropout` (nn.Dropout's
 function, the fast mask on CPU). The attention dropout probability (`attn_dropout`) may differ
 from theirs (`dropout`); nn.TransformerEncoderLayer uses one value for all.
@@ -44,20 +49,21 @@ class _DropoutAttention(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, q: Tensor, k: Tensor, v: Tensor, p: float, scale: float) -> Tensor:
-        b, h, n, d = q.shape
+        b, h, nq, d = q.shape
+        nk = k.shape[2]
         bh = b * h
-        qf = (q * scale).reshape(bh, n, d)
-        kt = k.reshape(bh, n, d).transpose(1, 2)
-        vf = v.reshape(bh, n, d)
-        c = max(1, min(bh, _CHUNK_ELEMENTS // (n * n)))
+        qf = (q * scale).reshape(bh, nq, d)
+        kt = k.reshape(bh, nk, d).transpose(1, 2)
+        vf = v.reshape(bh, nk, d)
+        c = max(1, min(bh, _CHUNK_ELEMENTS // (nq * nk)))
         # For backward: the softmax weights P and the weights after dropout P' = P * keep
         # (enough for it: P * (keep * dP') = P' * dP'). The 0/1 mask is a float: multiplying
         # by it is several times faster on CPU than masked_fill with a bool one.
-        attn = q.new_empty(bh, n, n)
-        dropped = q.new_empty(bh, n, n)
-        out = q.new_empty(bh, n, d)
-        buf = q.new_empty(c, n, n)
-        keep = q.new_empty(c, n, n)
+        attn = q.new_empty(bh, nq, nk)
+        dropped = q.new_empty(bh, nq, nk)
+        out = q.new_empty(bh, nq, d)
+        buf = q.new_empty(c, nq, nk)
+        keep = q.new_empty(c, nq, nk)
         for i in range(0, bh, c):
             j = min(i + c, bh)
             s, m = buf[: j - i], keep[: j - i]
@@ -68,18 +74,19 @@ class _DropoutAttention(torch.autograd.Function):
             torch.bmm(dropped[i:j], vf[i:j], out=out[i:j])
         out.mul_(1.0 / (1.0 - p))
         ctx.save_for_backward(qf, kt, vf, attn, dropped)
-        ctx.p, ctx.scale, ctx.chunk, ctx.shape = p, scale, c, (b, h, n, d)
-        return out.view(b, h, n, d)
+        ctx.p, ctx.scale, ctx.chunk, ctx.shape = p, scale, c, (b, h, nq, nk, d)
+        return out.view(b, h, nq, d)
 
     @staticmethod
     def backward(ctx, grad_out: Tensor):
         qf, kt, vf, attn, dropped = ctx.saved_tensors
-        b, h, n, d = ctx.shape
+        b, h, nq, nk, d = ctx.shape
         bh, c = b * h, ctx.chunk
-        g = grad_out.reshape(bh, n, d) * (1.0 / (1.0 - ctx.p))
-        dq, dk, dv = (torch.empty_like(vf) for _ in range(3))
-        buf = attn.new_empty(c, n, n)
-        buf2 = attn.new_empty(c, n, n)
+        g = grad_out.reshape(bh, nq, d) * (1.0 / (1.0 - ctx.p))
+        dq = torch.empty_like(qf)
+        dk, dv = torch.empty_like(vf), torch.empty_like(vf)
+        buf = attn.new_empty(c, nq, nk)
+        buf2 = attn.new_empty(c, nq, nk)
         for i in range(0, bh, c):
             j = min(i + c, bh)
             s, t = buf[: j - i], buf2[: j - i]
@@ -92,12 +99,12 @@ class _DropoutAttention(torch.autograd.Function):
             torch.bmm(s, kt[i:j].transpose(1, 2), out=dq[i:j])
             torch.bmm(s.transpose(1, 2), qf[i:j], out=dk[i:j])
         dq.mul_(ctx.scale)  # dk = ds^T (q * scale) needs none: qf holds the scale
-        return dq.view(b, h, n, d), dk.view(b, h, n, d), dv.view(b, h, n, d), None, None
+        return dq.view(b, h, nq, d), dk.view(b, h, nk, d), dv.view(b, h, nk, d), None, None
 
 
 @torch.compiler.disable  # numpy draws the mask: not traceable (torch.compile runs it eagerly)
 def dropout_attention(q: Tensor, k: Tensor, v: Tensor, p: float) -> Tensor:
-    """(B, H, N, D) q, k, v -> (B, H, N, D): attention with dropout p on the weights.
+    """(B, H, Nq, D) q, (B, H, Nk, D) k, v -> (B, H, Nq, D): attention with dropout p on the weights.
 
     The function of `F.scaled_dot_product_attention(q, k, v, dropout_p=p)` (no mask, not
     causal); p = 0 goes to that call. CPU only for p > 0 (see the module docstring).
@@ -131,16 +138,27 @@ class SelfAttention(nn.Module):
         nn.init.constant_(self.in_proj_bias, 0.0)
         nn.init.constant_(self.out_proj.bias, 0.0)
 
-    def forward(self, x: Tensor) -> Tensor:
+    def forward(self, x: Tensor, queries: int | None = None) -> Tensor:
+        """x (B, N, E) -> (B, N, E); with `queries` = Q, only the last Q tokens' outputs
+        (B, Q, E), attending to all N (the same values as the last Q rows of the full call)."""
         b, n, e = x.shape
-        qkv = F.linear(x, self.in_proj_weight, self.in_proj_bias)
-        q, k, v = qkv.view(b, n, 3, self.num_heads, self.head_dim).permute(2, 0, 3, 1, 4).unbind(0)
+        h, d = self.num_heads, self.head_dim
+        if queries is None or queries >= n:
+            qkv = F.linear(x, self.in_proj_weight, self.in_proj_bias)
+            q, k, v = qkv.view(b, n, 3, h, d).permute(2, 0, 3, 1, 4).unbind(0)
+            nq = n
+        else:
+            nq = int(queries)
+            q = F.linear(x[:, n - nq:], self.in_proj_weight[:e], self.in_proj_bias[:e])
+            q = q.view(b, nq, h, d).transpose(1, 2)
+            kv = F.linear(x, self.in_proj_weight[e:], self.in_proj_bias[e:])
+            k, v = kv.view(b, n, 2, h, d).permute(2, 0, 3, 1, 4).unbind(0)
         p = self.dropout if self.training else 0.0
         if p > 0.0 and x.device.type == "cpu":
             o = dropout_attention(q, k, v, p)
         else:
             o = F.scaled_dot_product_attention(q, k, v, dropout_p=p)
-        return self.out_proj(o.transpose(1, 2).reshape(b, n, e))
+        return self.out_proj(o.transpose(1, 2).reshape(b, nq, e))
 
     def extra_repr(self) -> str:
         return f"embed_dim={self.embed_dim}, num_heads={self.num_heads}, dropout={self.dropout}"
@@ -183,12 +201,19 @@ class EncoderLayer(nn.Module):
     def _ff(self, x: Tensor) -> Tensor:
         return self.dropout2(self.linear2(self.dropout(self.activation(self.linear1(x)))))
 
-    def forward(self, x: Tensor) -> Tensor:
+    def forward(self, x: Tensor, queries: int | None = None) -> Tensor:
+        """x (B, N, E) -> (B, N, E), or with `queries` = Q the last Q tokens' outputs only
+        (B, Q, E): every token still serves as a key and value, but the queries, the residual,
+        the norms and the feed-forward run on those Q alone."""
+        if queries is not None and queries >= x.shape[1]:
+            queries = None
+        tail = x if queries is None else x[:, x.shape[1] - queries:]
         if self.norm_first:
-            x = x + self.dropout1(self.self_attn(self.norm1(x)))
-            return x + self._ff(self.norm2(x))
-        x = self.norm1(x + self.dropout1(self.self_attn(x)))
-        return self.norm2(x + self._ff(x))
+            y = self.norm1(x)
+            tail = tail + self.dropout1(self.self_attn(y, queries))
+            return tail + self._ff(self.norm2(tail))
+        tail = self.norm1(tail + self.dropout1(self.self_attn(x, queries)))
+        return self.norm2(tail + self._ff(tail))
 
 
 class Encoder(nn.Module):
@@ -200,9 +225,13 @@ class Encoder(nn.Module):
         self.num_layers = int(num_layers)
         self.norm = norm
 
-    def forward(self, x: Tensor) -> Tensor:
-        for layer in self.layers:
-            x = layer(x)
+    def forward(self, x: Tensor, last: int | None = None) -> Tensor:
+        """x (B, N, E) -> (B, N, E); with `last` = Q only the last Q tokens' outputs (B, Q, E),
+        the same values as `forward(x)[:, -Q:]`, for less work: the last layer computes its
+        queries, feed-forward and norms for those Q tokens only (nothing else reads the other
+        tokens' outputs)."""
+        for i, layer in enumerate(self.layers):
+            x = layer(x, last if i == len(self.layers) - 1 else None)
         return x if self.norm is None else self.norm(x)
 
 
