@@ -52,7 +52,7 @@ import time
 import torch
 
 VARIANTS = {
-    "torch": ("nn.TransformerEncoder (reference)", {"model.impl": "torch"}),
+    "torch": ("nn.TransformerEncoder, joint-by-joint FK (the code as filed)", {"model.impl": "torch"}),
     "fused": ("same function", {}),
     "fused_attn0": ("attn_dropout=0 (no attention dropout)", {"model.attn_dropout": 0.0}),
     "fused_bf16": ("bf16 autocast", {}),
@@ -60,13 +60,26 @@ VARIANTS = {
 }
 
 
+# --size choices: the experiment and the overrides on it.
+SIZES = {
+    "demo": ("experiment=demo", {}),
+    # The demo's network as issue 12 was filed: post-norm, dropout 0.1 everywhere (attention
+    # weights included), no condition added to the motion tokens (docs/learning.md's old recipe).
+    "demo_filed": ("experiment=demo", {"model.norm_first": False, "model.dropout": 0.1,
+                                       "model.attn_dropout": None, "model.add_to_motion": []}),
+    "paper": ("experiment=paper", {}),
+}
+
+
 def make_module(size: str, audio_dim: int, overrides: dict | None = None):
     from mospa.config import compose
     from mospa.training.module import MotionDiffusionModule
 
-    over = ["experiment=paper"] if size == "paper" else ["experiment=demo"]
-    cfg = compose(over + ["logger.wandb.enabled=false"])
-    for key, value in (overrides or {}).items():
+    if size not in SIZES:
+        raise SystemExit(f"unknown size {size!r}; known: {', '.join(SIZES)}")
+    experiment, recipe = SIZES[size]
+    cfg = compose([experiment, "logger.wandb.enabled=false"])
+    for key, value in {**recipe, **(overrides or {})}.items():
         section, name = key.split(".")
         cfg[section][name] = value
     return MotionDiffusionModule(cfg, audio_dim=audio_dim), cfg
@@ -90,6 +103,31 @@ class Batches(torch.utils.data.Dataset):
 
     def __getitem__(self, i):
         return self.items[i]
+
+
+def serial_skeleton(skeleton):
+    """The skeleton with FK as issue 12 found it (the reference variant's): one joint at a
+    time, 24 dependent steps, where `Skeleton.fk_matrices` now runs one tree level at a time."""
+    from mospa.body.skeleton import Skeleton
+
+    class SerialFK(Skeleton):
+        def fk_matrices(self, rotmats, trans, return_global=False):
+            trans = self._check_trans(trans, rotmats, rotmats.shape[:-3], "fk_matrices")
+            lead = torch.broadcast_shapes(rotmats.shape[:-3], trans.shape[:-1])
+            rotmats = rotmats.expand(*lead, 25, 3, 3)
+            trans = trans.expand(*lead, 3)
+            _, offsets = self._tensors_like(rotmats)
+            glob = [rotmats[..., 0, :, :]] + [None] * 24
+            pos = [offsets[0] + trans]
+            for j in range(1, 25):
+                gp = glob[self.parents[j]]
+                pos.append(pos[self.parents[j]] + (gp @ offsets[j].unsqueeze(-1)).squeeze(-1))
+                if return_global or j in self._inner:
+                    glob[j] = gp @ rotmats[..., j, :, :]
+            joints = torch.stack(pos, dim=-2)
+            return (joints, torch.stack(glob, dim=-3)) if return_global else joints
+
+    return SerialFK(skeleton.rest_joints, skeleton.parents)
 
 
 class Trainee:
@@ -122,6 +160,8 @@ def build_variants(size: str, names: list[str], audio_dim: int) -> list[Trainee]
         if ref is None:
             ref = m.state_dict()
         m.load_state_dict(ref)  # the same weights (the two encoders share parameter names)
+        if name == "torch":
+            m.skeleton = serial_skeleton(m.skeleton)
         net = None
         if name == "fused_compile":
             net = torch.compile(m.net)
@@ -206,7 +246,7 @@ def lightning_loop(module, data, steps: int) -> float:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--size", default="demo,paper", help="comma-separated: demo, paper")
+    ap.add_argument("--size", default="demo,demo_filed,paper", help=f"comma-separated, of {', '.join(SIZES)}")
     ap.add_argument("--batch-demo", type=int, default=16, help="the demo's data.batch_size")
     ap.add_argument("--batch-paper", type=int, default=8, help="(the paper trains with 128)")
     ap.add_argument("--steps", type=int, default=2, help="timed steps per variant per round")
@@ -234,7 +274,7 @@ def main() -> None:
     for size in sizes if "impl" in sections else []:
         _, cfg = make_module(size, 1)
         audio_dim = feature_dims(list(cfg.data.feature_parts))
-        batch = args.batch_demo if size == "demo" else args.batch_paper
+        batch = args.batch_paper if size == "paper" else args.batch_demo
         rows += bench_impls(size, names, batch, args.steps, args.rounds, audio_dim, args.profile)
 
     if rows:
@@ -243,7 +283,7 @@ def main() -> None:
         size = sizes[0]
         _, cfg = make_module(size, 1)
         audio_dim = feature_dims(list(cfg.data.feature_parts))
-        batch = args.batch_demo if size == "demo" else args.batch_paper
+        batch = args.batch_paper if size == "paper" else args.batch_demo
         data = Batches(4, batch, audio_dim)
         m1, _ = make_module(size, audio_dim)
     if "lightning" in sections:

@@ -251,6 +251,9 @@ def test_fk_matches_numpy_reference_and_leading_dims():
     for j in (3, 6, 9, 13, 16, 18, 20):
         g20 = g20 @ mats[..., j, :, :]
     np.testing.assert_allclose(glob[..., 20, :, :].numpy(), g20.numpy(), atol=1e-12)
+    for j in range(25):  # every joint's global rotation (FK runs by tree level, not by joint)
+        want = mats[..., 0, :, :] if j == 0 else glob[..., REF_PARENTS[j], :, :] @ mats[..., j, :, :]
+        np.testing.assert_allclose(glob[..., j, :, :].numpy(), want.numpy(), atol=1e-12)
     # float32 stays float32
     out32 = sk.fk(_t(poses).float(), _t(trans).float())
     assert out32.dtype == torch.float32
@@ -456,5 +459,5 @@ def test_skeleton_pickles_without_device_cache():
     before = sk.fk(poses, torch.zeros(3, 3, dtype=torch.float64))
     sk.fk(poses.float(), torch.zeros(3, 3))  # fills the cache for another dtype
     clone = pickle.loads(pickle.dumps(sk))
-    assert clone._cache == {}
+    assert clone._cache == {} and clone._index_cache == {}
     assert torch.equal(clone.fk(poses, torch.zeros(3, 3, dtype=torch.float64)), before)

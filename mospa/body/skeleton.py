@@ -115,6 +115,8 @@ class Skeleton:
         # positions (leaves such as the wrists, feet, jaw and eyes are skipped).
         self._inner = frozenset(p for p in parents if p >= 0)
         self._cache: dict[tuple[torch.device, torch.dtype], tuple[Tensor, Tensor]] = {}
+        self._levels = _levels_of(parents)
+        self._index_cache: dict[torch.device, tuple[list[tuple[int, int, Any]], Tensor, Tensor]] = {}
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -219,6 +221,24 @@ class Skeleton:
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
         self._cache = {}
+        self._levels = _levels_of(self.parents)
+        self._index_cache = {}
+
+    def _level_indices(self, device: torch.device) -> tuple[list[tuple[int, int, Any]], Tensor, Tensor]:
+        """For FK on `device`: per depth level d >= 1 its slice [a, b) of the level order and
+        its joints' parents' places in level d - 1 (a `_gather_spec`); the level order (joint
+        ids) and its inverse (where each joint is in it)."""
+        hit = self._index_cache.get(device)
+        if hit is None:
+            flat = [j for js, _ in self._levels for j in js]
+            levels, a = [], 1
+            for js, rows in self._levels[1:]:
+                levels.append((a, a + len(js), _gather_spec(rows, device)))
+                a += len(js)
+            order = torch.tensor(flat, device=device)
+            first = torch.tensor(sorted(range(len(flat)), key=flat.__getitem__), device=device)
+            hit = self._index_cache[device] = (levels, order, first)
+        return hit
 
     # ------------------------------------------------------------------ kinematics
     def fk_matrices(
@@ -242,17 +262,28 @@ class Skeleton:
         trans = trans.expand(*lead, 3)
         _, offsets = self._tensors_like(rotmats)
 
-        glob: list[Tensor | None] = [rotmats[..., 0, :, :]] + [None] * (NUM_JOINTS - 1)
-        pos: list[Tensor] = [offsets[0] + trans]
-        for j in range(1, NUM_JOINTS):
-            p = self.parents[j]
-            gp = glob[p]
-            pos.append(pos[p] + (gp @ offsets[j].unsqueeze(-1)).squeeze(-1))
-            if return_global or j in self._inner:
-                glob[j] = gp @ rotmats[..., j, :, :]
-        joints = torch.stack(pos, dim=-2)
+        # One depth level of the tree at a time (8 levels for 25 joints, not 24 joints one by
+        # one): every parent of level d is in level d - 1. Per joint the same products:
+        # pos_j = pos_parent + G_parent offset_j, G_j = G_parent R_j. Joints lead the layout
+        # (J, ..., 3, 3), in level order, so a level is a slice and a parent gather copies
+        # whole blocks (index_select on an inner dim was slower than the products).
+        levels, order, first = self._level_indices(rotmats.device)
+        rot = rotmats.movedim(-3, 0).index_select(0, order)  # (J, ..., 3, 3), level order
+        off = offsets.index_select(0, order).unsqueeze(-1)  # (J, 3, 1)
+        off = off.view(off.shape[0], *([1] * (rot.dim() - 3)), 3, 1)
+        glob = rot[:1]
+        pos = (offsets[0] + trans).unsqueeze(0)
+        globs, poss = [glob], [pos]
+        for d, (a, b, rows) in enumerate(levels):
+            gp, pp = _gather(glob, rows), _gather(pos, rows)
+            pos = pp + (gp @ off[a:b]).squeeze(-1)
+            poss.append(pos)
+            if return_global or d + 1 < len(levels):  # the deepest level has no children
+                glob = gp @ rot[a:b]
+                globs.append(glob)
+        joints = torch.cat(poss, dim=0).index_select(0, first).movedim(0, -2).contiguous()
         if return_global:
-            return joints, torch.stack(glob, dim=-3)
+            return joints, torch.cat(globs, dim=0).index_select(0, first).movedim(0, -3).contiguous()
         return joints
 
     def fk(self, poses: Tensor, trans: Tensor, return_global: bool = False):
@@ -302,6 +333,41 @@ class Skeleton:
     def __repr__(self) -> str:
         height = float(self._rest[:, 1].max() - self._rest[:, 1].min())
         return f"Skeleton(joints={NUM_JOINTS}, rest height span {height:.3f} m)"
+
+
+def _gather_spec(rows: list[int], device: torch.device) -> tuple[int, int] | Tensor:
+    """How `_gather` takes `rows` of dim 0: a slice (start, stop) where they are consecutive
+    or one row repeated (stop = -count), else an index tensor. Slices and expands back-propagate
+    as views; index_select's backward (a scatter-add) cost more than the products here."""
+    if rows == list(range(rows[0], rows[0] + len(rows))):
+        return rows[0], rows[0] + len(rows)
+    if len(set(rows)) == 1:
+        return rows[0], -len(rows)
+    return torch.tensor(rows, device=device)
+
+
+def _gather(x: Tensor, spec: tuple[int, int] | Tensor) -> Tensor:
+    """x[rows] along dim 0, for a `_gather_spec`."""
+    if torch.is_tensor(spec):
+        return x.index_select(0, spec)
+    a, b = spec
+    if b < 0:
+        return x[a:a + 1].expand(-b, *x.shape[1:])
+    return x[a:b]
+
+
+def _levels_of(parents: tuple[int, ...]) -> list[tuple[list[int], list[int]]]:
+    """The kinematic tree by depth: [(joints at depth d, for each its parent's place among
+    the joints at depth d - 1)], depth 0 = [([0], [])]; joints in index order per level."""
+    depth = [0] * len(parents)
+    for j in range(1, len(parents)):
+        depth[j] = depth[parents[j]] + 1
+    levels: list[tuple[list[int], list[int]]] = [([0], [])]
+    for d in range(1, max(depth) + 1):
+        prev = levels[-1][0]
+        js = [j for j in range(len(parents)) if depth[j] == d]
+        levels.append((js, [prev.index(parents[j]) for j in js]))
+    return levels
 
 
 __all__ = ["Skeleton", "num_shape_components"]
