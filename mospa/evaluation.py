@@ -15,7 +15,9 @@ motion); the table reports the mean over repeats and a 95% t-interval
 (t_{0.975, R-1} std(ddof=1) / sqrt(R)). FID is also given pooled over every repeat's motion
 at once.
 
-Rows that make the table mean something:
+Rows that make the table mean something (drawn from their own seeds, the same for every model
+scored on a set, ``eval.reference_repeats`` times: by default the repeats but at least 10, as
+they cost no sampling):
 
 - **Real motion**: the test motion itself, a bootstrap resample of the test set per repeat
   (its FID is the resampling floor, its R-precision what a perfect model would get);
@@ -250,7 +252,8 @@ def _table_markdown(result: dict) -> str:
             else:
                 cells.append(f"{v['mean']:.3f}")
         lines.append(f"| {r['method']} | " + " | ".join(cells) + " |")
-    note = (f"\nProtocol: {result['protocol']}; {result['repeats']} repeats, mean ± 95% t-interval; "
+    refs = f" (reference rows {result['reference_repeats']})" if result.get("reference_repeats") else ""
+    note = (f"\nProtocol: {result['protocol']}; {result['repeats']} repeats{refs}, mean ± 95% t-interval; "
             f"{result['clips']} test clips; sampling {result['sampling']}; evaluator {result['evaluator']}.\n")
     if "ssl" in result:
         note += f"SSL: {result['ssl']}.\n"
@@ -310,6 +313,19 @@ def _scoring_skeleton(module, cfg):
     from mospa.training.module import build_skeleton_for_losses
 
     return build_skeleton_for_losses(cfg.body)
+
+
+def reference_repeats(e) -> int:
+    """Draws of the reference rows: eval.reference_repeats, or null = eval.repeats but at
+    least 10 (with 3, the Random row's FID was 1.3 ± 3.7 with one model's draws and 6.5 ± 1.4
+    with another's on the same set)."""
+    value = e.get("reference_repeats")
+    if value is None:
+        return max(int(e.repeats), 10)
+    if isinstance(value, bool) or int(value) != value or value < 2:
+        raise EvaluationError(f"eval.reference_repeats={value!r}: give an integer >= 2 (a 95% interval needs two "
+                              f"draws), or null for eval.repeats but at least 10")
+    return int(value)
 
 
 def evaluate(module, dm, evaluator, cfg, out: Path, progress: bool = True, evaluator_dm=None,
@@ -404,21 +420,6 @@ def evaluate(module, dm, evaluator, cfg, out: Path, progress: bool = True, evalu
         rows["model"].append(suite(motion, seed, emb))
         if emb is not None:
             pooled_emb.append(emb)
-        if e.reference_rows:
-            idx = torch.randint(0, n, (n,), generator=g)
-            row = suite(test["motion"], seed, real_emb)
-            if evaluator is not None:  # FID of a bootstrap resample against the test set
-                from mospa.metrics import FrechetDistance
-
-                fid = FrechetDistance(real_emb.shape[1])
-                fid.update(real_emb, real=True)
-                fid.update(real_emb[idx], real=False)
-                row["FID"] = next(iter(_scalar_dict(fid.compute()).values()))
-            rows["Real motion"].append(row)
-            pick = torch.randint(0, len(train_ds), (n,), generator=g).tolist()
-            rand_motion = score(metres(torch.stack([train_ds[i]["motion"] for i in pick])))
-            rows["Random training motion"].append(suite(rand_motion, seed))
-            rows["Mean pose"].append(suite(mean_pose, seed))
         timings["metrics"] += time.perf_counter() - t0
         if r == 0 and e.swap_test:
             t0 = time.perf_counter()
@@ -440,6 +441,29 @@ def evaluate(module, dm, evaluator, cfg, out: Path, progress: bool = True, evalu
             swap["swap_mirror"] = reaction_summary(
                 positions_from_vector(motion.double()), positions_from_vector(test["motion"].double()), test["ssl"],
                 mirrored_joints=positions_from_vector(flipped.double()))["swap_mirror"]
+    t0 = time.perf_counter()
+    for r in range(reference_repeats(e) if e.reference_rows else 0):
+        # Their own draws from each repeat's seed: the reference rows are the same whatever
+        # model is scored (its sampler consumes the sampling generator as it pleases), so two
+        # models' tables on one set share their Real / Random / Mean rows. They cost no
+        # sampling, so they get more repeats than the model (eval.reference_repeats).
+        seed = int(e.seed) + r
+        g = torch.Generator().manual_seed(seed)
+        idx = torch.randint(0, n, (n,), generator=g)
+        row = suite(test["motion"], seed, real_emb)
+        if evaluator is not None:  # FID of a bootstrap resample against the test set
+            from mospa.metrics import FrechetDistance
+
+            fid = FrechetDistance(real_emb.shape[1])
+            fid.update(real_emb, real=True)
+            fid.update(real_emb[idx], real=False)
+            row["FID"] = next(iter(_scalar_dict(fid.compute()).values()))
+        rows["Real motion"].append(row)
+        pick = torch.randint(0, len(train_ds), (n,), generator=g).tolist()
+        rand_motion = score(metres(torch.stack([train_ds[i]["motion"] for i in pick])))
+        rows["Random training motion"].append(suite(rand_motion, seed))
+        rows["Mean pose"].append(suite(mean_pose, seed))
+    timings["metrics"] += time.perf_counter() - t0
     result_rows = []
     for name in ("Real motion", "Random training motion", "Mean pose", "model"):
         if not rows[name]:
@@ -472,6 +496,7 @@ def evaluate(module, dm, evaluator, cfg, out: Path, progress: bool = True, evalu
                      f"{getattr(evaluator, 'path', '?')} (trained on {evaluator.protocol} split"
                      f"{': TRAIN + VAL + TEST, the release defect' if evaluator.protocol == 'release' else ': train + val'})",
         "repeats": int(e.repeats),
+        "reference_repeats": reference_repeats(e) if e.reference_rows else 0,
         "clips": n,
         "sampling": f"{sampler}, {steps} steps, guidance {guidance}",
         "ssl": SSL_DESCRIPTIONS[ssl_mode] if ssl_mode == "gt" else

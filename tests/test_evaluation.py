@@ -164,7 +164,7 @@ class SpyEvaluator:
         return torch.randn(audio.shape[0], 300, generator=torch.Generator().manual_seed(3))
 
 
-def _stub_eval(tmp_path, *over, evaluator=None, checkpoint=None):
+def _stub_eval(tmp_path, *over, evaluator=None, checkpoint=None, model=None):
     root = tmp_path / "data"
     (root / "splits").mkdir(parents=True)
     for split, ids in (("train", ["0000", "0010"]), ("val", ["0020"]), ("test", ["0030", "0040", "0050"])):
@@ -172,7 +172,7 @@ def _stub_eval(tmp_path, *over, evaluator=None, checkpoint=None):
     (root / "ignore_list.txt").write_text("0040\n0050\n9990\n")
     cfg = compose(["eval.repeats=2", "eval.swap_test=false", f"eval.batch_size={N_TEST}", *over])
     dm = StubData(root, cfg.data)
-    return evaluate(Disagreeing(), dm, evaluator, cfg, tmp_path / "out", progress=False, checkpoint=checkpoint)
+    return evaluate(model or Disagreeing(), dm, evaluator, cfg, tmp_path / "out", progress=False, checkpoint=checkpoint)
 
 
 def _model(res):
@@ -181,7 +181,8 @@ def _model(res):
 
 def test_a_prediction_is_scored_by_its_rotations_not_its_position_channels(tmp_path):
     spy = SpyEvaluator()
-    res = _stub_eval(tmp_path / "fk", evaluator=spy)
+    # reference rows with the model's seeds (2 repeats): Diversity's pairs are drawn per seed
+    res = _stub_eval(tmp_path / "fk", "eval.reference_repeats=2", evaluator=spy)
     model, real = _model(res), res["rows"][0]["metrics"]
     # the rotations are the ground truth's: every joint-position metric says so
     for k in ("MPJPE", "MPJPE_root", "PA_MPJPE", "M_MPJPE"):
@@ -206,6 +207,32 @@ def test_a_prediction_is_scored_by_its_rotations_not_its_position_channels(tmp_p
     for name in ("eval.md", "eval.csv"):
         assert "raw (" in (tmp_path / "raw" / "out" / name).read_text()
     assert "Scoring: fk (" in (tmp_path / "fk" / "out" / "eval.md").read_text()
+
+
+class Greedy(Disagreeing):
+    """Disagreeing, drawing ten times as much from the sampling generator (another sampler)."""
+
+    def generate(self, batch, generator=None, **kw):
+        torch.randn(10 * batch["motion"].numel(), generator=generator)
+        return super().generate(batch, generator=generator, **kw)
+
+
+def test_reference_rows_do_not_depend_on_the_model_scored(tmp_path):
+    """Real motion (its bootstrap), Random training motion (its picks) and Mean pose come out
+    the same for two models whose samplers draw differently from the repeat's generator."""
+    a = _stub_eval(tmp_path / "a", "eval.repeats=3", evaluator=SpyEvaluator())
+    b = _stub_eval(tmp_path / "b", "eval.repeats=3", evaluator=SpyEvaluator(), model=Greedy())
+    for row_a, row_b in zip(a["rows"][:3], b["rows"][:3]):
+        assert row_a["method"] == row_b["method"]
+        for k in ("FID", "Diversity", "APD", "R@1"):
+            assert row_a["metrics"][k] == row_b["metrics"][k], (row_a["method"], k)
+        assert row_a["metrics"]["FID"]["n"] == 10  # 3 repeats; the reference rows at least 10
+    assert _model(a)["FID"]["n"] == 3 and a["reference_repeats"] == 10
+    assert "3 repeats (reference rows 10)" in (tmp_path / "a" / "out" / "eval.md").read_text()
+    c = _stub_eval(tmp_path / "c", "eval.repeats=3", "eval.reference_repeats=4", evaluator=SpyEvaluator())
+    assert c["rows"][1]["metrics"]["FID"]["n"] == 4
+    with pytest.raises(EvaluationError, match="reference_repeats"):
+        _stub_eval(tmp_path / "d", "eval.reference_repeats=1")
 
 
 def test_the_table_names_protocol_scoring_checkpoint_and_the_ignore_list(tmp_path):

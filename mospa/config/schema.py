@@ -447,8 +447,11 @@ class EvalConfig:
     top_k: int = 3
     diversity_pairs: int = 64
     seed: int = 0
-    # The Real motion / Random training motion / Mean pose rows.
+    # The Real motion / Random training motion / Mean pose rows, and how many draws they get
+    # (null: repeats, at least 10; they need no sampling). They draw from their own seeds, so
+    # every model scored on one set gets the same reference rows.
     reference_rows: bool = True
+    reference_repeats: Optional[int] = None
     # Left/right swap test (one extra generation with ears swapped and SSL mirrored).
     swap_test: bool = True
     # Evaluate only the first N test clips (null: all).
