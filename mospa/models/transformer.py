@@ -72,17 +72,20 @@ class _DropoutAttention(torch.autograd.Function):
             keep_mask(m.shape, p, out=m)
             torch.mul(attn[i:j], m, out=dropped[i:j])
             torch.bmm(dropped[i:j], vf[i:j], out=out[i:j])
+        # For backward also out = P' V (before the 1 / (1 - p) scale): rowsum(P' * dP') with
+        # dP' = g V^T is rowsum(g * out), a (B H, Nq, D) product instead of a pass over the maps.
+        ctx.save_for_backward(qf, kt, vf, attn, dropped, out.clone())
         out.mul_(1.0 / (1.0 - p))
-        ctx.save_for_backward(qf, kt, vf, attn, dropped)
         ctx.p, ctx.scale, ctx.chunk, ctx.shape = p, scale, c, (b, h, nq, nk, d)
         return out.view(b, h, nq, d)
 
     @staticmethod
     def backward(ctx, grad_out: Tensor):
-        qf, kt, vf, attn, dropped = ctx.saved_tensors
+        qf, kt, vf, attn, dropped, raw = ctx.saved_tensors
         b, h, nq, nk, d = ctx.shape
         bh, c = b * h, ctx.chunk
         g = grad_out.reshape(bh, nq, d) * (1.0 / (1.0 - ctx.p))
+        rowsum = (g * raw).sum(-1, keepdim=True)  # rowsum(P' * dP'), see forward
         dq = torch.empty_like(qf)
         dk, dv = torch.empty_like(vf), torch.empty_like(vf)
         buf = attn.new_empty(c, nq, nk)
@@ -95,7 +98,7 @@ class _DropoutAttention(torch.autograd.Function):
             # grad wrt the scores: P * (dP - rowsum(P * dP)) with dP = keep * dP', and
             # P * dP = P' * dP'.
             t.mul_(dropped[i:j])
-            torch.addcmul(t, attn[i:j], t.sum(-1, keepdim=True), value=-1.0, out=s)
+            torch.addcmul(t, attn[i:j], rowsum[i:j], value=-1.0, out=s)
             torch.bmm(s, kt[i:j].transpose(1, 2), out=dq[i:j])
             torch.bmm(s.transpose(1, 2), qf[i:j], out=dk[i:j])
         dq.mul_(ctx.scale)  # dk = ds^T (q * scale) needs none: qf holds the scale
