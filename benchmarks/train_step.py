@@ -1,7 +1,7 @@
 """Training-step throughput: the denoiser's encoder implementations, Lightning against a plain
 loop, and sampling speed.
 
-    python benchmarks/train_step.py [--size demo,paper] [--batch-demo 16] [--batch-paper 8]
+    python benchmarks/train_step.py [--size demo,demo_filed,paper] [--batch-demo 16] [--batch-paper 8]
         [--steps 2] [--rounds 3] [--variants torch,fused,fused_attn0] [--profile]
         [--sections impl,lightning,sampling]
 
@@ -10,7 +10,8 @@ in-memory batches (random conditions and motion of the real shapes) with the ful
 step: MotionDiffusionModule's loss (noise, forward, losses with FK), backward, AdamW, EMA.
 The variants run interleaved, `--rounds` times `--steps` steps each after one warm-up step,
 and the table gives the median over rounds, so a busy shared machine slows them alike:
-- torch: `nn.TransformerEncoder` (model.impl=torch), the reference and the ratio's 1.0;
+- torch: `nn.TransformerEncoder` (model.impl=torch) and the joint-by-joint FK, the code as
+  issue 12 found it: the reference and the ratio's 1.0;
 - fused: `mospa.models.transformer` (model.impl=fused, the default), the same function;
 - fused_attn0: fused with model.attn_dropout=0 (the fused attention kernel in training; a
   different function: no dropout on the attention weights);
@@ -22,24 +23,42 @@ Section lightning: the same loss through Lightning's fit against the plain loop 
 Lightning costs), at the first size. Section sampling: the time to sample 8 s of motion at
 1000, 100 and 4 steps, as a real-time factor, at the first size.
 
-Measured (issue 12 item 3; 2 shared AMD EPYC cores, AVX2, torch 2.13 CPU, MKL; the machine was
-busy with other jobs, so only the in-run ratios mean much; two runs):
+Sizes (--size): demo (experiment=demo as it is), demo_filed (the demo's network as issue 12
+was filed: post-norm, dropout 0.1 on the attention weights too), paper (experiment=paper).
 
-| size | batch | impl | ratio, run 1 | ratio, run 2 |
+Measured (issue 12 item 3; 2 AMD EPYC cores, AVX2, torch 2.13 CPU, MKL, about 110 GFLOP/s
+sgemm on 2 threads; the machine otherwise idle; `python benchmarks/train_step.py`):
+
+| size | batch | impl | samples/s | ratio |
 |---|---|---|---|---|
-| demo | 16 | torch (reference) | 1.00x | 1.00x |
-| demo | 16 | fused (same function) | 2.01x | 1.93x |
-| demo | 16 | fused_attn0 | 2.99x | 2.38x |
-| paper | 8 | torch (reference) | 1.00x | 1.00x |
-| paper | 8 | fused (same function) | 1.00x (noisy) | 1.44x |
-| paper | 8 | fused_attn0 | 1.90x | 1.58x |
+| demo | 16 | torch (the code as filed) | 17.6 | 1.00x |
+| demo | 16 | fused (same function) | 24.5 | 1.39x |
+| demo_filed | 16 | torch (the code as filed) | 6.35 | 1.00x |
+| demo_filed | 16 | fused (same function) | 17.9 | **2.82x** |
+| demo_filed | 16 | fused_attn0 (no attention dropout) | 26.1 | 4.11x |
+| paper | 8 | torch (the code as filed) | 0.87 | 1.00x |
+| paper | 8 | fused (same function) | 1.90 | **2.18x** |
 
-Where a step goes (--profile, self CPU): torch spends 28-40% (demo) and 15-20% (paper) in the
-serial `bernoulli_` of the attention dropout, plus the math path's safe-softmax passes; fused
-removes that (the mask costs about a fifth of `bernoulli_`) and is left with the attention
-matmuls and softmax (demo) or the Linear layers (paper: mm + addmm about 60% of the step, at
-about the machine's sgemm rate, which is why paper size gains less). fused_bf16 ran 0.3x
-(no bf16 matrix units on this CPU) and fused_compile 1.0x after a 36-s first step (demo).
+What "fused" does, all the same function as the reference:
+- attention through the fused CPU kernel where there is no attention dropout, and a chunked
+  dropout attention with a fast mask where there is (`mospa.models.transformer`; it removed
+  `bernoulli_`, 28-40% of the demo step);
+- the last layer computes the T motion tokens only (`Encoder(x, last=T)`): nothing reads the
+  other 2T + 2 tokens' outputs (1.06x -> 1.48x at demo size, 1.54x -> 1.92x at paper size,
+  measured beside another job);
+- FK one tree level at a time (`Skeleton.fk_matrices`, 8 dependent steps instead of 24; the
+  reference variant runs the joint-by-joint loop as filed): about a third of FK's CPU time.
+
+Where it stops: the demo recipe as it is already trains without attention dropout (a learning
+choice, docs/learning.md), so its reference takes the fused kernel too, and the step is then
+mostly that kernel (about 60% of it at head dim 32: ~30 GFLOP of attention per step). At paper
+size the Linear layers run at about the machine's sgemm rate and are about half the step.
+Going by the demo's real training, as filed against now (different functions: the recipe
+changed for learning), 6.35 -> 24.5 samples/s is 3.9x. fused_bf16 ran 0.3x (no bf16 matrix units
+on this CPU) and fused_compile 1.0x after a 36-s first step (demo, last measured before these
+changes). In the same run Lightning's fit took 0.79x the plain loop's time over 4 steps (a
+short run: read it as "Lightning costs nothing measurable"), and sampling 8 s at demo size took
+15.6 s at 1000 steps, 1.5 s at 100 and 0.06 s at 4.
 """
 
 from __future__ import annotations

@@ -460,7 +460,10 @@ def evaluate(module, dm, evaluator, cfg, out: Path, progress: bool = True, evalu
             row["FID"] = next(iter(_scalar_dict(fid.compute()).values()))
         rows["Real motion"].append(row)
         pick = torch.randint(0, len(train_ds), (n,), generator=g).tolist()
-        rand_motion = score(metres(torch.stack([train_ds[i]["motion"] for i in pick])))
+        if hasattr(train_ds, "motion_window"):  # as the data holds it, not as augmented
+            rand_motion = score(torch.stack([torch.from_numpy(train_ds.motion_window(i)) for i in pick]))
+        else:
+            rand_motion = score(metres(torch.stack([train_ds[i]["motion"] for i in pick])))
         rows["Random training motion"].append(suite(rand_motion, seed))
         rows["Mean pose"].append(suite(mean_pose, seed))
     timings["metrics"] += time.perf_counter() - t0

@@ -148,3 +148,10 @@ def test_mirror_augment_serves_the_mirrored_window():
     half = WindowDataset([seq], [(0, 5)], 40, mirror=0.5)
     flips = [bool(np.allclose(half[0]["ssl"].numpy(), always["ssl"].numpy())) for _ in range(40)]
     assert 5 < sum(flips) < 35
+    # motion_window: the window as the data holds it, whatever the augmentation and stats
+    from mospa.data.motion import MotionStats
+
+    stats = MotionStats.from_vectors([seq.motion])
+    served = WindowDataset([seq], [(0, 5)], 40, stats, mirror=1.0, ssl_hold=1.0)
+    np.testing.assert_array_equal(served.motion_window(0), seq.motion[5:45])
+    assert not np.allclose(served[0]["motion"].numpy(), seq.motion[5:45], atol=1e-3)

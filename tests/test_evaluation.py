@@ -217,10 +217,28 @@ class Greedy(Disagreeing):
         return super().generate(batch, generator=generator, **kw)
 
 
-def test_reference_rows_do_not_depend_on_the_model_scored(tmp_path):
-    """Real motion (its bootstrap), Random training motion (its picks) and Mean pose come out
-    the same for two models whose samplers draw differently from the repeat's generator."""
+class MirroringData(StubData):
+    """StubData whose training windows are a WindowDataset that serves them mirrored at
+    random (data.mirror_augment), drawing from torch's global generator."""
+
+    def __init__(self, root, data_cfg):
+        super().__init__(root, data_cfg)
+        from mospa.data.datamodule import Sequence, WindowDataset
+
+        seqs = [Sequence(id=f"{i:03d}0", genre=i % 3, audio=np.zeros((2 * T_CLIP, 2), np.float32),
+                         ssl=np.ones((2 * T_CLIP, 3), np.float32), motion=m.motion)
+                for i, m in enumerate(self.splits["train"])]
+        self.datasets["train"] = WindowDataset(seqs, [(i, 0) for i in range(len(seqs))], T_CLIP, mirror=0.5)
+
+
+def test_reference_rows_do_not_depend_on_the_model_scored(tmp_path, monkeypatch):
+    """Real motion (its bootstrap), Random training motion (its picks, never mirrored by the
+    training augmentation) and Mean pose come out the same for two models whose samplers draw
+    differently from the repeat's generator, whatever torch's global generator holds."""
+    monkeypatch.setattr(f"{__name__}.StubData", MirroringData)
+    torch.manual_seed(1)
     a = _stub_eval(tmp_path / "a", "eval.repeats=3", evaluator=SpyEvaluator())
+    torch.manual_seed(2)
     b = _stub_eval(tmp_path / "b", "eval.repeats=3", evaluator=SpyEvaluator(), model=Greedy())
     for row_a, row_b in zip(a["rows"][:3], b["rows"][:3]):
         assert row_a["method"] == row_b["method"]

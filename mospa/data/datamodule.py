@@ -96,6 +96,12 @@ class WindowDataset(Dataset):
     def __len__(self) -> int:
         return len(self.windows)
 
+    def motion_window(self, i: int) -> np.ndarray:
+        """Window i's motion (length, 300) in metres as the data holds it: never mirrored or
+        normalised, whatever the augmentation (evaluation's Random training motion row)."""
+        si, start = self.windows[i]
+        return np.asarray(self.sequences[si].motion[start:start + self.length], dtype=np.float32)
+
     def __getitem__(self, i: int) -> dict[str, Any]:
         si, start = self.windows[i]
         s = self.sequences[si]
