@@ -20,7 +20,8 @@ scored on a set, ``eval.reference_repeats`` times: by default the repeats but at
 they cost no sampling):
 
 - **Real motion**: the test motion itself, a bootstrap resample of the test set per repeat
-  (its FID is the resampling floor, its R-precision what a perfect model would get);
+  (its FID is what resampling the real clips costs, not a floor: a model that nearly
+  reproduces each clip scores below it; its R-precision is what a perfect model would get);
 - **Random training motion**: for each test clip a random training window, whatever the audio;
 - **Mean pose**: the mean training frame, held still;
 - **model**: the checkpoint's samples.
