@@ -136,12 +136,13 @@ def serial_skeleton(skeleton):
             rotmats = rotmats.expand(*lead, 25, 3, 3)
             trans = trans.expand(*lead, 3)
             _, offsets = self._tensors_like(rotmats)
+            inner = {p for p in self.parents if p >= 0}  # leaves need no global rotation
             glob = [rotmats[..., 0, :, :]] + [None] * 24
             pos = [offsets[0] + trans]
             for j in range(1, 25):
                 gp = glob[self.parents[j]]
                 pos.append(pos[self.parents[j]] + (gp @ offsets[j].unsqueeze(-1)).squeeze(-1))
-                if return_global or j in self._inner:
+                if return_global or j in inner:
                     glob[j] = gp @ rotmats[..., j, :, :]
             joints = torch.stack(pos, dim=-2)
             return (joints, torch.stack(glob, dim=-3)) if return_global else joints

@@ -111,9 +111,6 @@ class Skeleton:
             )
         self._rest = rest.contiguous()
         self.parents: tuple[int, ...] = parents
-        # Joints that are somebody's parent: only their global rotations are needed for
-        # positions (leaves such as the wrists, feet, jaw and eyes are skipped).
-        self._inner = frozenset(p for p in parents if p >= 0)
         self._cache: dict[tuple[torch.device, torch.dtype], tuple[Tensor, Tensor]] = {}
         self._levels = _levels_of(parents)
         self._index_cache: dict[torch.device, tuple[list[tuple[int, int, Any]], Tensor, Tensor]] = {}
@@ -216,7 +213,7 @@ class Skeleton:
 
     def __getstate__(self) -> dict[str, Any]:
         # Device copies are a cache: never pickle them (DataLoader workers, checkpoints).
-        return {"_rest": self._rest, "parents": self.parents, "_inner": self._inner}
+        return {"_rest": self._rest, "parents": self.parents}
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
