@@ -26,7 +26,8 @@ space in which R-precision, FID and Diversity are measured.
 
 The embedding of both is the **last GRU layer's** final hidden states, forward then backward,
 concatenated (:func:`bigru_embedding`). The GRUs have no inter-layer dropout (the release
-gives none).
+gives none). On CPU with gradients they run through :func:`mospa.evaluator.gru.gru`, the same
+function with a cheaper backward (about 2x at the demo size); elsewhere through ``nn.GRU``.
 
 :func:`contrastive_loss` is the release's margin loss over all B x B pairs of a batch.
 """
@@ -38,6 +39,7 @@ from typing import Any, Mapping
 import torch
 from torch import Tensor, nn
 
+from mospa.evaluator.gru import gru as run_gru
 from mospa.models.embeddings import SinusoidalPositionalEncoding
 
 # Extra per-frame inputs of the audio encoder: unit source direction (3) + genre id (1).
@@ -124,7 +126,7 @@ class AudioEncoder(nn.Module):
         return torch.cat([x, unit_direction(ssl.to(x.dtype)), g], dim=-1)
 
     def forward(self, audio: Tensor, ssl: Tensor, genre: Tensor) -> Tensor:
-        _, h_n = self.gru(self.gru_input(audio, ssl, genre))
+        _, h_n = run_gru(self.gru, self.gru_input(audio, ssl, genre))
         return bigru_embedding(h_n)
 
 
@@ -213,7 +215,7 @@ class MotionEncoder(nn.Module):
         return self.transformer(self.pos(self.proj(motion)))
 
     def embed_features(self, h: Tensor) -> Tensor:
-        _, h_n = self.gru(h)
+        _, h_n = run_gru(self.gru, h)
         return bigru_embedding(h_n)
 
     def reconstruct(self, motion: Tensor) -> Tensor:
