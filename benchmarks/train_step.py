@@ -8,8 +8,10 @@ loop, and sampling speed.
 Implementations (the main table). Every variant trains a copy of the same weights on the same
 in-memory batches (random conditions and motion of the real shapes) with the full training
 step: MotionDiffusionModule's loss (noise, forward, losses with FK), backward, AdamW, EMA.
-The variants run interleaved, `--rounds` times `--steps` steps each after one warm-up step,
-and the table gives the median over rounds, so a busy shared machine slows them alike:
+The variants run interleaved, `--rounds` times `--steps` timed steps each, every round after
+one untimed step (so each variant runs in its own steady state, not in the heap the variant
+before it left), and the table gives the median over rounds, so a busy shared machine slows
+them alike:
 - torch: `nn.TransformerEncoder` (model.impl=torch) and the joint-by-joint FK, the code as
   issue 12 found it: the reference and the ratio's 1.0;
 - fused: `mospa.models.transformer` (model.impl=fused, the default), the same function;
@@ -200,6 +202,10 @@ def bench_impls(size: str, names: list[str], batch: int, steps: int, rounds: int
         warm[tr.name] = time.perf_counter() - t0
     for r in range(rounds):
         for tr in trainees:
+            # One untimed step first: a step right after another variant's runs in the heap that
+            # variant left (its freed blocks returned to the OS), which cost the next variant's
+            # first step up to 0.2 s of page faults at demo size; a training run never switches.
+            tr.step(data[(r + 1) % len(data)])
             t0 = time.perf_counter()
             for i in range(steps):
                 tr.step(data[(r * steps + i) % len(data)])

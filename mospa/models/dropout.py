@@ -80,14 +80,16 @@ def _fill(flat: Tensor, start: int, seed: int, p: float) -> None:
     u = rng.bit_generator.random_raw((n + 7) // 8).view(np.uint8)[:n]
     k, f = divmod(p * 256.0, 1.0)
     k = int(k)
-    if piece.dtype in (torch.float32, torch.float64, torch.bool, torch.uint8):
-        np.greater(u, k, out=piece.numpy(), casting="unsafe")  # one pass, no temporaries
-    else:  # (bf16/fp16: numpy has no such dtype)
-        piece.copy_(torch.from_numpy(np.greater(u, k)))
     ties = np.flatnonzero(u == k)
-    if ties.size:
-        keep = torch.from_numpy(rng.random(ties.size) >= f)
-        piece[torch.from_numpy(ties)] = keep.to(piece.dtype)
+    keep_ties = rng.random(ties.size) >= f
+    if piece.dtype in (torch.float32, torch.float64, torch.bool, torch.uint8):
+        view = piece.numpy()
+        np.greater(u, k, out=view, casting="unsafe")  # one pass, no temporaries
+        view[ties] = keep_ties
+    else:  # (bf16/fp16: numpy has no such dtype)
+        mask = np.greater(u, k)
+        mask[ties] = keep_ties
+        piece.copy_(torch.from_numpy(mask))
 
 
 class Dropout(nn.Dropout):

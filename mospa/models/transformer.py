@@ -57,48 +57,51 @@ class _DropoutAttention(torch.autograd.Function):
         vf = v.reshape(bh, nk, d)
         c = max(1, min(bh, _CHUNK_ELEMENTS // (nq * nk)))
         # For backward: the softmax weights P and the weights after dropout P' = P * keep
-        # (enough for it: P * (keep * dP') = P' * dP'). The 0/1 mask is a float: multiplying
+        # (enough for it: P * (keep * dP') = P' * dP'), one tensor per chunk of heads: a map
+        # over 32 MB comes from a fresh mmap every step (glibc's largest heap block), and its
+        # page faults cost about 4x writing it (0.05 s for the demo's 133 MB maps), while
+        # chunk-sized blocks are reused from the heap. The 0/1 mask is a float: multiplying
         # by it is several times faster on CPU than masked_fill with a bool one.
-        attn = q.new_empty(bh, nq, nk)
-        dropped = q.new_empty(bh, nq, nk)
         out = q.new_empty(bh, nq, d)
-        buf = q.new_empty(c, nq, nk)
         keep = q.new_empty(c, nq, nk)
+        attn, dropped = [], []
         for i in range(0, bh, c):
             j = min(i + c, bh)
-            s, m = buf[: j - i], keep[: j - i]
+            s, m = q.new_empty(j - i, nq, nk), keep[: j - i]
             torch.bmm(qf[i:j], kt[i:j], out=s)
-            torch.ops.aten._softmax.out(s, -1, False, out=attn[i:j])
+            torch.ops.aten._softmax.out(s, -1, False, out=s)
             keep_mask(m.shape, p, out=m)
-            torch.mul(attn[i:j], m, out=dropped[i:j])
-            torch.bmm(dropped[i:j], vf[i:j], out=out[i:j])
+            attn.append(s)
+            dropped.append(torch.mul(s, m))
+            torch.bmm(dropped[-1], vf[i:j], out=out[i:j])
         # For backward also out = P' V (before the 1 / (1 - p) scale): rowsum(P' * dP') with
         # dP' = g V^T is rowsum(g * out), a (B H, Nq, D) product instead of a pass over the maps.
-        ctx.save_for_backward(qf, kt, vf, attn, dropped, out.clone())
+        ctx.save_for_backward(qf, kt, vf, out.clone(), *attn, *dropped)
         out.mul_(1.0 / (1.0 - p))
         ctx.p, ctx.scale, ctx.chunk, ctx.shape = p, scale, c, (b, h, nq, nk, d)
         return out.view(b, h, nq, d)
 
     @staticmethod
     def backward(ctx, grad_out: Tensor):
-        qf, kt, vf, attn, dropped, raw = ctx.saved_tensors
+        qf, kt, vf, raw, *maps = ctx.saved_tensors
+        attn, dropped = maps[: len(maps) // 2], maps[len(maps) // 2:]
         b, h, nq, nk, d = ctx.shape
         bh, c = b * h, ctx.chunk
         g = grad_out.reshape(bh, nq, d) * (1.0 / (1.0 - ctx.p))
         rowsum = (g * raw).sum(-1, keepdim=True)  # rowsum(P' * dP'), see forward
         dq = torch.empty_like(qf)
         dk, dv = torch.empty_like(vf), torch.empty_like(vf)
-        buf = attn.new_empty(c, nq, nk)
-        buf2 = attn.new_empty(c, nq, nk)
-        for i in range(0, bh, c):
+        buf = qf.new_empty(c, nq, nk)
+        buf2 = qf.new_empty(c, nq, nk)
+        for n, i in enumerate(range(0, bh, c)):
             j = min(i + c, bh)
             s, t = buf[: j - i], buf2[: j - i]
-            torch.bmm(dropped[i:j].transpose(1, 2), g[i:j], out=dv[i:j])
+            torch.bmm(dropped[n].transpose(1, 2), g[i:j], out=dv[i:j])
             torch.bmm(g[i:j], vf[i:j].transpose(1, 2), out=t)  # grad wrt P'
             # grad wrt the scores: P * (dP - rowsum(P * dP)) with dP = keep * dP', and
             # P * dP = P' * dP'.
-            t.mul_(dropped[i:j])
-            torch.addcmul(t, attn[i:j], rowsum[i:j], value=-1.0, out=s)
+            t.mul_(dropped[n])
+            torch.addcmul(t, attn[n], rowsum[i:j], value=-1.0, out=s)
             torch.bmm(s, kt[i:j].transpose(1, 2), out=dq[i:j])
             torch.bmm(s.transpose(1, 2), qf[i:j], out=dk[i:j])
         dq.mul_(ctx.scale)  # dk = ds^T (q * scale) needs none: qf holds the scale
