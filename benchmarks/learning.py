@@ -1,8 +1,8 @@
 """Learning benchmark: does a model trained here turn toward the sound on clips it never saw?
 
     python benchmarks/learning.py [--seed 4242] [--sequences 300] [--steps 495 | --minutes M]
-        [--models mospa,edge] [--sample-steps 4,50] [--ssl gt,world] [--repeats 3] [--out DIR]
-        [key=value ...]
+        [--models mospa,edge] [--sample-steps 4,50] [--ssl gt,world] [--repeats 3]
+        [--reference-repeats 30] [--out DIR] [key=value ...]
 
 1. **data**: a synthetic set made with ``--seed`` (default 4242, a seed no test uses) of
    ``--sequences`` sequences (8:1:1 split), and its feature cache;
@@ -17,7 +17,10 @@
    loop closed by the model (`mospa.world`; no ground-truth track given);
 4. **eval**: at the first sampler setting, `mospa eval`'s table with the Real motion, Random
    training motion and Mean pose rows (FID, R-precision, Diversity with 95% intervals over
-   ``--repeats``), with an evaluator trained once on this set's train + val splits.
+   ``--repeats``; the reference rows over ``--reference-repeats`` draws, default 30: they cost
+   no sampling, and at 10 draws the Random row's interval was 3.91 +/- 1.81 on the seed-4242
+   set, about as wide as the gap to a model's FID), with an evaluator trained once on this
+   set's train + val splits.
 
 One table is printed (a row per model and sampler setting), the same as JSON in
 ``--out/learning.json``, and the time of every phase.
@@ -88,6 +91,8 @@ def main(argv=None) -> int:
     p.add_argument("--models", default="mospa", help="comma-separated model= choices (mospa, edge, popdg)")
     p.add_argument("--sample-steps", default="4,50", help="comma-separated sampler step counts")
     p.add_argument("--repeats", type=int, default=3, help="repeats of the embedding metrics")
+    p.add_argument("--reference-repeats", type=int, default=30,
+                   help="draws of the Real / Random / Mean reference rows (eval.reference_repeats)")
     p.add_argument("--no-eval", action="store_true", help="skip the evaluator metrics (FID, R-precision)")
     p.add_argument("--data", type=Path, default=None, help="synthetic data folder (default OUT/data-SEED-N)")
     p.add_argument("--out", type=Path, default=Path("outputs/learning"))
@@ -151,6 +156,7 @@ def main(argv=None) -> int:
                     t = time.perf_counter()
                 ecfg = module.cfg.copy()
                 ecfg.eval.repeats = args.repeats
+                ecfg.eval.reference_repeats = args.reference_repeats
                 ecfg.eval.steps = st
                 ecfg.eval.swap_test = False
                 res = evaluate(module, dm, evaluator, ecfg, run_dir / f"eval-{st}", progress=False, evaluator_dm=edm)
