@@ -33,18 +33,26 @@ sgemm on 2 threads; the machine otherwise idle; `python benchmarks/train_step.py
 
 | size | batch | impl | samples/s | ratio |
 |---|---|---|---|---|
-| demo | 16 | torch (the code as filed) | 17.6 | 1.00x |
-| demo | 16 | fused (same function) | 24.5 | 1.39x |
-| demo_filed | 16 | torch (the code as filed) | 6.35 | 1.00x |
-| demo_filed | 16 | fused (same function) | 17.9 | **2.82x** |
-| demo_filed | 16 | fused_attn0 (no attention dropout) | 26.1 | 4.11x |
-| paper | 8 | torch (the code as filed) | 0.87 | 1.00x |
-| paper | 8 | fused (same function) | 1.90 | **2.18x** |
+| demo | 16 | torch (the code as filed) | 20.7 | 1.00x |
+| demo | 16 | fused (same function) | 30.7 | 1.48x |
+| demo_filed | 16 | torch (the code as filed) | 7.26 | 1.00x |
+| demo_filed | 16 | fused (same function) | 22.8 | **3.14x** |
+| demo_filed | 16 | fused_attn0 (no attention dropout) | 29.8 | 4.10x |
+| paper | 8 | torch (the code as filed) | 1.02 | 1.00x |
+| paper | 8 | fused (same function) | 2.08 | **2.04x** |
+
+The machine's speed drifts by up to 30% within a day (the same run earlier gave demo_filed
+6.07 -> 18.1, 2.98x, and paper 1.92x); the ratio, measured interleaved, moves less: four runs
+of demo_filed on one day gave 2.93x, 2.98x, 3.06x and 3.14x.
 
 What "fused" does, all the same function as the reference:
 - attention through the fused CPU kernel where there is no attention dropout, and a chunked
   dropout attention with a fast mask where there is (`mospa.models.transformer`; it removed
   `bernoulli_`, 28-40% of the demo step);
+- the dropout attention saves its maps one tensor per chunk of heads: a tensor over 32 MB
+  comes from a fresh mmap on every allocation (glibc's largest heap block), and the page
+  faults of the demo's two 133 MB maps per layer cost more than writing them (2.82x -> about
+  3x at demo_filed size);
 - the last layer computes the T motion tokens only (`Encoder(x, last=T)`): nothing reads the
   other 2T + 2 tokens' outputs (1.06x -> 1.48x at demo size, 1.54x -> 1.92x at paper size,
   measured beside another job);
@@ -53,14 +61,16 @@ What "fused" does, all the same function as the reference:
 
 Where it stops: the demo recipe as it is already trains without attention dropout (a learning
 choice, docs/learning.md), so its reference takes the fused kernel too, and the step is then
-mostly that kernel (about 60% of it at head dim 32: ~30 GFLOP of attention per step). At paper
-size the Linear layers run at about the machine's sgemm rate and are about half the step.
-Going by the demo's real training, as filed against now (different functions: the recipe
-changed for learning), 6.35 -> 24.5 samples/s is 3.9x. fused_bf16 ran 0.3x (no bf16 matrix units
-on this CPU) and fused_compile 1.0x after a 36-s first step (demo, last measured before these
-changes). In the same run Lightning's fit took 0.79x the plain loop's time over 4 steps (a
-short run: read it as "Lightning costs nothing measurable"), and sampling 8 s at demo size took
-15.6 s at 1000 steps, 1.5 s at 100 and 0.06 s at 4.
+mostly that kernel (about 60% of it at head dim 32: ~30 GFLOP of attention per step). With
+attention dropout (demo_filed) the attention's six batched products run at about 38 GFLOP/s
+(two of them have an inner dimension of 32) and the mask draw is about 6% of the step. At
+paper size the Linear layers run at about the machine's sgemm rate and are about half the
+step. Going by the demo's real training, as filed against now (different functions: the recipe
+changed for learning), 6.35 -> 24.5 samples/s was 3.9x on the previous day's machine.
+fused_bf16 ran 0.3x (no bf16 matrix units on this CPU) and fused_compile 1.0x after a 36-s
+first step (demo, last measured before these changes). In the same run Lightning's fit took
+1.06x the plain loop's time over 4 steps (a short run: read it as "Lightning costs little"),
+and sampling 8 s at demo size took 14.5 s at 1000 steps, 1.3 s at 100 and 0.05 s at 4.
 """
 
 from __future__ import annotations

@@ -83,3 +83,14 @@ def test_encoders_give_the_nn_gru_embedding_and_gradients():
             assert a is None
         else:
             torch.testing.assert_close(a, b, rtol=0, atol=1e-10)
+
+
+def test_gru_input_without_gradient_still_trains_the_weights():
+    # After the evaluator's front is frozen its GRU input needs no gradient: only the weights get one.
+    torch.manual_seed(2)
+    m = nn.GRU(4, 3, batch_first=True, bidirectional=True).double()
+    x = torch.randn(2, 7, 4, dtype=torch.double)
+    got = torch.autograd.grad(gru(m, x)[1].sum(), list(m.parameters()))
+    want = torch.autograd.grad(m(x)[1].sum(), list(m.parameters()))
+    for a, b in zip(got, want):
+        torch.testing.assert_close(a, b, rtol=0, atol=1e-10)

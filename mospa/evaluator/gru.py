@@ -5,9 +5,10 @@ and direction), so the evaluator's backward runs thousands of tiny ops: at the d
 16, 240 frames, hidden 64) it was 85% of an evaluator step. :func:`gru` computes the same
 function with one :class:`torch.autograd.Function` per layer:
 
-- **forward**: ``nn.GRU``'s own C++ loop runs without autograd; every gate is then recomputed
-  from its hidden states in one batched product over all frames (the recurrence needs
-  ``h[t-1]``, which is known once the loop has run);
+- **forward**: the input projections of every frame in one batched product, then the
+  recurrence without autograd, both directions in one batched product a frame, keeping each
+  frame's gates for the backward (as fast as ``nn.GRU``'s own C++ loop run twice, once per
+  direction, followed by a recomputation of the gates; measured, and simpler);
 - **backward**: the gradient reaching ``h[t-1]`` is linear in the one reaching ``h[t]``, with
   per-frame coefficients that are all known after the forward, so the loop over frames is a
   multiply, an add and one batched product (both directions together) a frame; the weight
@@ -107,8 +108,10 @@ class _GRULayer(torch.autograd.Function):
         d_w_ih = torch.bmm(dgi.transpose(1, 2), flat(xs))
         d_w_hh = torch.bmm(dgh.transpose(1, 2), flat(prev))
         d_b_ih, d_b_hh = dgi.sum(1), dgh.sum(1)
-        dxs = torch.bmm(dgi, w_ih).view(d, bsz, steps, -1)
-        dx = dxs[0] if d == 1 else dxs[0] + dxs[1].flip(1)
+        dx = None
+        if ctx.needs_input_grad[0]:  # (not after the evaluator's front is frozen)
+            dxs = torch.bmm(dgi, w_ih).view(d, bsz, steps, -1)
+            dx = dxs[0] if d == 1 else dxs[0] + dxs[1].flip(1)
         return dx, d_h0, d_w_ih, d_w_hh, d_b_ih, d_b_hh
 
 

@@ -14,8 +14,9 @@ What is different is only how attention runs:
   with each attention weight independently zeroed with probability p and the rest scaled by
   1 / (1 - p) (what the math path of `scaled_dot_product_attention` computes; PyTorch's CPU
   flash kernel has no dropout). It runs over a few heads at a time so the maps stay in cache,
-  and draws the mask with `mospa.models.dropout.keep_mask` instead of the serial `bernoulli_`
-  (the same distribution, to within 2^-33);
+  saves them for backward one tensor per chunk (a tensor over 32 MB is a fresh mmap, page
+  faults and all, every step), and draws the mask with `mospa.models.dropout.keep_mask`
+  instead of the serial `bernoulli_` (the same distribution, to within 2^-33);
 - on other devices with p > 0: `F.scaled_dot_product_attention(dropout_p=p)` (CUDA's fused
   kernels support dropout).
 
