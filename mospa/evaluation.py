@@ -16,7 +16,7 @@ motion); the table reports the mean over repeats and a 95% t-interval
 at once.
 
 Rows that make the table mean something (drawn from their own seeds, the same for every model
-scored on a set, ``eval.reference_repeats`` times: by default the repeats but at least 10, as
+scored on a set, ``eval.reference_repeats`` times: by default the repeats but at least 30, as
 they cost no sampling):
 
 - **Real motion**: the test motion itself, a bootstrap resample of the test set per repeat
@@ -101,13 +101,39 @@ class MetricSuite:
         self.floor, self.floor_source = floor_of(cfg, positions_from_vector(test["motion"].double()), floor)
 
     def __call__(self, motion: Tensor, seed: int, motion_emb: Tensor | None = None) -> dict[str, float]:
+        if self.evaluator is not None and motion_emb is None:
+            motion_emb = self.encode(motion)
+        return {**self.fixed(motion, motion_emb), **self.seeded(motion_emb, seed)}
+
+    def seeded(self, motion_emb: Tensor | None, seed: int) -> dict[str, float]:
+        """The metrics that draw with ``seed``: R-precision's pools and Diversity's pairs (none
+        without an evaluator)."""
+        from mospa.metrics import Diversity, RPrecision
+
+        if self.evaluator is None:
+            return {}
+        e = self.cfg.eval
+        out: dict[str, float] = {}
+        n = motion_emb.shape[0]
+        pool = min(e.pool_size, n)
+        if pool > e.top_k:
+            rp = RPrecision(top_k=e.top_k, protocol=e.rprecision, pool_size=pool, repeats=1, seed=seed)
+            rp.update(self.audio_emb, motion_emb)
+            out.update({k: v for k, v in _scalar_dict(rp.compute()).items()
+                        if k.startswith("R@") and not k.endswith("_all")})
+        dv = Diversity(pairs=min(e.diversity_pairs, n), repeats=1, seed=seed)
+        dv.update(motion_emb)
+        out["Diversity"] = _scalar_dict(dv.compute())["diversity"]
+        return out
+
+    def fixed(self, motion: Tensor, motion_emb: Tensor | None = None) -> dict[str, float]:
+        """Every metric that is a function of the motion alone (FID from its embedding, when
+        there is an evaluator): the same for every draw of a row whose motion does not change."""
         from mospa.data.motion import positions_from_vector
         from mospa.metrics import (
-            APD, MPJPE, PFC, ApproachAgreement, Diversity, FacingError, FootSkating, FrechetDistance,
-            PenetrationFloating, RPrecision,
+            APD, MPJPE, PFC, ApproachAgreement, FacingError, FootSkating, FrechetDistance, PenetrationFloating,
         )
 
-        e = self.cfg.eval
         out: dict[str, float] = {}
         joints = positions_from_vector(motion.double())
         gt_joints = positions_from_vector(self.test["motion"].double())
@@ -118,16 +144,6 @@ class MetricSuite:
             fid.update(self.real_emb, real=True)
             fid.update(motion_emb, real=False)
             out["FID"] = next(iter(_scalar_dict(fid.compute()).values()))
-            n = motion_emb.shape[0]
-            pool = min(e.pool_size, n)
-            if pool > e.top_k:
-                rp = RPrecision(top_k=e.top_k, protocol=e.rprecision, pool_size=pool, repeats=1, seed=seed)
-                rp.update(self.audio_emb, motion_emb)
-                out.update({k: v for k, v in _scalar_dict(rp.compute()).items()
-                            if k.startswith("R@") and not k.endswith("_all")})
-            dv = Diversity(pairs=min(e.diversity_pairs, n), repeats=1, seed=seed)
-            dv.update(motion_emb)
-            out["Diversity"] = _scalar_dict(dv.compute())["diversity"]
         apd = APD()
         apd.update(joints)
         out["APD"] = next(iter(_scalar_dict(apd.compute()).values()))
@@ -318,14 +334,16 @@ def _scoring_skeleton(module, cfg):
 
 def reference_repeats(e) -> int:
     """Draws of the reference rows: eval.reference_repeats, or null = eval.repeats but at
-    least 10 (with 3, the Random row's FID was 1.3 ± 3.7 with one model's draws and 6.5 ± 1.4
-    with another's on the same set)."""
+    least 30 (with 3, the Random row's FID was 1.3 ± 3.7 with one model's draws and 6.5 ± 1.4
+    with another's on the same set; with 10, 3.91 ± 1.81 on the learning benchmark's set, as
+    wide as the gap to a model's FID; 30 gave 4.46 ± 1.04). A draw costs a fraction of a
+    second: only the Random row's suite runs whole, the others' seeded metrics alone."""
     value = e.get("reference_repeats")
     if value is None:
-        return max(int(e.repeats), 10)
+        return max(int(e.repeats), 30)
     if isinstance(value, bool) or int(value) != value or value < 2:
         raise EvaluationError(f"eval.reference_repeats={value!r}: give an integer >= 2 (a 95% interval needs two "
-                              f"draws), or null for eval.repeats but at least 10")
+                              f"draws), or null for eval.repeats but at least 30")
     return int(value)
 
 
@@ -443,7 +461,14 @@ def evaluate(module, dm, evaluator, cfg, out: Path, progress: bool = True, evalu
                 positions_from_vector(motion.double()), positions_from_vector(test["motion"].double()), test["ssl"],
                 mirrored_joints=positions_from_vector(flipped.double()))["swap_mirror"]
     t0 = time.perf_counter()
-    for r in range(reference_repeats(e) if e.reference_rows else 0):
+    draws = reference_repeats(e) if e.reference_rows else 0
+    if draws:
+        # The Real and Mean pose rows score the same motion in every draw: what does not draw
+        # with the seed is computed once (the same numbers as recomputing it each draw).
+        mean_emb = suite.encode(mean_pose) if evaluator is not None else None
+        real_fixed = suite.fixed(test["motion"], real_emb)
+        mean_fixed = suite.fixed(mean_pose, mean_emb)
+    for r in range(draws):
         # Their own draws from each repeat's seed: the reference rows are the same whatever
         # model is scored (its sampler consumes the sampling generator as it pleases), so two
         # models' tables on one set share their Real / Random / Mean rows. They cost no
@@ -451,7 +476,7 @@ def evaluate(module, dm, evaluator, cfg, out: Path, progress: bool = True, evalu
         seed = int(e.seed) + r
         g = torch.Generator().manual_seed(seed)
         idx = torch.randint(0, n, (n,), generator=g)
-        row = suite(test["motion"], seed, real_emb)
+        row = {**real_fixed, **suite.seeded(real_emb, seed)}
         if evaluator is not None:  # FID of a bootstrap resample against the test set
             from mospa.metrics import FrechetDistance
 
@@ -466,7 +491,7 @@ def evaluate(module, dm, evaluator, cfg, out: Path, progress: bool = True, evalu
         else:
             rand_motion = score(metres(torch.stack([train_ds[i]["motion"] for i in pick])))
         rows["Random training motion"].append(suite(rand_motion, seed))
-        rows["Mean pose"].append(suite(mean_pose, seed))
+        rows["Mean pose"].append({**mean_fixed, **suite.seeded(mean_emb, seed)})
     timings["metrics"] += time.perf_counter() - t0
     result_rows = []
     for name in ("Real motion", "Random training motion", "Mean pose", "model"):

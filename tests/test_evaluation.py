@@ -244,13 +244,44 @@ def test_reference_rows_do_not_depend_on_the_model_scored(tmp_path, monkeypatch)
         assert row_a["method"] == row_b["method"]
         for k in ("FID", "Diversity", "APD", "R@1"):
             assert row_a["metrics"][k] == row_b["metrics"][k], (row_a["method"], k)
-        assert row_a["metrics"]["FID"]["n"] == 10  # 3 repeats; the reference rows at least 10
-    assert _model(a)["FID"]["n"] == 3 and a["reference_repeats"] == 10
-    assert "3 repeats (reference rows 10)" in (tmp_path / "a" / "out" / "eval.md").read_text()
+        assert row_a["metrics"]["FID"]["n"] == 30  # 3 repeats; the reference rows at least 30
+    assert _model(a)["FID"]["n"] == 3 and a["reference_repeats"] == 30
+    assert "3 repeats (reference rows 30)" in (tmp_path / "a" / "out" / "eval.md").read_text()
     c = _stub_eval(tmp_path / "c", "eval.repeats=3", "eval.reference_repeats=4", evaluator=SpyEvaluator())
     assert c["rows"][1]["metrics"]["FID"]["n"] == 4
     with pytest.raises(EvaluationError, match="reference_repeats"):
         _stub_eval(tmp_path / "d", "eval.reference_repeats=1")
+
+
+def test_reference_rows_equal_the_whole_suite_run_per_draw(tmp_path, monkeypatch):
+    """The Real motion row computes what does not draw with the seed once: every one of its
+    metrics but the bootstrap FID is the mean over draws of the whole suite run per draw."""
+    made = []
+    init = MetricSuite.__init__
+
+    def spy_init(self, *a, **k):
+        init(self, *a, **k)
+        made.append(self)
+
+    monkeypatch.setattr(MetricSuite, "__init__", spy_init)
+    res = _stub_eval(tmp_path, "eval.repeats=2", "eval.reference_repeats=3", evaluator=SpyEvaluator())
+    suite = made[0]
+    real = res["rows"][0]
+    assert real["method"] == "Real motion"
+    seed0 = int(compose([]).eval.seed)
+    per_draw = [suite(suite.test["motion"], seed0 + r, suite.real_emb) for r in range(3)]
+    assert {"R@1", "Diversity", "APD", "MPJPE", "foot_skating"} <= set(per_draw[0])
+    for k in per_draw[0]:
+        if k == "FID":  # the row's FID is a bootstrap resample's, not the suite's
+            continue
+        if not np.isfinite(per_draw[0][k]):  # (no turning clip here: turn rates are NaN, left out)
+            assert k not in real["metrics"], k
+            continue
+        want = float(np.mean([d[k] for d in per_draw]))
+        assert real["metrics"][k]["mean"] == pytest.approx(want, rel=1e-12, abs=1e-12), k
+        assert real["metrics"][k]["n"] == 3, k
+    # the seeded metrics do draw: Diversity differs between draws of the same motion
+    assert len({d["Diversity"] for d in per_draw}) > 1
 
 
 def test_the_table_names_protocol_scoring_checkpoint_and_the_ignore_list(tmp_path):

@@ -448,7 +448,7 @@ class EvalConfig:
     diversity_pairs: int = 64
     seed: int = 0
     # The Real motion / Random training motion / Mean pose rows, and how many draws they get
-    # (null: repeats, at least 10; they need no sampling). They draw from their own seeds, so
+    # (null: repeats, at least 30; they need no sampling). They draw from their own seeds, so
     # every model scored on one set gets the same reference rows.
     reference_rows: bool = True
     reference_repeats: Optional[int] = None
