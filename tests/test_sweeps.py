@@ -352,7 +352,7 @@ def _runs(sweep_dir: Path) -> dict[int, Path]:
 def test_runner_runs_in_parallel_pins_gpus_and_resumes(fake_sweep, monkeypatch, capsys):
     f, markers, sweep_dir = fake_sweep
     monkeypatch.setenv("FAKE_SLEEP", "0.6")
-    assert sweep_run_command(f, workers=2, gpus="0,1", out=sweep_dir.parent) == 0
+    assert sweep_run_command(f, any_program=True, workers=2, gpus="0,1", out=sweep_dir.parent) == 0
     out = capsys.readouterr().out
     runs = _runs(sweep_dir)
     assert len({p.name for p in runs.values()}) == 3
@@ -372,7 +372,7 @@ def test_runner_runs_in_parallel_pins_gpus_and_resumes(fake_sweep, monkeypatch, 
 
     # the same command again: everything is done, nothing runs
     monkeypatch.setenv("FAKE_SLEEP", "0")
-    assert sweep_run_command(f, workers=2, out=sweep_dir.parent) == 0
+    assert sweep_run_command(f, any_program=True, workers=2, out=sweep_dir.parent) == 0
     assert "0 done, 0 failed, 3 skipped" in capsys.readouterr().out
     assert all(len(_calls(p)) == 1 for p in runs.values())
 
@@ -380,7 +380,7 @@ def test_runner_runs_in_parallel_pins_gpus_and_resumes(fake_sweep, monkeypatch, 
 def test_crash_is_retried_on_rerun_with_resume_and_only_it(fake_sweep, capsys):
     f, markers, sweep_dir = fake_sweep
     (markers / "crash_once_40").write_text("")
-    assert sweep_run_command(f, workers=2, out=sweep_dir.parent, retries=0) == 1
+    assert sweep_run_command(f, any_program=True, workers=2, out=sweep_dir.parent, retries=0) == 1
     out = capsys.readouterr().out
     runs = _runs(sweep_dir)
     crashed = runs[40]
@@ -390,7 +390,7 @@ def test_crash_is_retried_on_rerun_with_resume_and_only_it(fake_sweep, capsys):
     assert crashed.name in out and "CRASH-ONCE: simulated crash half way" in out  # its log tail
     assert "2 done, 1 failed" in out
 
-    assert sweep_run_command(f, workers=2, out=sweep_dir.parent) == 0
+    assert sweep_run_command(f, any_program=True, workers=2, out=sweep_dir.parent) == 0
     out = capsys.readouterr().out
     assert "1 done, 0 failed, 2 skipped" in out
     st = json.loads((crashed / "status.json").read_text())
@@ -406,7 +406,7 @@ def test_crash_is_retried_on_rerun_with_resume_and_only_it(fake_sweep, capsys):
 def test_a_crashing_run_does_not_stop_the_others(fake_sweep, capsys):
     f, markers, sweep_dir = fake_sweep
     (markers / "crash_always_32").write_text("")
-    assert sweep_run_command(f, workers=1, out=sweep_dir.parent, retries=1) == 1
+    assert sweep_run_command(f, any_program=True, workers=1, out=sweep_dir.parent, retries=1) == 1
     out = capsys.readouterr().out
     runs = _runs(sweep_dir)
     st = json.loads((runs[32] / "status.json").read_text())
@@ -426,7 +426,7 @@ def test_a_run_killed_half_way_is_finished_on_the_rerun(fake_sweep, tmp_path):
     f, markers, sweep_dir = fake_sweep
     (markers / "hang_48").write_text("")
     code = (f"import sys; from mospa.sweeps import sweep_run_command; "
-            f"sys.exit(sweep_run_command({str(f)!r}, workers=3, out={str(sweep_dir.parent)!r}))")
+            f"sys.exit(sweep_run_command({str(f)!r}, any_program=True, workers=3, out={str(sweep_dir.parent)!r}))")
     runner = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         deadline = time.time() + 30
@@ -454,7 +454,7 @@ def test_a_run_killed_half_way_is_finished_on_the_rerun(fake_sweep, tmp_path):
     st = json.loads((runs[48] / "status.json").read_text())
     assert st["state"] == "failed" and st["error"] == "interrupted" and not (runs[48] / "eval.json").exists()
 
-    assert sweep_run_command(f, workers=2, out=sweep_dir.parent) == 0
+    assert sweep_run_command(f, any_program=True, workers=2, out=sweep_dir.parent) == 0
     st = json.loads((runs[48] / "status.json").read_text())
     assert st["state"] == "done" and st["attempts"] == 2
     assert _calls(runs[48])[-1]["args"]["train.resume"] == "last"
@@ -463,7 +463,7 @@ def test_a_run_killed_half_way_is_finished_on_the_rerun(fake_sweep, tmp_path):
 
 def test_report_marks_the_best_and_plots(fake_sweep, capsys):
     f, markers, sweep_dir = fake_sweep
-    assert sweep_run_command(f, workers=2, out=sweep_dir.parent) == 0
+    assert sweep_run_command(f, any_program=True, workers=2, out=sweep_dir.parent) == 0
     runs = _runs(sweep_dir)
     capsys.readouterr()
     assert sweep_report_command(sweep_dir) == 0
@@ -599,13 +599,13 @@ def test_a_search_trains_ranks_on_validation_and_scores_the_test_split_once(tmp_
                        "optim.lr": {"distribution": "log_uniform_values", "min": 1.0e-5, "max": 1.0e-3}},
     }, sort_keys=False))
     out = tmp_path / "out"
-    assert sweep_run_command(f, out=out) == 0  # done without eval.json: the val metric is there
+    assert sweep_run_command(f, any_program=True, out=out) == 0  # done without eval.json: the val metric is there
     d = out / "search"
     man = json.loads((d / "sweep.json").read_text())
     lrs = {r["id"]: r["params"]["optim.lr"] for r in man["runs"]}
     chosen = min(lrs, key=lrs.get)  # val/FID = 1000 lr, the last logged value
     assert not any((d / i / "eval.json").exists() for i in lrs)
-    assert sweep_run_command(f, out=out) == 0 and "3 done before" in capsys.readouterr().out
+    assert sweep_run_command(f, any_program=True, out=out) == 0 and "3 done before" in capsys.readouterr().out
     assert sweep_report_command(d) == 0
     md = (d / "report.md").read_text()
     assert "| run | optim.lr | val/FID |" in md

@@ -15,6 +15,7 @@ from __future__ import annotations
 import functools
 import os
 import pickle
+import zipfile
 from typing import Any, Sequence
 
 import numpy as np
@@ -66,20 +67,171 @@ def _load_model_file(path: str | os.PathLike) -> dict[str, Any]:
 
 @functools.lru_cache(maxsize=2)
 def _load_model_file_cached(path: str, _mtime_ns: int, _size: int) -> dict[str, Any]:
+    # A model file is data someone shared: reading it must never run code (issue 21). .npz
+    # is read without pickle; .pkl through an unpickler that builds only arrays and sparse
+    # matrices.
     ext = os.path.splitext(path)[1].lower()
+    if ext not in (".npz", ".pkl"):
+        raise ValueError(f"SMPL-X model file {path!r}: unknown extension {ext!r} (use .npz or .pkl)")
     try:
-        if ext == ".npz":
-            with np.load(path, allow_pickle=True) as data:
-                return {k: data[k] for k in data.files if k in _REQUIRED_KEYS}
-        if ext == ".pkl":
-            with open(path, "rb") as fh:
-                data = pickle.load(fh, encoding="latin1")
-            if not isinstance(data, dict):
-                raise ValueError(f"expected a dict, unpickled a {type(data).__name__}")
-            return {k: data[k] for k in _REQUIRED_KEYS if k in data}
-    except (OSError, ValueError, pickle.UnpicklingError, ImportError, ModuleNotFoundError) as exc:
-        raise ValueError(f"cannot read SMPL-X model file {path!r}: {exc}") from exc
-    raise ValueError(f"SMPL-X model file {path!r}: unknown extension {ext!r} (use .npz or .pkl)")
+        data = _read_npz(path) if ext == ".npz" else _read_pkl(path)
+    except _ModelFileRefused:
+        raise
+    except Exception as exc:  # a broken file can fail in any way; say which file
+        raise ValueError(f"cannot read SMPL-X model file {path!r}: {type(exc).__name__}: {exc}") from None
+    return {k: _checked_sparse(path, k, v) for k, v in data.items()}
+
+
+class _ModelFileRefused(ValueError):
+    """A model file mospa will not read (it would need pickle or code); the message says why."""
+
+
+def _read_npz(path: str) -> dict[str, Any]:
+    if not zipfile.is_zipfile(path):
+        raise _ModelFileRefused(
+            f"cannot read SMPL-X model file {path!r}: it is not an .npz archive (a zip of .npy arrays)"
+        )
+    with np.load(path, allow_pickle=False) as data:
+        out = {}
+        for key in _REQUIRED_KEYS:
+            if key not in data.files:
+                continue
+            if _npz_member_has_objects(data.zip, key):
+                raise _ModelFileRefused(
+                    f"SMPL-X model file {path!r} stores {key!r} as a pickled object array; mospa reads "
+                    f"SMPL-X .npz files without pickle: re-save it with plain arrays"
+                )
+            out[key] = data[key]
+        return out
+
+
+def _npz_member_has_objects(archive: zipfile.ZipFile, key: str) -> bool:
+    """Whether an .npz member's header declares an object dtype (read without loading it)."""
+    from numpy.lib import format as npy_format
+
+    member = key + ".npy" if key + ".npy" in archive.namelist() else key
+    with archive.open(member) as fh:
+        version = npy_format.read_magic(fh)
+        if version == (1, 0):
+            _, _, dtype = npy_format.read_array_header_1_0(fh)
+        else:
+            _, _, dtype = npy_format.read_array_header_2_0(fh)
+    return bool(dtype.hasobject)
+
+
+def _read_pkl(path: str) -> dict[str, Any]:
+    with open(path, "rb") as fh:
+        data = _ModelUnpickler(fh, path).load()
+    if not isinstance(data, dict):
+        raise _ModelFileRefused(
+            f"cannot read SMPL-X model file {path!r}: expected a dict of arrays, got a {type(data).__name__}"
+        )
+    return {k: data[k] for k in _REQUIRED_KEYS if k in data}
+
+
+def _latin1_encode(text: str, encoding: str = "utf-8", errors: str = "strict") -> bytes:
+    """``_codecs.encode`` as Python 3 pickles (protocol 2) use it for bytes: latin-1 only."""
+    if not isinstance(text, str) or encoding.lower().replace("_", "-") not in ("latin1", "latin-1"):
+        raise pickle.UnpicklingError(f"it calls _codecs.encode with encoding {encoding!r}; pickled bytes "
+                                     f"use latin1 only")
+    return text.encode("latin1", errors)
+
+
+def _allowed_globals() -> dict[tuple[str, str], Any]:
+    """What official SMPL/SMPL-X .pkl files refer to: numpy arrays, dtypes and scalars, scipy
+    sparse matrices (under the module paths old and new scipy pickle them as)."""
+    try:
+        from numpy._core import multiarray, numeric
+    except ImportError:  # numpy < 2
+        from numpy.core import multiarray, numeric  # type: ignore[no-redef]
+    allowed: dict[tuple[str, str], Any] = {
+        ("numpy", "ndarray"): np.ndarray,
+        ("numpy", "dtype"): np.dtype,
+        ("_codecs", "encode"): _latin1_encode,
+    }
+    for mod in ("numpy.core", "numpy._core"):
+        allowed[(f"{mod}.multiarray", "_reconstruct")] = multiarray._reconstruct
+        allowed[(f"{mod}.multiarray", "scalar")] = multiarray.scalar
+        allowed[(f"{mod}.numeric", "_frombuffer")] = numeric._frombuffer
+    return allowed
+
+
+_SPARSE_CLASSES = {
+    ("scipy.sparse._csc", "csc_matrix"), ("scipy.sparse.csc", "csc_matrix"),
+    ("scipy.sparse._csr", "csr_matrix"), ("scipy.sparse.csr", "csr_matrix"),
+    ("scipy.sparse._csc", "csc_array"), ("scipy.sparse._csr", "csr_array"),
+}
+
+
+class _ModelUnpickler(pickle.Unpickler):
+    """An unpickler that builds only plain data: any other global is refused, never imported."""
+
+    def __init__(self, fh: Any, path: str) -> None:
+        super().__init__(fh, encoding="latin1")
+        self._path = path
+        self._allowed = _allowed_globals()
+
+    def find_class(self, module: str, name: str) -> Any:
+        key = (module, name)
+        if key in self._allowed:
+            return self._allowed[key]
+        if key in _SPARSE_CLASSES:
+            import scipy.sparse
+
+            cls = getattr(scipy.sparse, name)
+            self._allowed[key] = cls
+            return cls
+        if key in (("copy_reg", "_reconstructor"), ("copyreg", "_reconstructor")):
+            return self._reconstructor
+        if key in (("__builtin__", "object"), ("builtins", "object")):
+            return object
+        where = f"{module}.{name}"
+        if module.split(".")[0] == "chumpy":
+            raise _ModelFileRefused(
+                f"cannot read SMPL-X model file {self._path!r}: it refers to {where}, a chumpy object, not a "
+                f"plain array or sparse matrix; mospa does not unpickle code: convert the file to .npz with "
+                f"plain arrays (e.g. with the smplx package's tools)"
+            )
+        raise _ModelFileRefused(
+            f"cannot read SMPL-X model file {self._path!r}: it refers to {where}, which is not a plain array "
+            f"or sparse matrix; mospa does not unpickle code"
+        )
+
+    def _reconstructor(self, cls: Any, base: Any, state: Any) -> Any:
+        """``copyreg._reconstructor`` (how protocol 0/1 pickles store an instance), for the
+        admitted sparse matrix classes only, built empty as pickle's BUILD then fills them."""
+        import scipy.sparse
+
+        sparse_classes = {getattr(scipy.sparse, n) for _, n in _SPARSE_CLASSES}
+        if cls not in sparse_classes or base is not object or state is not None:
+            raise _ModelFileRefused(
+                f"cannot read SMPL-X model file {self._path!r}: it rebuilds a "
+                f"{getattr(cls, '__name__', type(cls).__name__)} through copyreg, which is not how a plain "
+                f"array or sparse matrix is stored; mospa does not unpickle code"
+            )
+        return object.__new__(cls)
+
+
+def _checked_sparse(path: str, key: str, value: Any) -> Any:
+    """A sparse matrix from a pickle is only its parts set as attributes: rebuild it from them
+    and check every index, so densifying it cannot read or write out of bounds."""
+    import sys
+
+    sparse = sys.modules.get("scipy.sparse")
+    if sparse is None or not sparse.issparse(value):
+        return value
+    parts = vars(value)
+    try:
+        data, indices, indptr = (np.asarray(parts[k]) for k in ("data", "indices", "indptr"))
+        shape = tuple(int(n) for n in parts.get("_shape", parts.get("shape")))
+        if data.dtype.kind not in "biuf" or indices.dtype.kind not in "iu" or indptr.dtype.kind not in "iu":
+            raise ValueError(f"its parts have dtypes {data.dtype}, {indices.dtype}, {indptr.dtype}")
+        rebuilt = type(value)((data, indices, indptr), shape=shape)
+        rebuilt.check_format(full_check=True)
+    except Exception as exc:
+        raise ValueError(f"cannot read SMPL-X model file {path!r}: {key!r} is not a valid sparse matrix "
+                         f"({type(exc).__name__}: {exc})") from None
+    return rebuilt
 
 
 def _dense(x: Any) -> np.ndarray:

@@ -9,6 +9,10 @@ and left its results: ``eval.json`` (``mospa run``), or the sweep's validation m
 the others with ``train.resume=last`` (so a killed run continues from its checkpoint) and
 retries a crash up to ``--retries`` times. One failing run never stops the others.
 
+A sweep file may come from anyone, so it runs only mospa: a command that would run another
+program (``/bin/sh -c ...``, ``program: train.py``) is refused before anything starts; wandb's
+own agent runs such sweeps, when its user starts it.
+
 The command line is ``mospa sweep run`` / ``mospa sweep report`` in :mod:`mospa.cli`.
 
 Extra ``key=value`` words after the flags (``args.overrides``) go to every run, after the
@@ -191,7 +195,9 @@ def build_command(sweep: Sweep, pairs: Sequence[tuple[str, str]], run_dir: Path)
 
     ``${env}`` is dropped, ``${interpreter}`` is this Python, ``${program}`` the file's program,
     ``${envvar:NAME}`` the environment variable; a leading ``mospa`` (or ``python``) becomes this
-    interpreter, so the venv that runs the sweep also runs its points."""
+    interpreter, so the venv that runs the sweep also runs its points; ``mospa``, ``${interpreter}
+    ${program}`` with ``program: mospa`` and ``python -m mospa`` all become ``python -m mospa.cli``.
+    Which programs may run at all is `spec.check_runs_mospa`'s call, made when the file is loaded."""
     vals = _macro_values(pairs, run_dir)
     cmd: list[str] = []
     has_args = False
@@ -225,10 +231,16 @@ def build_command(sweep: Sweep, pairs: Sequence[tuple[str, str]], run_dir: Path)
             f"{sweep.path or 'sweep'}: 'command' has no arguments macro (e.g. ${{args_no_hyphens}}), so a run "
             f"could not be given its parameters and folder"
         )
+    if cmd and cmd[0] in ("python", "python3"):
+        cmd = [sys.executable] + cmd[1:]
     if cmd and cmd[0] == "mospa":
         cmd = [sys.executable, "-m", "mospa.cli"] + cmd[1:]
-    elif cmd and cmd[0] in ("python", "python3"):
-        cmd = [sys.executable] + cmd[1:]
+    elif cmd[:2] == [sys.executable, "mospa"] and sweep.program == "mospa":
+        # ${interpreter} ${program} with program: mospa (wandb's default command): the mospa CLI,
+        # never a file or folder called mospa in the working directory
+        cmd = [sys.executable, "-m", "mospa.cli"] + cmd[2:]
+    elif cmd[:3] == [sys.executable, "-m", "mospa"]:
+        cmd = [sys.executable, "-m", "mospa.cli"] + cmd[3:]  # the package has no __main__
     return cmd
 
 
@@ -538,13 +550,17 @@ def sweep_run_command(
     file: str | os.PathLike, workers: int | None = None, gpus: str | Sequence[Any] | None = None,
     shard: str | None = None, dry_run: bool = False, out: str | os.PathLike | None = None,
     retries: int | None = None, seed: int | None = 0, overrides: Sequence[str] = (),
-    cwd: str | os.PathLike | None = None,
+    cwd: str | os.PathLike | None = None, any_program: bool = False,
 ) -> int:
     """``mospa sweep run``; returns the exit code (0 all done, 1 a run failed, 2 a usage error,
-    130 interrupted). ``workers`` defaults to one per GPU given, else 1."""
+    130 interrupted). ``workers`` defaults to one per GPU given, else 1.
+
+    The file's command must run mospa (a shared sweep file must not run other programs);
+    ``any_program=True``, which the command line never passes, lifts that for Python callers
+    that wrote the file themselves (tests with a stand-in program)."""
     console = _console()
     try:
-        sweep = load(file)
+        sweep = load(file, any_program=any_program)
         seed = 0 if seed is None else int(seed)
         runs = expand(sweep, seed=seed)
         mine = take_shard(runs, parse_shard(shard) if shard else None)

@@ -326,9 +326,56 @@ def _mospa_subcommand(command: Sequence[Any], program: Any = None) -> str | None
     """The mospa subcommand a command template runs (``run``, ``train``), or None."""
     words = [str(w) for w in command]
     for i, w in enumerate(words[:-1]):
-        if w == "mospa" or (w == "${program}" and str(program) == "mospa"):
+        if (w == "mospa" or (w == "${program}" and str(program) == "mospa")
+                or (w == "mospa.cli" and words[i - 1:i] == ["-m"])):
             return words[i + 1]
     return None
+
+
+MOSPA_ONLY = (
+    "mospa sweep run runs only mospa commands; to run another program use wandb's own agent "
+    "(wandb agent), which runs it only when you start it"
+)
+_PYTHONS = ("${interpreter}", "python", "python3")
+
+
+def check_runs_mospa(sweep: Sweep) -> None:
+    """Refuse (SweepError) a sweep whose command would run anything but mospa.
+
+    Allowed, after an optional ``${env}``: ``mospa``, ``${program}`` with ``program: mospa``,
+    ``${interpreter} ${program}`` with ``program: mospa`` (wandb's default command), or
+    ``${interpreter}``/``python``/``python3`` ``-m mospa`` (or ``-m mospa.cli``); then the mospa
+    subcommand as a plain word, then its arguments (words and wandb's macros)."""
+    words = [str(w) for w in sweep.command]
+    program = sweep.program
+    where = sweep.path or "sweep"
+    shown = f"'{' '.join(words)}'"
+    if program is not None and "${program}" in words:
+        shown += f" with program {program!r}"
+    i = 1 if words[:1] == ["${env}"] else 0
+    head = words[i:]
+    is_mospa = program == "mospa"
+    if head[:1] == ["mospa"] or (head[:1] == ["${program}"] and is_mospa):
+        n = 1
+    elif head[:1] and head[0] in _PYTHONS and head[1:2] == ["${program}"] and is_mospa:
+        n = 2
+    elif head[:1] and head[0] in _PYTHONS and head[1:2] == ["-m"] and head[2:3] in (["mospa"], ["mospa.cli"]):
+        n = 3
+    else:
+        if head[:1] == ["${program}"] or (head[:1] and head[0] in _PYTHONS and head[1:2] == ["${program}"]):
+            runs = repr(program) if program is not None else "no program (the file names none)"
+        elif head[:1] and head[0] in _PYTHONS:
+            runs = f"Python with {' '.join(head[1:2]) or 'no script'!r}"
+        else:
+            runs = repr(head[0]) if head else "nothing"
+        raise SweepError(f"{where}: its command {shown} runs {runs}, not mospa; {MOSPA_ONLY}")
+    sub = head[n] if len(head) > n else None
+    if sub is None or sub.startswith("-") or "${" in sub:
+        raise SweepError(
+            f"{where}: its command {shown} gives mospa no subcommand (wandb's default command "
+            f"${{env}} ${{interpreter}} ${{program}} ${{args}} gives it none); write e.g. "
+            f"command: [mospa, train, ${{args_no_hyphens}}]"
+        )
 
 
 def metric_name(sweep: Sweep) -> str | None:
@@ -336,8 +383,11 @@ def metric_name(sweep: Sweep) -> str | None:
     return str(sweep.metric["name"]) if sweep.metric and sweep.metric.get("name") else None
 
 
-def load(path: str | Path) -> Sweep:
-    """Read and validate a sweep YAML file."""
+def load(path: str | Path, any_program: bool = False) -> Sweep:
+    """Read and validate a sweep YAML file.
+
+    A sweep file is data someone may have shared: unless ``any_program`` (for Python callers
+    that wrote the file themselves), its command must run mospa (see `check_runs_mospa`)."""
     import yaml
 
     path = Path(path)
@@ -350,7 +400,10 @@ def load(path: str | Path) -> Sweep:
         raise SweepError(f"cannot parse {path}: {e}") from None
     if config is None:
         raise SweepError(f"{path} is empty")
-    return parse(config, path)
+    sweep = parse(config, path)
+    if not any_program:
+        check_runs_mospa(sweep)
+    return sweep
 
 
 # ------------------------------------------------------------------ expansion
