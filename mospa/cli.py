@@ -40,6 +40,13 @@ def _config(args: argparse.Namespace, extra: Sequence[str] = ()):
     return compose(list(extra) + list(args.overrides))
 
 
+def _check_config(args: argparse.Namespace) -> None:
+    """Refuse config values out of range (mospa.config.validate) before the command does any work."""
+    from mospa.config.validate import check_config
+
+    check_config(_config(args))
+
+
 # ---------------------------------------------------------------- config
 def cmd_config_show(args):
     from mospa.config import to_yaml
@@ -128,12 +135,14 @@ def cmd_eval(args):
 
     _at_least("--repeats", args.repeats, 1)
     _out("--out", args.out, folder=True)
+    _check_config(args)
     return eval_command(args.ckpt, args.evaluator, args.repeats, args.out, list(args.overrides))
 
 
 def cmd_run(args):
     from mospa.evaluation import run_command
 
+    _check_config(args)
     return run_command(list(args.overrides))
 
 
@@ -175,6 +184,14 @@ def cmd_render(args):
 
 def cmd_export(args):
     return _media_command("export", args)
+
+
+def cmd_ckpt_upgrade(args):
+    from mospa.runs import upgrade_checkpoint
+
+    out = upgrade_checkpoint(args.old, args.new)
+    print(f"{args.old} -> {out}: plain data now (loads with weights_only=True)")
+    return 0
 
 
 def cmd_demo(args):
@@ -258,6 +275,8 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--sampler", choices=["ddpm", "ddim"], help="sampler (default: the checkpoint's)")
     sp.add_argument("--seed", type=int, default=0)
     sp.add_argument("--device", default="cpu")
+    sp.add_argument("--smplx-model", help="SMPL-X model file for the body (default: the built-in skeleton; "
+                    "never the file a checkpoint names)")
     sp.add_argument("--out", required=True, help="output .npz (a folder with --input-dir)")
 
     sp = add(sub, "live", cmd_live, "a character that reacts live to binaural audio (a file at its own pace, or "
@@ -268,7 +287,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--right", help="right-ear mono wav")
     sp.add_argument("--stdin", action="store_true",
                     help="read raw s16le interleaved stereo PCM (left, right) at --rate Hz from stdin as it arrives")
-    sp.add_argument("--rate", type=int, help="--stdin: the PCM's sample rate in Hz (default 30720; others are resampled)")
+    sp.add_argument("--rate", type=float, help="--stdin: the PCM's sample rate in Hz (default 30720; others are resampled)")
     sp.add_argument("--source-world", help="the sound source x,y,z in the world (metres, the output motion's "
                     "coordinates, as trans); drag it in the view to move it")
     sp.add_argument("--genre", default="neutral", help="dull | neutral | sensitive")
@@ -279,6 +298,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="seconds of trailing audio the features of each hop are computed on (default the hop + "
                          "1.5 s, + 10.5 s with the tempogram: what the causal recipe remembers)")
     sp.add_argument("--device", default="cpu")
+    sp.add_argument("--smplx-model", help="SMPL-X model file for the body (default: the built-in skeleton; "
+                    "never the file a checkpoint names)")
     sp.add_argument("--threads", type=int,
                     help="torch threads for sampling (default torch's; 1 is much faster on a busy machine)")
     sp.add_argument("--host", default="127.0.0.1", help="address the view is served on (0.0.0.0: every interface)")
@@ -318,6 +339,14 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--units", choices=["m", "cm"], default="m", help="BVH offsets and positions in m (default) or cm")
     sp.add_argument("--smplx-model", help="SMPL-X model file for the rest skeleton (default: the built-in skeleton)")
     sp.add_argument("--src-fps", type=float, help="frame rate of the file's poses if it does not say (SAM: 120)")
+
+    ck = sub.add_parser("ckpt", help="checkpoint files: convert an older one to plain data").add_subparsers(
+        dest="sub", metavar="SUB")
+    sp = add(ck, "upgrade", cmd_ckpt_upgrade,
+             "rewrite a checkpoint of an older mospa (configs as OmegaConf objects) as plain data, so it loads "
+             "with weights_only=True; admits only the classes older mospa checkpoints held, runs nothing")
+    sp.add_argument("old", help="the older checkpoint (.ckpt)")
+    sp.add_argument("new", help="where to write the upgraded one (.ckpt)")
 
     sweep = sub.add_parser("sweep", help="run a wandb-format sweep offline, report its results").add_subparsers(
         dest="sub", metavar="SUB")

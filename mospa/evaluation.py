@@ -567,9 +567,10 @@ def eval_command(ckpt: str, evaluator_path: str | None, repeats: int | None, out
     from mospa.data.datamodule import SAMDataModule
     from mospa.sampling import load_checkpoint
 
-    module = load_checkpoint(ckpt)
-    # The checkpoint's config, with this command's overrides (data.root, eval.*) on top.
+    # The checkpoint's config, with this command's overrides (data.root, eval.*) on top; the body
+    # model file only ever from this command's own config (never one a checkpoint names).
     cfg = compose(overrides)
+    module = load_checkpoint(ckpt, smplx_model=cfg.body.smplx_model)
     merged = OmegaConf.merge(cfg, {k: v for k, v in OmegaConf.to_container(module.cfg).items()
                                    if k in ("data", "body", "model", "diffusion")})
     for tok in overrides:
@@ -691,7 +692,7 @@ def run_command(overrides: list[str]) -> int:
     info = json.loads(info_path.read_text()) if info_path.is_file() else {}
     info["scored_checkpoint"] = {"path": str(ckpt.relative_to(run_dir)), "why": why}
     info_path.write_text(json.dumps(info, indent=2))
-    module = load_checkpoint(ckpt)
+    module = load_checkpoint(ckpt, smplx_model=cfg.body.smplx_model)
     dm.setup("test")
     evaluator, edm = ensure_evaluator(cfg, dm)
     wb = _reopen_wandb(cfg, run_dir)

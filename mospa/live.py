@@ -688,8 +688,10 @@ def check_live_args(args) -> None:
                 raise SamplingError(f"{flag} {wav}: audio file not found")
         if args.rate is not None:
             raise SamplingError("--rate sets the sample rate of --stdin's raw PCM; an audio file carries its own")
-    elif args.rate is not None and not args.rate >= 1:
-        raise SamplingError(f"--rate must be a sample rate in Hz >= 1, got {args.rate}")
+    elif args.rate is not None and (not PCM_RATES[0] <= args.rate <= PCM_RATES[1] or args.rate != int(args.rate)):
+        shown = int(args.rate) if args.rate == int(args.rate) else args.rate
+        raise SamplingError(f"--rate {shown}: the PCM's sample rate must be a whole number {PCM_RATES[0]}..{PCM_RATES[1]} Hz "
+                            f"(e.g. 16000, 44100, 48000; default {SAMPLE_RATE})")
     if not args.source_world:
         raise SamplingError("give the source: --source-world x,y,z (metres, in the world: the output motion's "
                             "coordinates; drag it in the view to move it)")
@@ -715,6 +717,73 @@ def check_live_args(args) -> None:
             raise SamplingError(f"--out {args.out} {problem}")
     if not args.no_view:
         import_viser()
+        check_host(args.host)
+
+
+#: The sample rates ``--stdin --rate`` accepts (Hz): telephone 8 kHz to 384 kHz studio PCM.
+PCM_RATES = (8000, 384000)
+
+#: Seconds a host name may take to resolve before ``--host`` is refused.
+HOST_RESOLVE_S = 1.0
+
+_HOST_HINT = "use 127.0.0.1 (default) or 0.0.0.0"
+
+
+def _resolve(host: str, timeout: float = HOST_RESOLVE_S) -> list[tuple]:
+    """``getaddrinfo`` of ``host`` for a passive TCP socket; a numeric address at once, a name
+    within ``timeout`` seconds (a daemon thread: a hung resolver does not hold the command)."""
+    import socket
+
+    flags = socket.AI_PASSIVE
+    try:
+        return socket.getaddrinfo(host, None, 0, socket.SOCK_STREAM, 0, flags | socket.AI_NUMERICHOST)
+    except (socket.gaierror, UnicodeError):
+        pass
+    if not host or all(c.isdigit() or c in ".:" for c in host):  # a number that is no address: 999.1.1.1
+        raise SamplingError(f"--host {host}: not a valid IP address; {_HOST_HINT}")
+    box: dict = {}
+
+    def run() -> None:
+        try:
+            box["infos"] = socket.getaddrinfo(host, None, 0, socket.SOCK_STREAM, 0, flags)
+        except (OSError, UnicodeError) as e:
+            box["error"] = e
+
+    worker = threading.Thread(target=run, daemon=True, name="mospa-live-resolve")
+    worker.start()
+    worker.join(timeout)
+    if worker.is_alive():
+        raise SamplingError(f"--host {host}: the name did not resolve within {timeout:g} s; {_HOST_HINT}")
+    if "error" in box or not box.get("infos"):
+        raise SamplingError(f"--host {host}: not an address or a known host name; {_HOST_HINT}")
+    return box["infos"]
+
+
+def check_host(host: str) -> None:
+    """``--host``: an address this machine can listen on, judged at once (a bind to port 0 on a
+    throwaway socket, closed again; nothing is sent), so a wrong address is refused before the
+    model loads rather than by the view, which would retry port after port."""
+    import errno
+    import socket
+
+    if host == "":  # every interface, as 0.0.0.0
+        return
+    problem = None
+    for family, kind, proto, _, addr in _resolve(host):
+        sock = None
+        try:
+            sock = socket.socket(family, kind, proto)
+            sock.bind((addr[0], 0) + tuple(addr[2:]))
+            return
+        except OSError as e:
+            if e.errno == errno.EADDRNOTAVAIL:
+                problem = problem or "not an address of this machine"
+            else:
+                problem = problem or (e.strerror or str(e))
+        finally:
+            if sock is not None:
+                sock.close()
+    raise SamplingError(f"--host {host}: cannot listen on that address ({problem or 'no address'}): {_HOST_HINT}")
 
 
 #: Frames per hop of ``mospa live`` unless ``--hop`` says otherwise (0.5 s): the view lags by up
@@ -745,7 +814,7 @@ def live_command(args) -> int:
     check_live_args(args)
     if args.threads:
         torch.set_num_threads(int(args.threads))
-    module = load_checkpoint(args.ckpt, device=args.device)
+    module = load_checkpoint(args.ckpt, device=args.device, smplx_model=getattr(args, "smplx_model", None))
     check_steps(args.steps, module)
     hops = live_hops(module, args.hop)
     source = parse_source(args.source_world, "--source-world")
@@ -770,7 +839,7 @@ def live_command(args) -> int:
         if ears is not None:
             chunks = file_chunks(ears, realtime=not args.fast)
         else:
-            chunks = pcm_chunks(sys.stdin.buffer, args.rate or SAMPLE_RATE)
+            chunks = pcm_chunks(sys.stdin.buffer, int(args.rate or SAMPLE_RATE))
         interrupted = False
         try:
             session.run(chunks, threaded=not args.fast or ears is None)
@@ -806,6 +875,6 @@ def live_command(args) -> int:
 
 
 __all__ = [
-    "FPS", "HopRecord", "LiveSession", "LiveView", "SAMPLES_PER_FRAME", "SAMPLE_RATE", "check_live_args",
+    "FPS", "HopRecord", "LiveSession", "LiveView", "SAMPLES_PER_FRAME", "SAMPLE_RATE", "check_host", "check_live_args",
     "default_buffer_frames", "feature_lookahead", "file_chunks", "live_command", "live_hops", "pcm_chunks",
 ]

@@ -39,11 +39,14 @@ class SamplingError(ValueError):
     """A problem with sampling inputs, phrased for the user."""
 
 
-def load_checkpoint(path: str | Path, device: str | torch.device = "cpu"):
+def load_checkpoint(path: str | Path, device: str | torch.device = "cpu", smplx_model: str | None = None):
     """A trained module rebuilt from the checkpoint's own config, in eval mode.
 
-    A missing, empty, truncated or foreign file, or one whose config or weights this mospa cannot
-    rebuild (another mospa version), is one :class:`SamplingError` naming the file."""
+    The file is read as data (:func:`mospa.runs.read_checkpoint`). A missing, empty, truncated or
+    foreign file, or one whose config or weights this mospa cannot rebuild (another mospa
+    version), is one :class:`SamplingError` naming the file. The checkpoint's config never
+    points mospa at a file: its ``body.smplx_model`` is replaced by ``smplx_model`` (the user's
+    own flag or config; None: the built-in skeleton), said in one line when they differ."""
     from mospa.registry import build_module
     from mospa.runs import CheckpointError, checkpoint_origin, read_checkpoint
 
@@ -53,11 +56,19 @@ def load_checkpoint(path: str | Path, device: str | torch.device = "cpu"):
     except CheckpointError as e:
         raise SamplingError(str(e)) from None
     hp = ck.get("hyper_parameters")
-    if not isinstance(hp, dict) or "cfg" not in hp or "audio_dim" not in hp or "state_dict" not in ck:
+    if (not isinstance(hp, dict) or not isinstance(hp.get("cfg"), dict) or "audio_dim" not in hp
+            or "state_dict" not in ck):
         raise SamplingError(
             f"{path} has no saved mospa config (hyper_parameters.cfg); it was not written by "
             f"'mospa train', so the model cannot be rebuilt"
         )
+    body = hp["cfg"].get("body") if isinstance(hp["cfg"].get("body"), dict) else {}
+    named = body.get("smplx_model")
+    if named and named != smplx_model:
+        print(f"{path} was trained with body.smplx_model={named}; mospa never opens a file a checkpoint names: "
+              f"using {smplx_model or 'the built-in skeleton'} (give body.smplx_model / --smplx-model to choose)",
+              flush=True)
+    hp["cfg"]["body"] = {**body, "smplx_model": smplx_model}
     try:
         module = build_module(hp["cfg"], audio_dim=hp["audio_dim"])
     except Exception as e:  # a config this mospa no longer reads: unknown keys, other shapes, ...
@@ -97,20 +108,60 @@ def source_flags(args) -> list[str]:
     return [f for f in SOURCE_FLAGS if getattr(args, f[2:].replace("-", "_"), None)]
 
 
-def load_path(path: str | Path, frames: int, flag: str) -> np.ndarray:
-    """(frames, 3) positions from an (N, 3) .npy, resampled to the clip."""
+NPY_MAGIC = b"\x93NUMPY"
+
+
+def check_positions_file(path: str | Path, flag: str) -> np.ndarray:
+    """The (N, 3) finite positions of a .npy file given to ``flag`` (an (3,) array is one row),
+    or one :class:`SamplingError` naming the flag and the file and saying what is wrong. Never
+    unpickles: a file that is no .npy array, or one of Python objects, is refused as such."""
     path = Path(path)
+    if path.is_dir():
+        raise SamplingError(f"{flag} {path} is a folder; {flag} takes an (N, 3) .npy array of positions x,y,z")
     if not path.is_file():
         raise SamplingError(f"{flag} {path} does not exist")
     try:
-        arr = np.load(path)
-    except Exception as e:
-        raise SamplingError(f"{path}: not a readable .npy ({type(e).__name__}: {e}); {flag} takes an (N, 3) array") from None
-    if arr.ndim == 1 and arr.shape == (3,):
+        with open(path, "rb") as fh:
+            head = fh.read(len(NPY_MAGIC))
+    except OSError as e:
+        raise SamplingError(f"{flag} {path}: cannot be read ({e.strerror or e})") from None
+    if head != NPY_MAGIC:
+        what = "it is empty" if not head else "it does not start with numpy's .npy header"
+        raise SamplingError(f"{flag} {path}: not a .npy array file ({what}); {flag} takes an (N, 3) array "
+                            f"saved with numpy.save")
+    try:
+        arr = np.load(path, allow_pickle=False)
+    except ValueError as e:
+        if "allow_pickle" in str(e):
+            raise SamplingError(f"{flag} {path}: holds Python objects (dtype object), not numbers; "
+                                f"{flag} takes an (N, 3) array of numbers x,y,z") from None
+        raise SamplingError(f"{flag} {path}: not a readable .npy array ({e}); {flag} takes an (N, 3) array") from None
+    except Exception as e:  # truncated data, a corrupt header
+        raise SamplingError(f"{flag} {path}: not a readable .npy array ({type(e).__name__}: {e}); "
+                            f"{flag} takes an (N, 3) array") from None
+    if not (np.issubdtype(arr.dtype, np.integer) or np.issubdtype(arr.dtype, np.floating)):
+        raise SamplingError(f"{flag} {path}: holds {arr.dtype} values, not real numbers; "
+                            f"{flag} takes an (N, 3) array of positions x,y,z")
+    if arr.shape == (3,):
         arr = arr[None]
-    if arr.ndim != 2 or arr.shape[1] != 3 or not np.isfinite(arr).all():
-        raise SamplingError(f"{path}: expected (frames, 3) finite source positions, got shape {arr.shape}")
-    return resample_frames(arr, frames)
+    if arr.ndim != 2 or arr.shape[1] != 3:
+        raise SamplingError(f"{flag} {path}: expected an (N, 3) array of positions x,y,z (metres), "
+                            f"got shape {tuple(arr.shape)}")
+    if len(arr) == 0:
+        raise SamplingError(f"{flag} {path}: holds no positions (shape {tuple(arr.shape)}); "
+                            f"give at least one row x,y,z")
+    finite = np.isfinite(arr).all(axis=1)
+    if not finite.all():
+        bad = np.flatnonzero(~finite)
+        raise SamplingError(f"{flag} {path}: holds non-finite values (NaN or inf) in {len(bad)} of its "
+                            f"{len(arr)} rows (the first: row {bad[0]}); every position must be finite")
+    return arr
+
+
+def load_path(path: str | Path, frames: int, flag: str) -> np.ndarray:
+    """(frames, 3) positions from an (N, 3) .npy, resampled to the clip (checked as
+    :func:`check_positions_file` does)."""
+    return resample_frames(check_positions_file(path, flag), frames)
 
 
 def is_world_source(args) -> bool:
@@ -296,8 +347,8 @@ def check_sample_args(args) -> None:
         parse_source(args.source)
     if getattr(args, "source_world", None):
         parse_source(args.source_world, "--source-world")
-    if getattr(args, "source_path", None) and not Path(args.source_path).is_file():
-        raise SamplingError(f"--source-path {args.source_path} does not exist")
+    if getattr(args, "source_path", None):
+        check_positions_file(args.source_path, "--source-path")
     world = is_world_source(args)
     for flag in ("hop", "context"):
         v = getattr(args, flag, None)
@@ -324,6 +375,8 @@ def check_sample_args(args) -> None:
             if not (args.source or world) and not (folder / f"{clip}_ssl.npy").is_file():
                 raise SamplingError(f"{folder}: clip {clip} has no {clip}_ssl.npy; give --source x,y,z "
                                     f"(or --source-world x,y,z) for all clips")
+            if not (args.source or world):
+                check_positions_file(folder / f"{clip}_ssl.npy", "--input-dir")
         problem = output_problem(args.out, folder=True)
     else:
         if args.stereo and (args.left or args.right):
@@ -336,8 +389,8 @@ def check_sample_args(args) -> None:
         if not given:
             raise SamplingError("give a source: --source x,y,z or --source-file ssl.npy (local), or "
                                 "--source-world x,y,z or --source-path path.npy (world, closed loop)")
-        if args.source_file and not Path(args.source_file).is_file():
-            raise SamplingError(f"--source-file {args.source_file} does not exist")
+        if args.source_file:
+            check_positions_file(args.source_file, "--source-file")
         problem = output_problem(args.out)
     if problem:
         raise SamplingError(f"--out {args.out} {problem}")
@@ -358,7 +411,7 @@ def sample_command(args) -> int:
     from mospa.data.audio import load_ears, load_stereo, recipe_options
 
     check_sample_args(args)
-    module = load_checkpoint(args.ckpt, device=args.device)
+    module = load_checkpoint(args.ckpt, device=args.device, smplx_model=getattr(args, "smplx_model", None))
     check_steps(args.steps, module)
     cfg = module.cfg
     g = genre_index(args.genre)

@@ -283,7 +283,7 @@ def test_mospa_run_scores_the_checkpoint_the_config_names(tmp_path, monkeypatch)
 
     monkeypatch.setattr(D, "SAMDataModule", DM)
     monkeypatch.setattr(R, "train", lambda cfg, datamodule=None: run)
-    monkeypatch.setattr(S, "load_checkpoint", lambda p: loaded.append(Path(p).name) or object())
+    monkeypatch.setattr(S, "load_checkpoint", lambda p, **kw: loaded.append(Path(p).name) or object())
     monkeypatch.setattr(E, "ensure_evaluator", lambda cfg, dm: (None, None))
     monkeypatch.setattr(E, "evaluate", lambda *a, **k: {"rows": []})
     monkeypatch.setattr(E, "_table_markdown", lambda result: "")

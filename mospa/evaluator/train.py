@@ -33,8 +33,9 @@ from torch.utils.data import ConcatDataset, DataLoader, Dataset, Subset
 
 from mospa.evaluator.module import PROTOCOLS, RELEASE_WARNING, EvaluatorModule, data_meta, save_evaluator
 from mospa.runs import (
-    CheckpointStamp, TrainingError, build_loggers, claim_run_dir, find_resume_checkpoint, finish_wandb, git_commit,
-    is_child_process, open_run_dir, progress_callbacks, read_checkpoint, resolve_run_dir, trainer_kwargs,
+    CheckpointStamp, TrainingError, build_loggers, claim_run_dir, finish_wandb, git_commit, is_child_process,
+    lock_run_dir, open_run_dir, progress_callbacks, read_checkpoint, resolve_run_dir, resume_checkpoint,
+    trainer_kwargs,
 )
 
 EVALUATOR_FILE = "evaluator.ckpt"
@@ -139,12 +140,23 @@ def _check_settings(cfg: DictConfig) -> None:
         raise TrainingError("evaluator.max_epochs must be >= 1 and evaluator.recon_epochs >= 0")
 
 
+def _check_resume_kind(ckpt_path: str, ck: dict) -> dict:
+    """Refuse a checkpoint that is not an evaluator's training checkpoint (a diffusion model's,
+    say); returns its saved meta."""
+    old = (ck.get("hyper_parameters") or {}).get("meta")
+    if not isinstance(old, dict) or "encoder" not in old:
+        what = "a mospa train (motion model) checkpoint" if "cfg" in (ck.get("hyper_parameters") or {}) else "not"
+        raise TrainingError(f"{ckpt_path} is {what} a mospa evaluator training checkpoint"
+                            if what == "not" else
+                            f"{ckpt_path} is {what}, not an evaluator's: train.resume of train-evaluator takes "
+                            f"the evaluator run's checkpoints/last.ckpt")
+    return old
+
+
 def _check_resume(ckpt_path: str, meta: dict[str, Any]) -> int:
     """Refuse to resume from a checkpoint of another evaluator set-up; returns its global step."""
     ck = read_checkpoint(ckpt_path)
-    old = (ck.get("hyper_parameters") or {}).get("meta")
-    if not old or "encoder" not in old:
-        raise TrainingError(f"{ckpt_path} is not a mospa evaluator training checkpoint")
+    old = _check_resume_kind(ckpt_path, ck)
     for key in ("encoder", "audio_dim", "feature_parts", "fingerprint", "protocol"):
         if old.get(key) != meta.get(key):
             raise TrainingError(
@@ -172,20 +184,33 @@ def _callbacks(cfg: DictConfig, run_dir: Path) -> list:
 
 def train_evaluator(cfg: DictConfig, datamodule=None, callbacks: list | None = None) -> Path:
     """Train the evaluator as configured; returns (and prints) the path of ``evaluator.ckpt``."""
+    from mospa.config.validate import check_config
+
+    check_config(cfg)  # value ranges, before anything is read or written
+    _check_settings(cfg)
+    if cfg.evaluator.protocol == "release":
+        warnings.warn(RELEASE_WARNING, UserWarning, stacklevel=2)
+
+    run_dir = resolve_run_dir(cfg, "evaluator")
+    with lock_run_dir(run_dir, "train-evaluator"):  # one process per run folder
+        return _train_evaluator(cfg, run_dir, datamodule, callbacks)
+
+
+def _train_evaluator(cfg: DictConfig, run_dir: Path, datamodule, callbacks) -> Path:
     import lightning as L
     import torch
 
     from mospa.config import save_config
     from mospa.data.datamodule import SAMDataModule
 
-    _check_settings(cfg)
     ev = cfg.evaluator
     splits = protocol_splits(ev.protocol)
-    if ev.protocol == "release":
-        warnings.warn(RELEASE_WARNING, UserWarning, stacklevel=2)
-
-    run_dir = resolve_run_dir(cfg, "evaluator")
     overwrite = claim_run_dir(cfg, run_dir)
+    # The checkpoint to resume is read (as data) and must be an evaluator's before any feature is built.
+    ckpt, ck = resume_checkpoint(cfg, run_dir)
+    if ckpt:
+        _check_resume_kind(ckpt, ck)
+    del ck
     L.seed_everything(int(cfg.run.seed), workers=True, verbose=False)
     if str(cfg.trainer.precision).startswith(("16", "bf16")) or cfg.trainer.accelerator == "gpu":
         torch.set_float32_matmul_precision("high")
@@ -209,7 +234,6 @@ def train_evaluator(cfg: DictConfig, datamodule=None, callbacks: list | None = N
     if len(train_ds) == 0:
         raise TrainingError(f"{dm.root}: no {cfg.data.window}-frame window to train the evaluator on (splits {splits})")
     meta = evaluator_meta(cfg, dm, info)
-    ckpt = find_resume_checkpoint(cfg, run_dir)
     resume_step = _check_resume(ckpt, meta) if ckpt else None
 
     model = EvaluatorModule(cfg.evaluator, audio_dim=dm.audio_dim, meta=meta)
@@ -252,7 +276,8 @@ def train_evaluator(cfg: DictConfig, datamodule=None, callbacks: list | None = N
                 "world_size": ws, **info,
             }
             write_text_atomic(run_dir / "run.json", json.dumps(run_info, indent=2))
-        trainer.fit(model, train_dataloaders=train_loader, val_dataloaders=val_loader, ckpt_path=ckpt)
+        trainer.fit(model, train_dataloaders=train_loader, val_dataloaders=val_loader, ckpt_path=ckpt,
+                    weights_only=True)  # Lightning's own load of the resumed file: a safe one too
         if trainer.interrupted:
             raise TrainingError(f"evaluator training was interrupted; resume with train.resume=last run.dir={run_dir}")
         if trainer.is_global_zero:

@@ -13,19 +13,20 @@ from pathlib import Path
 from omegaconf import DictConfig
 
 from mospa.runs import (
-    CheckpointStamp, TrainingError, build_loggers, claim_run_dir, find_resume_checkpoint,
-    finish_wandb, git_commit, is_child_process, open_run_dir, progress_callbacks, read_checkpoint,
-    resolve_run_dir, trainer_kwargs,
+    CheckpointStamp, TrainingError, build_loggers, claim_run_dir, finish_wandb, git_commit, is_child_process,
+    lock_run_dir, open_run_dir, progress_callbacks, read_checkpoint, resolve_run_dir, resume_checkpoint,
+    trainer_kwargs,
 )
 
 __all__ = ["TrainingError", "build_callbacks", "check_checkpoint_compatible", "train"]
 
 
-def check_checkpoint_compatible(ckpt_path: str, cfg: DictConfig, audio_dim: int) -> int:
-    """Refuse a checkpoint of another model, or one trained on another audio width.
+def check_checkpoint_compatible(ckpt_path: str, cfg: DictConfig, audio_dim: int, ck: dict | None = None) -> int:
+    """Refuse a checkpoint of another model, or one trained on another audio width (``ck``: the
+    file already read).
 
     Returns the checkpoint's global step."""
-    ck = read_checkpoint(ckpt_path)
+    ck = read_checkpoint(ckpt_path) if ck is None else ck
     hp = ck.get("hyper_parameters") or {}
     if "cfg" not in hp or "audio_dim" not in hp:
         raise TrainingError(f"{ckpt_path} is not a mospa training checkpoint (no saved config)")
@@ -76,18 +77,33 @@ def train(cfg: DictConfig, datamodule=None, callbacks: list | None = None) -> Pa
     """Train as configured; returns the run folder. ``callbacks`` are added to the defaults.
 
     Everything that can refuse the run (a used run folder, bad data, a checkpoint that does not
-    fit) is checked before the run folder is made or changed."""
+    fit) is checked before the run folder is made or changed; the folder is locked for this
+    process for the whole run (:func:`mospa.runs.lock_run_dir`)."""
+    from mospa.config.validate import check_config
+
+    check_config(cfg)  # value ranges, before anything is read or written
+    run_dir = resolve_run_dir(cfg)
+    with lock_run_dir(run_dir, "train"):  # one process per run folder
+        return _train(cfg, run_dir, datamodule, callbacks)
+
+
+def _train(cfg: DictConfig, run_dir: Path, datamodule, callbacks) -> Path:
     import json
 
     import lightning as L
     import torch
 
     from mospa.config import save_config
+    from mospa.data.audio import feature_dims
     from mospa.data.datamodule import SAMDataModule, ensure_synthetic, train_motion_windows
     from mospa.registry import build_module
 
-    run_dir = resolve_run_dir(cfg)
     overwrite = claim_run_dir(cfg, run_dir)
+    # The checkpoint to resume is read (as data) and checked before the data is touched.
+    ckpt, ck = resume_checkpoint(cfg, run_dir)
+    resume_step = (check_checkpoint_compatible(ckpt, cfg, feature_dims(list(cfg.data.feature_parts)), ck=ck)
+                   if ckpt else None)
+    del ck
     L.seed_everything(int(cfg.run.seed), workers=True, verbose=False)
     if str(cfg.trainer.precision).startswith(("16", "bf16")) or cfg.trainer.accelerator == "gpu":
         torch.set_float32_matmul_precision("high")
@@ -99,8 +115,8 @@ def train(cfg: DictConfig, datamodule=None, callbacks: list | None = None) -> Pa
         ensure_synthetic(cfg.data)
         dm.prepare_data()
     dm.setup("fit")
-    ckpt = find_resume_checkpoint(cfg, run_dir)
-    resume_step = check_checkpoint_compatible(ckpt, cfg, dm.audio_dim) if ckpt else None
+    if ckpt and int(dm.audio_dim) != feature_dims(list(cfg.data.feature_parts)):  # pragma: no cover - a custom dm
+        check_checkpoint_compatible(ckpt, cfg, dm.audio_dim)
 
     # Motion statistics (data.normalize_motion) come from the training split and travel in the checkpoint.
     stats = {"mean": dm.stats.mean, "std": dm.stats.std_floored} if cfg.data.normalize_motion else None
@@ -156,7 +172,8 @@ def train(cfg: DictConfig, datamodule=None, callbacks: list | None = None) -> Pa
             from mospa.utils.io import write_text_atomic
 
             write_text_atomic(run_dir / "run.json", json.dumps(info, indent=2))
-        trainer.fit(model, datamodule=dm, ckpt_path=ckpt)
+        # weights_only: Lightning's own load of the resumed file is a safe one too.
+        trainer.fit(model, datamodule=dm, ckpt_path=ckpt, weights_only=True)
     finally:
         finish_wandb()
     return run_dir
