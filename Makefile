@@ -13,17 +13,21 @@ $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet torch==2.13.0
-	$(BIN)/pip install --quiet -e '.[dev,live]'
+	$(BIN)/pip install --quiet -e '.[dev,live,hrtf]'
 	touch $(STAMP)
 
 venv: $(STAMP)
 
-# The report's test opens it in a headless Chromium: installed with apt where there is apt and
-# root; anywhere else nothing is installed and that one test is skipped.
+# The report's test opens it in a headless Chromium, and the KEMAR tests need PortAudio (the
+# hrtf extra's slab imports sounddevice): installed with apt where there is apt and root;
+# anywhere else nothing is installed and those tests are skipped.
 chromium:
 	@command -v chromium >/dev/null || (command -v apt-get >/dev/null && [ "$$(id -u)" = 0 ] && \
 	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium) || \
 	  echo "chromium not installed: the browser test of mospa report will be skipped"
+	@ldconfig -p 2>/dev/null | grep -q libportaudio.so || (command -v apt-get >/dev/null && [ "$$(id -u)" = 0 ] && \
+	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libportaudio2) || \
+	  echo "libportaudio2 not installed: the KEMAR (mospa[hrtf]) tests will be skipped"
 
 test: venv chromium
 	$(BIN)/python -m pytest -q

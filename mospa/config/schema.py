@@ -23,6 +23,10 @@ class SynthConfig:
     sequences: int = 60
     seed: int = 0
     workers: int = 2
+    # The ears' renderer: spherical (mospa.synth.binaural.render_binaural, built in) or kemar
+    # (render_binaural_hrtf, the MIT KEMAR HRTF; needs pip install 'mospa[hrtf]'). Part of the
+    # set's identity: a set made with one is regenerated when the other is asked for.
+    renderer: str = "spherical"
 
 
 @dataclass

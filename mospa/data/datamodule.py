@@ -55,14 +55,16 @@ def build_skeleton(body_cfg, betas: np.ndarray | None = None):
 
 
 def ensure_synthetic(data_cfg) -> Path:
-    """Generate the built-in synthetic set if ``data.root`` is unset and it is not there yet."""
+    """Generate the built-in synthetic set if ``data.root`` is unset and it is not there yet, or
+    is not complete: of an older version (no ``heard/`` side folder: only that is written) or
+    made with another ``data.synth.renderer`` (regenerated); see
+    :func:`mospa.synth.generate.ensure_synthetic_set`."""
     root = dataset_root(data_cfg)
-    if data_cfg.root or (root / "splits" / "crossmodal_test.txt").is_file():
+    if data_cfg.root:
         return root
-    from mospa.synth.generate import generate_dataset
+    from mospa.synth.generate import ensure_synthetic_set
 
-    generate_dataset(root, sequences=data_cfg.synth.sequences, seed=data_cfg.synth.seed, workers=data_cfg.synth.workers)
-    return root
+    return ensure_synthetic_set(root, data_cfg.synth)
 
 
 @dataclass

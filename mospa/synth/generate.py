@@ -14,6 +14,13 @@ turning head (:mod:`mospa.synth.binaural`), so what the ears get is what that bo
 
 Every sequence draws from its own seed ``(seed, sequence index)``, so the output does not
 depend on the number of worker processes.
+
+Beside the SAM layout (which never looks at it) the side folder ``heard/`` holds, per sequence,
+the dry mono source as placed in the scene (``{id}_mono.wav``) and the source's world path
+(``{id}_source.npy``), what "heard mode" renders through a generated head; see
+:data:`HEARD_README` and docs/heard.md. ``renderer`` picks the ears' renderer: ``spherical``
+(:func:`mospa.synth.binaural.render_binaural`) or ``kemar``
+(:func:`mospa.synth.binaural.render_binaural_hrtf`, needs ``mospa[hrtf]``).
 """
 
 from __future__ import annotations
@@ -38,6 +45,14 @@ SOURCE_POSITIONS: tuple[tuple[float, float, float], ...] = tuple(
     for az, el in zip(_AZ, els)
 )
 HEAD_HEIGHT = 1.61  # standing head-joint height of the default skeleton on the ground, metres
+# Version of what a synthetic set holds (synthetic.json "version"; sets without it are 1).
+# 2: the heard/ side folder and the renderer in the set's identity. A set of an older version
+# is completed (heard/ written beside the unchanged SAM files) by ensure_synthetic_set.
+SYNTH_VERSION = 2
+RENDERERS = ("spherical", "kemar")
+HEARD_DIR = "heard"
+HEARD_MANIFEST = "heard.json"
+MONO_SUBTYPE = "FLOAT"  # 32-bit float WAV: the placed source exactly, never clipped (see README)
 
 
 def source_offset(location: int) -> np.ndarray:
@@ -114,9 +129,39 @@ def _clip(audio_id: int, class_name: str, seed: int):
     return make_clip(class_name, np.random.default_rng([seed, 1, audio_id]), SAMPLE_RATE, SECONDS)
 
 
-def render_sequence(spec: SeqSpec, seed: int) -> dict:
-    """Everything written for one sequence (audio, motion npz contents, info)."""
-    from mospa.synth.binaural import render_binaural, to_local
+def check_renderer(renderer: str) -> str:
+    """``renderer`` if it is usable here; a one-line error naming the key and the fix otherwise."""
+    if renderer not in RENDERERS:
+        raise ValueError(f"data.synth.renderer={renderer!r}: expected one of {', '.join(RENDERERS)}")
+    if renderer == "kemar":
+        from mospa.synth.binaural import _kemar_table
+
+        try:
+            _kemar_table(SAMPLE_RATE)
+        except ImportError as err:
+            raise ImportError(f"data.synth.renderer=kemar (mospa/synth/binaural.py): {err}") from err
+    return renderer
+
+
+def _render_ears(renderer: str, mono: np.ndarray, at_head: np.ndarray) -> np.ndarray:
+    from mospa.synth.binaural import render_binaural, render_binaural_hrtf
+
+    if renderer == "spherical":
+        return render_binaural(mono, SAMPLE_RATE, at_head, fps=MOTION_FPS)
+    if renderer == "kemar":
+        return render_binaural_hrtf(mono, SAMPLE_RATE, at_head, fps=MOTION_FPS)
+    raise ValueError(f"data.synth.renderer={renderer!r}: expected one of {', '.join(RENDERERS)}")
+
+
+def render_sequence(spec: SeqSpec, seed: int, renderer: str = "spherical") -> dict:
+    """Everything written for one sequence (audio, motion npz contents, heard/ files, info).
+
+    ``mono`` is the placed dry source (shift and loudness applied) times ``ear_gain``, the
+    factor the ears were scaled by to stay within full scale (1.0 when they did not clip), so
+    rendering ``mono`` at ``source_world`` through the head reproduces ``ears``;
+    ``source_world`` (frames, 3) is the source in the motion's world (that of ``trans``).
+    """
+    from mospa.synth.binaural import to_local
     from mospa.synth.reactions import choose_reaction, generate_motion
     from mospa.synth.sounds import SOUND_CLASSES, envelope
 
@@ -144,13 +189,18 @@ def render_sequence(spec: SeqSpec, seed: int) -> dict:
     reaction = choose_reaction(sc, r, info["gain"], rng, azimuth_deg=az)
     motion = generate_motion(rng, reaction, source, info, spec.genre)
     at_head = to_local(source, motion["head_pos"], motion["head_rot"])
-    ears = render_binaural(mono, SAMPLE_RATE, at_head, fps=MOTION_FPS)
+    ears = _render_ears(renderer, mono, at_head)
     peak = float(np.abs(ears).max())
+    ear_gain = 1.0
     if peak > 0.99:  # keep within full scale; loudness order between sequences survives
-        ears *= 0.99 / peak
+        ear_gain = 0.99 / peak
+        ears *= ear_gain
     return {
         "spec": spec,
         "ears": ears.astype(np.float32),
+        "mono": (mono * ear_gain).astype(np.float32),
+        "ear_gain": float(ear_gain),
+        "source_world": source.astype(np.float32),
         "poses": motion["poses"].astype(np.float32),
         "trans": motion["trans"].astype(np.float32),
         "sound_source": motion["sound_source"].astype(np.float32),
@@ -159,12 +209,38 @@ def render_sequence(spec: SeqSpec, seed: int) -> dict:
     }
 
 
-def _write_sequence(root: Path, out: dict) -> dict:
+def heard_paths(root: str | Path, seq_id: str) -> tuple[Path, Path]:
+    """``(heard/{id}_mono.wav, heard/{id}_source.npy)`` of a dataset root."""
+    d = Path(root) / HEARD_DIR
+    return d / f"{seq_id}_mono.wav", d / f"{seq_id}_source.npy"
+
+
+def _write_heard(root: Path, out: dict) -> dict:
+    import soundfile as sf
+
+    from mospa.utils.io import atomic_path, save_npy_atomic
+
+    spec: SeqSpec = out["spec"]
+    mono_path, source_path = heard_paths(root, spec.id)
+    with atomic_path(mono_path, suffix=".wav") as tmp:
+        sf.write(tmp, out["mono"], SAMPLE_RATE, subtype=MONO_SUBTYPE)
+    save_npy_atomic(source_path, np.ascontiguousarray(out["source_world"], dtype=np.float32))
+    src = out["source_world"]
+    return {"ear_gain": out["ear_gain"], "moving": bool(np.any(src != src[0]))}
+
+
+def _write_sequence(root: Path, out: dict, sam: bool = True) -> dict:
     import soundfile as sf
 
     from mospa.utils.io import atomic_path
 
     spec: SeqSpec = out["spec"]
+    heard = _write_heard(root, out)
+    if not sam:  # completing the side folder of an existing set
+        ears = [sf.read(str(root / "audio" / f"{spec.id}_{e}.wav"), dtype="float32")[0] for e in ("l", "r")]
+        same = all(len(a) == out["ears"].shape[1] and np.abs(a - out["ears"][c]).max() <= 2.0 / 32768
+                   for c, a in enumerate(ears))
+        return {"id": spec.id, "heard": heard, "ears_match": bool(same)}
     for ear, ch in (("l", 0), ("r", 1)):
         with atomic_path(root / "audio" / f"{spec.id}_{ear}.wav", suffix=".wav") as tmp:
             sf.write(tmp, out["ears"][ch], SAMPLE_RATE, subtype="PCM_16")
@@ -174,35 +250,88 @@ def _write_sequence(root: Path, out: dict) -> dict:
                      sound_source=out["sound_source"])
     return {"id": spec.id, "class": spec.class_name, "location": spec.location, "genre": spec.genre,
             "reaction": out["reaction"], "split": spec.split, "onset_s": out["info"]["onset_s"],
-            "bpm": out["info"].get("bpm")}
+            "bpm": out["info"].get("bpm"), "heard": heard}
 
 
-def _job(args: tuple[str, SeqSpec, int]) -> dict:
-    root, spec, seed = args
-    return _write_sequence(Path(root), render_sequence(spec, seed))
+def _job(args: tuple) -> dict:
+    root, spec, seed, renderer, sam = args
+    return _write_sequence(Path(root), render_sequence(spec, seed, renderer), sam=sam)
 
 
-def generate_dataset(out: str | Path, sequences: int = 60, seed: int = 0, workers: int = 2, progress: bool = True) -> Path:
-    """Write the dataset to ``out``; deterministic for a seed whatever the worker count."""
+def _run_jobs(jobs: list, workers: int, progress: bool, what: str) -> list[dict]:
+    from mospa.utils.progress import track
+
+    if workers <= 1:
+        return [_job(j) for j in (track(jobs, what) if progress else jobs)]
+    from mospa.data.cache import _one_blas_thread
+
+    with ProcessPoolExecutor(max_workers=workers, initializer=_one_blas_thread) as pool:
+        it = pool.map(_job, jobs, chunksize=4)
+        return list(track(it, what, total=len(jobs)) if progress else it)
+
+
+HEARD_README = """\
+# heard/ -- the sources of the synthetic set, for heard mode
+
+Written by `mospa data synth` (mospa.synth.generate) beside the SAM layout; the SAM reader
+(mospa.data.layout, `mospa data check`) never looks in this folder. Read it with
+`mospa.data.heard_sources.heard_source` / `heard_window`. See docs/heard.md.
+
+Per sequence `{{id}}` (every id of splits/crossmodal_*.txt):
+
+- `{{id}}_mono.wav`: the dry mono source exactly as placed in the scene before binaural
+  rendering (onset shift and per-sequence loudness applied), mono, {sr} Hz (the ears' rate),
+  32-bit float WAV: float keeps the array as rendered, with no quantisation and no clipping
+  (the dry source may exceed full scale where the ears, after distance gain, do not). It is
+  already multiplied by the sequence's `ear_gain` (below), so rendering it at the source path
+  through the head gives the written ears: same level, not just the same shape.
+- `{{id}}_source.npy`: float32 (frames, 3), the source's WORLD position in metres at the
+  motion's frame rate ({fps} fps, the motion npz's rate; frame i at i / {fps} s), in the same
+  world coordinates as the motion npz's `trans` (Y up; root = rest pelvis + trans). A static
+  source still has one row per frame. The npz `sound_source` is this path in the root
+  (pelvis) frame: R_pelvis(t)^T (s_world(t) - p_pelvis(t)); the ears were rendered in the head
+  joint's frame (to_local(s_world, head_pos, head_rot)) with the `{renderer}` renderer.
+
+`heard.json`: version, sample rate, motion fps, renderer, and per id `ear_gain` (the factor
+0.99 / peak the ears were scaled by when they would have clipped, else 1.0; the source as
+placed before that scaling is `mono / ear_gain`) and `moving` (whether the path changes).
+"""
+
+
+def _finish_heard(root: Path, seed: int, sequences: int, renderer: str, heard: dict[str, dict]) -> None:
     import json
 
     from mospa.utils.io import write_text_atomic
-    from mospa.utils.progress import track
 
+    write_text_atomic(root / HEARD_DIR / "README.md",
+                      HEARD_README.format(sr=SAMPLE_RATE, fps=MOTION_FPS, renderer=renderer))
+    write_text_atomic(root / HEARD_DIR / HEARD_MANIFEST, json.dumps(
+        {"version": SYNTH_VERSION, "sample_rate": SAMPLE_RATE, "motion_fps": MOTION_FPS, "renderer": renderer,
+         "seed": seed, "sequences": sequences, "mono_subtype": MONO_SUBTYPE, "items": heard}, indent=1))
+
+
+def generate_dataset(out: str | Path, sequences: int = 60, seed: int = 0, workers: int = 2, progress: bool = True,
+                     renderer: str = "spherical") -> Path:
+    """Write the dataset to ``out``; deterministic for a seed whatever the worker count.
+
+    ``renderer``: ``spherical`` or ``kemar`` (needs ``pip install 'mospa[hrtf]'``). Writes the
+    SAM layout, ``synthetic.json`` and the ``heard/`` side folder.
+    """
+    import json
+
+    from mospa.utils.io import write_text_atomic
+
+    check_renderer(renderer)
     root = Path(out)
     (root / "audio").mkdir(parents=True, exist_ok=True)
     (root / "motion").mkdir(parents=True, exist_ok=True)
     (root / "splits").mkdir(parents=True, exist_ok=True)
+    (root / HEARD_DIR).mkdir(parents=True, exist_ok=True)
     specs, clips = plan_dataset(sequences, seed)
-    jobs = [(str(root), s, seed) for s in specs]
-    if workers <= 1:
-        results = [_job(j) for j in (track(jobs, "synthesising") if progress else jobs)]
-    else:
-        from mospa.data.cache import _one_blas_thread
-
-        with ProcessPoolExecutor(max_workers=workers, initializer=_one_blas_thread) as pool:
-            it = pool.map(_job, jobs, chunksize=4)
-            results = list(track(it, "synthesising", total=len(jobs)) if progress else it)
+    jobs = [(str(root), s, seed, renderer, True) for s in specs]
+    results = _run_jobs(jobs, workers, progress, "synthesising")
+    heard = {r["id"]: r.pop("heard") for r in results}
+    _finish_heard(root, seed, sequences, renderer, heard)
     for split in ("train", "val", "test"):
         ids = [s.id for s in specs if s.split == split]
         write_text_atomic(root / "splits" / f"crossmodal_{split}.txt", "\n".join(ids) + "\n")
@@ -214,8 +343,84 @@ def generate_dataset(out: str | Path, sequences: int = 60, seed: int = 0, worker
 
     save_npy_atomic(root / "ssl.npy", ssl)
     write_text_atomic(root / "synthetic.json", json.dumps(
-        {"generator": "mospa.synth", "sequences": sequences, "seed": seed, "sample_rate": SAMPLE_RATE,
-         "motion_fps": MOTION_FPS, "seconds": SECONDS, "items": results}, indent=1))
+        {"generator": "mospa.synth", "version": SYNTH_VERSION, "renderer": renderer, "sequences": sequences,
+         "seed": seed, "sample_rate": SAMPLE_RATE, "motion_fps": MOTION_FPS, "seconds": SECONDS,
+         "heard": HEARD_DIR, "items": results}, indent=1))
+    return root
+
+
+def read_meta(root: str | Path) -> dict | None:
+    """``synthetic.json`` of a set, or None when it is missing or unreadable."""
+    import json
+
+    path = Path(root) / "synthetic.json"
+    try:
+        meta = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return meta if isinstance(meta, dict) else None
+
+
+def heard_complete(root: str | Path, ids) -> bool:
+    """Whether ``heard/`` has its README, manifest and both files of every id."""
+    d = Path(root) / HEARD_DIR
+    if not (d / "README.md").is_file() or not (d / HEARD_MANIFEST).is_file():
+        return False
+    return all(p.is_file() for i in ids for p in heard_paths(root, i))
+
+
+def complete_heard(root: str | Path, workers: int = 2, progress: bool = True) -> bool:
+    """Write the ``heard/`` side folder of an existing set (made by an older version) from its
+    own synthetic.json (seed, sequences, renderer), leaving the SAM files alone. Every sequence
+    is re-rendered and its ears compared with the written ones; returns False (and writes no
+    manifest) when any differ: the set came from another generator and must be regenerated."""
+    import json
+
+    from mospa.utils.io import write_text_atomic
+
+    root = Path(root)
+    meta = read_meta(root)
+    if meta is None:
+        return False
+    seed, sequences = int(meta["seed"]), int(meta["sequences"])
+    renderer = check_renderer(str(meta.get("renderer", "spherical")))
+    specs, _ = plan_dataset(sequences, seed)
+    (root / HEARD_DIR).mkdir(parents=True, exist_ok=True)
+    jobs = [(str(root), s, seed, renderer, False) for s in specs]
+    results = _run_jobs(jobs, workers, progress, "writing heard/")
+    if not all(r["ears_match"] for r in results):
+        return False
+    heard = {r["id"]: r["heard"] for r in results}
+    _finish_heard(root, seed, sequences, renderer, heard)
+    for item in meta.get("items", []):
+        if item.get("id") in heard:
+            item["heard"] = heard[item["id"]]
+    meta.update(version=SYNTH_VERSION, renderer=renderer, heard=HEARD_DIR)
+    write_text_atomic(root / "synthetic.json", json.dumps(meta, indent=1))
+    return True
+
+
+def ensure_synthetic_set(root: str | Path, synth_cfg, progress: bool = True) -> Path:
+    """The built-in set at ``root``, made or completed as needed (what ``ensure_synthetic`` runs).
+
+    Reused when it is complete: this version, the configured renderer (``data.synth.renderer``,
+    part of the set's identity) and every ``heard/`` file present. A set of an older version
+    with the same renderer gets only its side folder written (the SAM files, and so the feature
+    cache, stay valid); any other set is regenerated from ``data.synth``.
+    """
+    root = Path(root)
+    renderer = str(getattr(synth_cfg, "renderer", "spherical") or "spherical")
+    meta = read_meta(root)
+    if (root / "splits" / "crossmodal_test.txt").is_file() and meta is not None:
+        same_renderer = str(meta.get("renderer", "spherical")) == renderer
+        ids = [str(it["id"]) for it in meta.get("items", []) if "id" in it]
+        if same_renderer and int(meta.get("version", 1)) >= SYNTH_VERSION and heard_complete(root, ids):
+            return root
+        if same_renderer and "seed" in meta and "sequences" in meta and complete_heard(
+                root, workers=int(synth_cfg.workers), progress=progress):
+            return root
+    generate_dataset(root, sequences=int(synth_cfg.sequences), seed=int(synth_cfg.seed),
+                     workers=int(synth_cfg.workers), progress=progress, renderer=renderer)
     return root
 
 
@@ -226,7 +431,9 @@ def synth_command(cfg) -> int:
 
     s = cfg.data.synth
     t0 = time.perf_counter()
-    root = generate_dataset(s.dir, sequences=s.sequences, seed=s.seed, workers=s.workers)
+    root = generate_dataset(s.dir, sequences=s.sequences, seed=s.seed, workers=s.workers,
+                            renderer=str(s.get("renderer", "spherical")))
     save_config(cfg, root / "config.yaml")
-    print(f"wrote {s.sequences} synthetic sequences to {root} in {time.perf_counter() - t0:.1f} s")
+    print(f"wrote {s.sequences} synthetic sequences ({s.get('renderer', 'spherical')} ears, heard/ side folder) "
+          f"to {root} in {time.perf_counter() - t0:.1f} s")
     return 0
