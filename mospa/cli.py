@@ -99,6 +99,8 @@ def cmd_data_synth(args):
         overrides.append(f"data.synth.seed={args.seed}")
     if args.workers is not None:
         overrides.append(f"data.synth.workers={args.workers}")
+    if args.renderer is not None:
+        overrides.append(f"data.synth.renderer={args.renderer}")
     return synth_command(_config(args, overrides))
 
 
@@ -247,6 +249,8 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--sequences", type=int, help="number of sequences (default data.synth.sequences)")
     sp.add_argument("--seed", type=int, help="random seed (default data.synth.seed)")
     sp.add_argument("--workers", type=int, help="parallel worker processes")
+    sp.add_argument("--renderer", choices=("spherical", "kemar"),
+                    help="the ears' renderer (default data.synth.renderer; kemar needs pip install 'mospa[hrtf]')")
 
     add(sub, "train", cmd_train, "train a model (e.g. mospa train experiment=demo run.dir=runs/demo)")
     add(sub, "train-evaluator", cmd_train_evaluator,
@@ -255,14 +259,23 @@ def build_parser() -> argparse.ArgumentParser:
 
     sp = add(sub, "sample", cmd_sample, "generate motion for binaural audio from a trained checkpoint")
     sp.add_argument("--ckpt", required=True, help="checkpoint written by mospa train")
-    sp.add_argument("--left", help="left-ear mono wav")
-    sp.add_argument("--right", help="right-ear mono wav")
-    sp.add_argument("--stereo", help="one stereo wav (channel 0 = left ear)")
-    sp.add_argument("--input-dir", help="folder of {clip}_l.wav/{clip}_r.wav pairs (optional {clip}_ssl.npy)")
+    sp.add_argument("--left", help="left-ear mono wav (fed as given; with --source-world: world mode, only the "
+                    "SSL loop is closed)")
+    sp.add_argument("--right", help="right-ear mono wav (as --left)")
+    sp.add_argument("--stereo", help="one stereo wav (channel 0 = left ear), fed as given; with --source-world: "
+                    "world mode (only the SSL loop is closed)")
+    sp.add_argument("--mono", help="heard mode: one MONO wav placed at --source-world / --source-path; each hop "
+                    "renders both ears from the generated head (mospa.heard; a stereo file is mixed down)")
+    sp.add_argument("--renderer", choices=["spherical", "kemar"],
+                    help="heard mode's ear renderer: spherical (built-in, the training audio's; default) or kemar "
+                    "(MIT KEMAR HRTF, pip install 'mospa[hrtf]')")
+    sp.add_argument("--input-dir", help="folder of {clip}_l.wav/{clip}_r.wav pairs (optional {clip}_ssl.npy) "
+                    "and/or heard clips {clip}.wav (mono) with {clip}_source.npy (a world point (3,) or path (N, 3))")
     sp.add_argument("--source", help="static source position x,y,z (metres, character's local frame)")
     sp.add_argument("--source-file", help="per-frame source positions (N, 3) .npy, resampled to the clip")
     sp.add_argument("--source-world", help="static source x,y,z in the world (metres, the output motion's "
-                    "coordinates, as trans): the SSL loop is closed hop by hop (mospa.world)")
+                    "coordinates, as trans): the SSL loop is closed hop by hop (mospa.world); with --stereo / "
+                    "--left --right: world mode, with --mono: heard mode (the ears closed too)")
     sp.add_argument("--source-path", help="a moving source: per-frame world positions (N, 3) .npy, resampled "
                     "to the clip; closed-loop like --source-world")
     sp.add_argument("--hop", type=int, help="closed loop: new frames per pass (default the checkpoint's sample.hop)")

@@ -17,8 +17,19 @@ The source, in one of two frames of reference:
   motion's coordinates, the space of ``trans``; a path is resampled to the clip). Generation
   runs hop by hop with the local track computed from the generated root pose (`mospa.world`;
   ``--hop``, ``--context``, ``--refresh`` or the checkpoint's ``sample.*``). The npz's
-  ``sound_source`` is the local track that was fed, ``source_world`` the world source per frame
-  and ``hop`` the hop length, so the one can be checked against the generated ``joints``.
+  ``sound_source`` is the world source seen from the output's OWN body, R_root(t)^T (s(t) -
+  p_root(t)) of its ``poses``/``trans`` (as SAM's npz), ``ssl_fed`` the local track each frame
+  was fed (one hop behind), ``source_world`` the world source per frame and ``hop`` the hop.
+  These are WORLD mode with --left/--right/--stereo: the ears are fed as given.
+- ``--mono S.wav`` with ``--source-world`` / ``--source-path``: HEARD mode (:mod:`mospa.heard`):
+  the ears are rendered hop by hop from the mono at the generated head (``--renderer``). The
+  npz adds ``ears`` (2, T * 1024) float32 at 30720 Hz (what the model heard), ``ear_pos`` /
+  ``ear_rot`` (the head pose each frame's ears were rendered from), ``hop_starts``,
+  ``buffer_frames``, ``lookahead``, ``renderer``. ``--input-dir`` takes heard clips too:
+  ``{id}.wav`` with ``{id}_source.npy`` (a world point (3,) or path (N, 3); else --source-world).
+  Refused before the checkpoint loads: an empty, truncated or unreadable mono, a source that
+  starts within 0.2 m of the body's start (x = z = 0, ground to head); a stereo --mono is mixed
+  down with a notice.
 
 Outputs a SAM-style npz at 30 fps: ``poses`` (T, 55, 3), ``trans`` (T, 3), ``betas`` (300,),
 ``sound_source`` (T, 3), plus ``motion`` (T, 300), ``joints`` (T, 25, 3), ``fps``, ``genre``.
@@ -286,14 +297,35 @@ def generate_world_clip(module, audio: np.ndarray, source_world: np.ndarray, gen
     return motion[0].cpu().numpy(), fed[0].cpu().numpy()
 
 
+def own_view(source_world: np.ndarray, poses: np.ndarray, trans: np.ndarray, skeleton) -> np.ndarray:
+    """(T, 3) the world source seen from a SAM motion's own body, R_root(t)^T (s(t) - p_root(t)):
+    R_root from ``poses[:, 0]`` (axis-angle), p_root = trans + the rest pelvis (float64)."""
+    from mospa.body.rotations import axis_angle_to_matrix
+    from mospa.data.motion import world_to_local_ssl
+
+    rot = axis_angle_to_matrix(torch.from_numpy(np.asarray(poses, np.float64)[:, 0]))
+    pos = np.asarray(trans, np.float64) + skeleton.rest_joints.double().numpy()[0]
+    sw = np.broadcast_to(np.asarray(source_world, np.float64), pos.shape)
+    return world_to_local_ssl(torch.from_numpy(np.array(sw)), rot, torch.from_numpy(pos)).numpy()
+
+
 def write_motion_npz(path: str | Path, motion: np.ndarray, ssl: np.ndarray, genre: int, skeleton=None,
-                     extra: dict | None = None) -> Path:
+                     extra: dict | None = None, source_world: np.ndarray | None = None) -> Path:
+    """The SAM-style npz. With ``source_world`` (a world source, (T, 3) or (3,)), ``sound_source``
+    is that source seen from the written motion's own body (:func:`own_view` of its ``poses`` and
+    ``trans``, as SAM's npz) and ``ssl`` (what each frame was fed) goes to ``ssl_fed``; without
+    it ``sound_source`` is ``ssl`` (a local source, fed as given)."""
     from mospa.body.skeleton import Skeleton
     from mospa.data.motion import vector_to_sam
     from mospa.utils.io import atomic_path
 
     skeleton = skeleton or Skeleton.default()
     sam = vector_to_sam(motion.astype(np.float32), skeleton)
+    extra = dict(extra or {})
+    if source_world is not None:
+        poses32, trans32 = np.asarray(sam["poses"], np.float32), np.asarray(sam["trans"], np.float32)
+        extra["ssl_fed"] = np.asarray(ssl, np.float32)
+        ssl = own_view(source_world, poses32, trans32, skeleton)
     with atomic_path(path, suffix=".npz") as tmp:
         with open(tmp, "wb") as fh:
             np.savez(
@@ -350,11 +382,31 @@ def check_sample_args(args) -> None:
     if getattr(args, "source_path", None):
         check_positions_file(args.source_path, "--source-path")
     world = is_world_source(args)
+    mono = getattr(args, "mono", None)
+    if mono and (args.left or args.right or args.stereo):
+        raise SamplingError("--mono gives the sound for heard mode (the ears are rendered from the generated head); "
+                            "leave out --left, --right and --stereo (those ears are fed as given: world mode)")
+    if mono and args.input_dir:
+        raise SamplingError("--input-dir takes its heard clips from the folder ({id}.wav with {id}_source.npy); "
+                            "leave out --mono")
+    if mono and not world:
+        raise SamplingError("--mono (heard mode) places the sound in the world: give --source-world x,y,z or "
+                            "--source-path P.npy, not a local --source / --source-file")
+    renderer = getattr(args, "renderer", None)
+    if renderer is not None:
+        if not mono and not args.input_dir:
+            raise SamplingError("--renderer sets how heard mode renders the ears; give --mono S.wav "
+                                "(or an --input-dir of heard clips)")
+        from mospa.heard import renderer_fn
+
+        renderer_fn(renderer)
+    looped = world or bool(mono) or bool(args.input_dir and Path(args.input_dir).is_dir()
+                                         and heard_clips(Path(args.input_dir)))
     for flag in ("hop", "context"):
         v = getattr(args, flag, None)
-        if v is not None and not world:
+        if v is not None and not looped:
             raise SamplingError(f"--{flag} sets the closed loop of --source-world / --source-path; give one of those")
-    if getattr(args, "refresh", False) and not world:
+    if getattr(args, "refresh", False) and not looped:
         raise SamplingError("--refresh sets the closed loop of --source-world / --source-path; give one of those")
     genre_index(args.genre)
     check_device(args.device)
@@ -366,8 +418,9 @@ def check_sample_args(args) -> None:
             raise SamplingError("--input-dir takes its ears (and *_ssl.npy sources) from the folder; "
                                 "leave out --left, --right, --stereo, --source-file and --source-path")
         lefts = sorted(folder.glob("*_l.wav"))
-        if not lefts:
-            raise SamplingError(f"{folder}: no *_l.wav / *_r.wav ear pairs found")
+        if not lefts and not heard_clips(folder):
+            raise SamplingError(f"{folder}: no *_l.wav / *_r.wav ear pairs and no heard clips ({{id}}.wav with "
+                                f"{{id}}_source.npy) found")
         for left in lefts:
             clip = left.name[: -len("_l.wav")]
             if not left.with_name(f"{clip}_r.wav").is_file():
@@ -378,6 +431,8 @@ def check_sample_args(args) -> None:
             if not (args.source or world):
                 check_positions_file(folder / f"{clip}_ssl.npy", "--input-dir")
         problem = output_problem(args.out, folder=True)
+    elif mono:
+        problem = output_problem(args.out)
     else:
         if args.stereo and (args.left or args.right):
             raise SamplingError("give either --left L.wav --right R.wav or --stereo S.wav, not both")
@@ -396,6 +451,51 @@ def check_sample_args(args) -> None:
         raise SamplingError(f"--out {args.out} {problem}")
 
 
+def heard_clips(folder: Path) -> list[Path]:
+    """The heard clips of an --input-dir: every ``{id}.wav`` that is not an ``*_l.wav`` /
+    ``*_r.wav`` ear (its world source in ``{id}_source.npy``, or --source-world)."""
+    return sorted(p for p in Path(folder).glob("*.wav") if not p.name.endswith(("_l.wav", "_r.wav")))
+
+
+def heard_inputs(args) -> list[tuple[str, np.ndarray, np.ndarray, Path]]:
+    """(clip, mono (n,), world source (frames, 3), out) of every heard clip, read and checked
+    before the checkpoint loads: an empty, truncated or unreadable mono file, a source file that
+    is no (N, 3) array, a source that starts inside the body (:func:`mospa.heard.check_heard_source`)
+    are refused naming the flag or file. A stereo --mono is mixed down with a notice."""
+    from mospa.heard import SAMPLES_PER_FRAME, check_heard_source, read_mono
+
+    def world(points_or_none, flag: str, mono: np.ndarray) -> np.ndarray:
+        frames = -(-len(mono) // SAMPLES_PER_FRAME)
+        if points_or_none is not None:
+            path = resample_frames(points_or_none, frames)
+        elif getattr(args, "source_world", None):
+            path = np.repeat(parse_source(args.source_world, "--source-world")[None], frames, axis=0)
+        else:
+            path = load_path(args.source_path, frames, "--source-path")
+            flag = f"--source-path {args.source_path}"
+        check_heard_source(path, flag)
+        return path
+
+    jobs = []
+    if getattr(args, "mono", None):
+        mono = read_mono(args.mono, "--mono")
+        flag = "--source-world" if getattr(args, "source_world", None) else "--source-path"
+        jobs.append(("clip", mono, world(None, flag, mono), Path(args.out)))
+    elif args.input_dir:
+        folder = Path(args.input_dir)
+        for wav in heard_clips(folder):
+            clip = wav.stem
+            src = folder / f"{clip}_source.npy"
+            if not src.is_file() and not getattr(args, "source_world", None):
+                raise SamplingError(f"{folder}: heard clip {wav.name} has no {clip}_source.npy (a world point (3,) or "
+                                    f"path (N, 3)); add one or give --source-world x,y,z for all clips")
+            points = check_positions_file(src, "--input-dir") if src.is_file() else None
+            mono = read_mono(wav, "--input-dir")
+            jobs.append((clip, mono, world(points, f"--input-dir {src if src.is_file() else ''}".strip(), mono),
+                         Path(args.out) / f"{clip}.npz"))
+    return jobs
+
+
 def check_steps(steps: int | None, module) -> None:
     """``--steps`` within 1 .. the diffusion steps the checkpoint was trained with."""
     total = int(module.cfg.diffusion.steps)
@@ -411,13 +511,14 @@ def sample_command(args) -> int:
     from mospa.data.audio import load_ears, load_stereo, recipe_options
 
     check_sample_args(args)
+    heard = heard_inputs(args)  # read and checked before the checkpoint loads
     module = load_checkpoint(args.ckpt, device=args.device, smplx_model=getattr(args, "smplx_model", None))
     check_steps(args.steps, module)
     cfg = module.cfg
     g = genre_index(args.genre)
     world = is_world_source(args)
     hops = None
-    if world:
+    if world or heard:
         from mospa.world import Hops, WorldSourceError
 
         base = Hops.from_cfg(cfg)
@@ -429,7 +530,9 @@ def sample_command(args) -> int:
         except WorldSourceError as e:
             raise SamplingError(str(e).replace("sample.hop", "--hop").replace("sample.context", "--context")) from None
     jobs: list[tuple[str, np.ndarray, Path, str | None]] = []
-    if args.input_dir:
+    if getattr(args, "mono", None):
+        pass
+    elif args.input_dir:
         folder = Path(args.input_dir)
         out_dir = Path(args.out)
         for left in sorted(folder.glob("*_l.wav")):
@@ -450,7 +553,7 @@ def sample_command(args) -> int:
             source_world = load_world_source(args, frames)
             motion, ssl = generate_world_clip(module, feats, source_world, g, frames, hops=hops, steps=args.steps,
                                               guidance=args.guidance, sampler=args.sampler, seed=args.seed)
-            write_motion_npz(out, motion, ssl, g, module.skeleton,
+            write_motion_npz(out, motion, ssl, g, module.skeleton, source_world=source_world,
                              extra={"source_world": source_world, "hop": np.int64(hops.resolved(module.seq_len)[0])})
         else:
             ssl = load_source(args.source if not ssl_file else None, ssl_file, len(feats))
@@ -459,4 +562,36 @@ def sample_command(args) -> int:
             write_motion_npz(out, motion, ssl[:frames], g, module.skeleton)
         save_config(cfg, config_beside(out) if not args.input_dir else Path(args.out) / "config.yaml")
         print(f"wrote {out}: {frames} frames at 30 fps")
+    for clip, mono, source_world, out in (track(heard, description="heard clips") if heard else []):
+        res = sample_heard_clip(module, mono, source_world, g, hops=hops, steps=args.steps, guidance=args.guidance,
+                                sampler=args.sampler, seed=args.seed, renderer=getattr(args, "renderer", None) or "spherical")
+        write_heard_npz(out, res, g, module.skeleton)
+        save_config(cfg, config_beside(out) if not args.input_dir else Path(args.out) / "config.yaml")
+        print(f"wrote {out}: {res.motion.shape[1]} frames at 30 fps (heard mode, {res.renderer} ears)")
     return 0
+
+
+def sample_heard_clip(module, mono: np.ndarray, source_world: np.ndarray, genre: int, *, hops=None, steps=None,
+                      guidance=None, sampler=None, seed: int = 0, renderer: str = "spherical"):
+    """:func:`mospa.heard.generate_heard` for one clip (its own seeded generator)."""
+    from mospa.heard import generate_heard
+
+    gen = torch.Generator(device=module.device).manual_seed(int(seed))
+    return generate_heard(module, mono[None], source_world[None], torch.tensor([genre]), hops=hops, steps=steps,
+                          guidance=guidance, sampler=sampler, generator=gen, renderer=renderer, progress=True)
+
+
+def write_heard_npz(out: str | Path, res, genre: int, skeleton=None) -> Path:
+    """A heard clip's npz (clip 0 of ``res``): the SAM keys (``sound_source``: the source seen from
+    its own body), ``ssl_fed``, ``source_world``, ``hop``, and what was heard: ``ears`` (2, T * 1024)
+    float32 at 30720 Hz, ``ear_pos`` (T, 3) / ``ear_rot`` (T, 3, 3) the head pose each frame's ears
+    were rendered from, ``hop_starts``, ``buffer_frames``, ``lookahead``, ``renderer``."""
+    hop = res.hop_starts[1] - res.hop_starts[0] if len(res.hop_starts) > 1 else res.motion.shape[1]
+    return write_motion_npz(out, res.motion[0], res.ssl_fed[0], genre, skeleton, source_world=res.source_world[0],
+                            extra={"source_world": res.source_world[0].astype(np.float32), "hop": np.int64(hop),
+                                   "ears": res.ears[0].astype(np.float32),
+                                   "ear_pos": res.render_pos[0].astype(np.float32),
+                                   "ear_rot": res.render_rot[0].astype(np.float32),
+                                   "hop_starts": np.asarray(res.hop_starts, np.int64),
+                                   "buffer_frames": np.int64(res.buffer_frames), "lookahead": np.int64(res.lookahead),
+                                   "renderer": np.str_(res.renderer)})

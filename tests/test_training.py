@@ -365,7 +365,7 @@ def fed_track_matches_the_generated_root(z, hop: int) -> None:
     root joint."""
     from scipy.spatial.transform import Rotation
 
-    joints, poses, fed, world = z["joints"].astype(np.float64), z["poses"].astype(np.float64), z["sound_source"], z["source_world"]
+    joints, poses, fed, world = z["joints"].astype(np.float64), z["poses"].astype(np.float64), z["ssl_fed"], z["source_world"]
     frames = len(joints)
     assert fed.shape == world.shape == (frames, 3)
     checked = 0
