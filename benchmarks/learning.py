@@ -1,7 +1,7 @@
 """Learning benchmark: does a model trained here turn toward the sound on clips it never saw?
 
     python benchmarks/learning.py [--seed 4242] [--sequences 300] [--steps 495 | --minutes M]
-        [--models mospa,edge] [--sample-steps 4,50] [--ssl gt,world] [--repeats 3]
+        [--models mospa,edge] [--sample-steps 4,50] [--ssl gt,world,heard] [--ears-only] [--repeats 3]
         [--reference-repeats 30] [--out DIR] [key=value ...]
 
 1. **data**: a synthetic set made with ``--seed`` (default 4242, a seed no test uses) of
@@ -12,9 +12,16 @@
 3. **react**: its last checkpoint samples every test clip (and its mirror, ears swapped and SSL
    mirrored) at each of ``--sample-steps``: turn-toward rate, yaw ratio, swap mirror,
    approach/avoid agreement, APD / real APD, fastest root, and per genre the speed and the
-   reaction latency (`mospa.behaviour`, `mospa.metrics.reaction`); with ``--ssl`` world (the
-   default gt,world), at the first setting also with the source placed in the world and the
-   loop closed by the model (`mospa.world`; no ground-truth track given);
+   reaction latency (`mospa.behaviour`, `mospa.metrics.reaction`); with ``--ssl`` (default
+   gt,world,heard) at the first setting also ``world`` (the source placed in the world and the
+   SSL loop closed by the model, `mospa.world`; the ears are still the ground truth's, which
+   carry the turn) and ``heard`` (the clip's mono source on its world path, rendered through
+   the generated head, SSL closed-loop: nothing of the ground truth's motion, `mospa.heard`,
+   `mospa.evaluation.heard_reaction_eval`). Each row says its mode and what it hands the model;
+3b. **ears only** (``--ears-only``): the same recipe trained again with the SSL input always
+   dropped (``diffusion.cond_drop.ssl=1``, and at sampling the SSL replaced by the model's null
+   condition in every pass, :func:`ssl_always_dropped`), scored in heard mode: do the ears alone
+   localise?
 4. **eval**: at the first sampler setting, `mospa eval`'s table with the Real motion, Random
    training motion and Mean pose rows (FID, R-precision, Diversity with 95% intervals over
    ``--repeats``; the reference rows over ``--reference-repeats`` draws, default 30: they cost
@@ -64,6 +71,59 @@ def compose_for(model: str, args, extra: list[str]):
     return compose(over)
 
 
+#: What each row hands the model (the table's "input" column; the JSON row's "hands" is longer).
+INPUTS = {
+    "gt": "GT ears + GT SSL",
+    "world": "GT ears + loop SSL",
+    "heard": "mono via own head + loop SSL",
+    "ears-only": "mono via own head, no SSL",
+}
+SSL_MODES = ("gt", "world", "heard")
+
+
+def hands(mode: str, ears_only: bool = False) -> str:
+    """What a row's model was handed, in words (mospa.evaluation.SSL_HANDS)."""
+    from mospa.evaluation import SSL_HANDS
+
+    if ears_only:
+        return ("the clip's mono source rendered through the generated head, the SSL input always dropped "
+                "(trained and sampled with its null condition): the ears alone")
+    return SSL_HANDS[mode]
+
+
+def ears_only_overrides(cfg) -> list[str]:
+    """Overrides training the same recipe with the SSL input always dropped: cond_drop.ssl=1
+    (and the conditions dropped one by one, not together, where the recipe drops them together)."""
+    over = ["diffusion.cond_drop.ssl=1.0"]
+    if bool(cfg.diffusion.get("cond_drop_together", False)):
+        over.append("diffusion.cond_drop_together=false")
+    return over
+
+
+def ssl_always_dropped(module):
+    """``module`` with its SSL condition replaced by the null one in every denoiser call (the
+    drop mask ``ssl`` True for every sample, as training with cond_drop.ssl=1 served it; guidance's
+    unconditional pass drops it as well). Returns the module."""
+
+    def forced(make):
+        def make_fn(net, **extra):
+            fn = make(net, **extra)
+
+            def dropped(x_t, t, cond, drop_mask=None):
+                mask = dict(drop_mask or {})
+                mask["ssl"] = torch.ones(x_t.shape[0], dtype=torch.bool, device=x_t.device)
+                return fn(x_t, t, cond, mask)
+
+            return dropped
+
+        return make_fn
+
+    for name in ("model_fn", "cond_model_fn"):
+        if hasattr(module, name):
+            object.__setattr__(module, name, forced(getattr(module, name)))
+    return module
+
+
 def spatial_extra(module, dm, motion: torch.Tensor, test: dict) -> dict:
     """Approach/avoid agreement and APD against the real APD (FK joints)."""
     from mospa.behaviour import fk_joints
@@ -97,9 +157,14 @@ def main(argv=None) -> int:
     p.add_argument("--data", type=Path, default=None, help="synthetic data folder (default OUT/data-SEED-N)")
     p.add_argument("--out", type=Path, default=Path("outputs/learning"))
     p.add_argument("--reuse", action="store_true", help="evaluate an existing run folder instead of training")
-    p.add_argument("--ssl", default="gt,world",
-                   help="comma-separated SSL modes: gt (the ground-truth local track, the paper's) and world (the "
-                        "source placed in the world, the model closing the loop; at the first sampler setting)")
+    p.add_argument("--ssl", default="gt,world,heard",
+                   help="comma-separated SSL modes: gt (the ground truth's ears and local track, the paper's), world "
+                        "(the source placed in the world, SSL closed-loop, the ground truth's ears) and heard (the "
+                        "clip's mono source heard through the generated head, SSL closed-loop; nothing of the "
+                        "ground truth); world and heard at the first sampler setting")
+    p.add_argument("--ears-only", action="store_true",
+                   help="also train each model with the SSL input always dropped (diffusion.cond_drop.ssl=1, null "
+                        "SSL at sampling) and score it in heard mode: do the ears alone localise?")
     args, extra = p.parse_known_args(argv)
     args.out = args.out.resolve()
     args.data = (args.data or args.out / f"data-{args.seed}-{args.sequences}").resolve()
@@ -115,8 +180,8 @@ def main(argv=None) -> int:
     models = [m.strip() for m in args.models.split(",") if m.strip()]
     sample_steps = [int(s) for s in args.sample_steps.split(",") if s.strip()]
     modes = [m.strip() for m in args.ssl.split(",") if m.strip()]
-    if not set(modes) <= {"gt", "world"} or not modes:
-        p.error(f"--ssl takes gt and/or world, got {args.ssl!r}")
+    if not set(modes) <= set(SSL_MODES) or not modes:
+        p.error(f"--ssl takes any of {', '.join(SSL_MODES)}, got {args.ssl!r}")
     cfg0 = compose_for(models[0], args, extra)
     t = time.perf_counter()
     ensure_synthetic(cfg0.data)
@@ -144,8 +209,9 @@ def main(argv=None) -> int:
             r = reaction_eval(module, dm, steps=st, seed=args.seed, test=test)
             r.update(spatial_extra(module, dm, r.pop("motion"), test))
             phases[f"react {model} {st} steps"] = time.perf_counter() - t
-            row = {"model": model, "ssl": "gt", "sample_steps": st, "train_seconds": round(phases[f"train {model}"], 1),
-                   "run_dir": str(run_dir), **{k2: v for k2, v in r.items()}}
+            row = {"model": model, "ssl": "gt", "input": INPUTS["gt"], "hands": hands("gt"), "sample_steps": st,
+                   "train_seconds": round(phases[f"train {model}"], 1), "run_dir": str(run_dir),
+                   **{k2: v for k2, v in r.items()}}
             if k == 0 and not args.no_eval:
                 t = time.perf_counter()
                 from mospa.evaluation import ensure_evaluator, evaluate
@@ -173,13 +239,18 @@ def main(argv=None) -> int:
                                   hops=Hops.from_cfg(module.cfg))
                 w.update(spatial_extra(module, dm, w.pop("motion"), test))
                 phases[f"react {model} {st} steps world"] = time.perf_counter() - t
-                results.append({"model": model, "ssl": "world", "sample_steps": st, "run_dir": str(run_dir), **w})
+                results.append({"model": model, "ssl": "world", "input": INPUTS["world"], "hands": hands("world"),
+                                "sample_steps": st, "run_dir": str(run_dir), **w})
                 print(f"[{model} {st} steps world] " + json.dumps(
                     {k2: v for k2, v in results[-1].items() if k2 != "per_genre"}, default=str), flush=True)
+            if k == 0 and "heard" in modes:
+                results.append(heard_row(module, dm, test, args, model, st, run_dir, phases))
             if "gt" not in modes:
                 results.remove(row)
             print(f"[{model} {st} steps] " + json.dumps({k2: v for k2, v in row.items() if k2 not in ("eval", "per_genre")},
                                                         default=str), flush=True)
+        if args.ears_only:
+            results.append(ears_only_row(model, args, extra, dm, test, sample_steps, phases))
     print_table(results, args, phases)
     args.out.mkdir(parents=True, exist_ok=True)
     out = {"seed": args.seed, "sequences": args.sequences, "steps": args.steps, "minutes": args.minutes,
@@ -189,16 +260,56 @@ def main(argv=None) -> int:
     return 0
 
 
+def heard_row(module, dm, test: dict, args, model: str, st: int, run_dir: Path, phases: dict,
+              ears_only: bool = False) -> dict:
+    """The heard-mode reaction row of one model at ``st`` sampler steps."""
+    from mospa.evaluation import heard_reaction_eval
+    from mospa.world import Hops
+
+    name = f"{model}{' ears-only' if ears_only else ''} {st} steps heard"
+    t = time.perf_counter()
+    h = heard_reaction_eval(module, dm, steps=st, seed=args.seed, test=test, hops=Hops.from_cfg(module.cfg))
+    h.update(spatial_extra(module, dm, h.pop("motion"), test))
+    phases[f"react {name}"] = time.perf_counter() - t
+    row = {"model": model + (" (ears only)" if ears_only else ""), "ssl": "heard",
+           "input": INPUTS["ears-only" if ears_only else "heard"], "sample_steps": st, "run_dir": str(run_dir),
+           **h, "hands": hands("heard", ears_only)}
+    print(f"[{name}] " + json.dumps({k2: v for k2, v in row.items() if k2 != "per_genre"}, default=str), flush=True)
+    return row
+
+
+def ears_only_row(model: str, args, extra: list[str], dm, test: dict, sample_steps: list[int], phases: dict) -> dict:
+    """Train ``model``'s recipe with the SSL always dropped and score it in heard mode."""
+    from mospa.data.datamodule import SAMDataModule
+    from mospa.sampling import load_checkpoint
+    from mospa.training.run import train
+
+    base = compose_for(model, args, extra)
+    over = extra + ears_only_overrides(base) + [f"run.dir={args.out / ('run_' + model + '_ears_only')}"]
+    cfg = compose_for(model, args, over)
+    t = time.perf_counter()
+    run_dir = Path(cfg.run.dir)
+    if not (args.reuse and (run_dir / "checkpoints" / "last.ckpt").is_file()):
+        run_dir = train(cfg, datamodule=SAMDataModule(cfg.data, cfg.body))
+    phases[f"train {model} ears-only"] = time.perf_counter() - t
+    module = ssl_always_dropped(load_checkpoint(run_dir / "checkpoints" / "last.ckpt").eval())
+    st = next((s for s in sample_steps if s <= int(module.cfg.diffusion.steps)), int(module.cfg.diffusion.sample_steps))
+    row = heard_row(module, dm, test, args, model, st, run_dir, phases, ears_only=True)
+    row["train_seconds"] = round(phases[f"train {model} ears-only"], 1)
+    row["overrides"] = ears_only_overrides(base)
+    return row
+
+
 def print_table(results: list[dict], args, phases: dict) -> None:
     print(f"\nLearning benchmark: synthetic seed {args.seed}, {args.sequences} sequences, "
           f"{'%s min' % args.minutes if args.minutes else '%d steps' % args.steps} per model\n")
-    cols = ["model", "ssl", "steps", "turn-toward", "GT", "agreement", "yaw ratio", "swap mirror", "approach acc",
+    cols = ["model", "ssl", "input", "steps", "turn-toward", "GT", "agreement", "yaw ratio", "swap mirror", "approach acc",
             "APD/real", "max root m/s", "speed order", "latency order"]
     print("| " + " | ".join(cols) + " |")
     print("|" + "---|" * len(cols))
     for r in results:
         print("| " + " | ".join([
-            r["model"], r.get("ssl", "gt"), str(r["sample_steps"]), _fmt(r["turn_toward"]), _fmt(r["gt_turn_toward"]),
+            r["model"], r.get("ssl", "gt"), r.get("input", INPUTS[r.get("ssl", "gt")]), str(r["sample_steps"]), _fmt(r["turn_toward"]), _fmt(r["gt_turn_toward"]),
             _fmt(r.get("turn_agreement")), _fmt(r["yaw_ratio"]), _fmt(r.get("swap_mirror")), _fmt(r["approach_accuracy"]), _fmt(r["apd_ratio"]),
             _fmt(r["max_root_speed_mps"], 1), _fmt(r.get("speed_ordered")), _fmt(r.get("latency_ordered")),
         ]) + " |")
@@ -212,6 +323,8 @@ def print_table(results: list[dict], args, phases: dict) -> None:
                 cell = lambda k: (f"{m[k]['mean']:.3f} ± {m[k]['ci']:.3f}" if k in m else "-")  # noqa: E731
                 name = f"{r['model']} ({r['sample_steps']} steps)" if method == "model" else method
                 print(f"| {r['model']} | {name} | {cell('FID')} | {cell('R@1')} | {cell('R@3')} | {cell('Diversity')} |")
+    print("\nInputs: " + "; ".join(f"{mode}: {hands(mode)}" for mode in SSL_MODES)
+          + ("; ears only: " + hands("heard", True) if getattr(args, "ears_only", False) else "") + ".")
     print("\nPhases (s): " + ", ".join(f"{k} {v:.0f}" for k, v in phases.items()))
 
 

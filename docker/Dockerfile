@@ -18,9 +18,10 @@ ENV PYTHONUNBUFFERED=1 \
     NVIDIA_VISIBLE_DEVICES=all \
     NVIDIA_DRIVER_CAPABILITIES=compute,utility
 
-# git: run.json records the commit of the code a run used (the build context keeps .git).
+# git: run.json records the commit of the code a run used (the build context keeps .git);
+# libportaudio2: the hrtf extra's slab imports sounddevice (the KEMAR renderer).
 RUN apt-get update \
- && apt-get install -y --no-install-recommends git libsndfile1 \
+ && apt-get install -y --no-install-recommends git libsndfile1 libportaudio2 \
  && rm -rf /var/lib/apt/lists/*
 
 # The Makefile's venv target ($(STAMP)), step by step: a venv, pip upgraded, the pinned torch
@@ -39,7 +40,7 @@ RUN pip install --quiet ${TORCH_INDEX:+--index-url "$TORCH_INDEX"} torch==2.13.0
 # Editable, as in the Makefile: mospa reads its configs/ beside the package source.
 COPY . /opt/mospa
 WORKDIR /opt/mospa
-RUN pip install --quiet -e '.[dev,live]' \
+RUN pip install --quiet -e '.[dev,live,hrtf]' \
  && git config --system --add safe.directory /opt/mospa
 
 # Runs, data and models live under /work (mount it): data/SAM, models/smplx, runs/ are the

@@ -64,16 +64,161 @@ def _stack_split(ds, limit: int | None = None) -> dict[str, Any]:
     return out
 
 
-SSL_MODES = ("gt", "world")
+SSL_MODES = ("gt", "world", "heard")
 SSL_DESCRIPTIONS = {
     "gt": "gt (each frame's ground-truth local source track, the paper's protocol; it encodes the ground-truth turn)",
     "world": "world (the ground truth's source placed in the world, {moving} of {n} clips moving; the model closes "
              "the loop: hops of {hop} frames, {context} of context, {refresh})",
+    "heard": "heard (the clip's mono source placed in the world on its path, heard through the generated head; "
+             "SSL closed-loop; nothing of the ground truth's motion; {moving} of {n} clips moving; ears rendered "
+             "with the {renderer} renderer; hops of {hop} frames, {context} of context, {refresh}; {source})",
 }
+#: What each eval.ssl mode hands the model, and which of its inputs carry the ground truth's answer.
+SSL_HANDS = {
+    "gt": "the ground truth's ears and local SSL track (both carry the ground-truth reaction)",
+    "world": "the ground truth's ears (they carry the turn) and the SSL closed-loop from the generated body",
+    "heard": "the clip's mono source rendered through the generated head and the SSL closed-loop (nothing of the "
+             "ground truth's motion)",
+}
+HEARD_SIDE_FOLDER = "mono and world path from the dataset's heard/ side folder (exact)"
+HEARD_APPROXIMATION = ("mono = mean of the recorded ears (approximation: SAM has no dry sources, and the mean still "
+                       "carries the recorded head's interaural cues); world path = the npz sound_source taken to the "
+                       "world by the ground truth's root pose")
+
+
+def _window_starts(ds, n: int) -> list[int]:
+    """The start frame of each of the first ``n`` windows of a split (WindowDataset.windows, or
+    the items' ``start``)."""
+    if hasattr(ds, "windows"):
+        return [int(ds.windows[i][1]) for i in range(n)]
+    starts = []
+    for i in range(n):
+        it = ds[i]
+        if "start" not in it:
+            raise EvaluationError("eval.ssl=heard needs each test window's start frame; this data module's test "
+                                  "split gives none")
+        starts.append(int(it["start"]))
+    return starts
+
+
+def heard_renderer(root) -> str:
+    """The renderer that made a dataset's ears (its heard/heard.json; ``spherical`` without one)."""
+    path = Path(root) / "heard" / "heard.json"
+    if path.is_file():
+        try:
+            meta = json.loads(path.read_text())
+        except ValueError:
+            meta = {}
+        if isinstance(meta, dict) and meta.get("renderer"):
+            return str(meta["renderer"])
+    return "spherical"
+
+
+def heard_inputs(data_cfg, body_cfg, ids: list[str], starts: list[int], length: int,
+                 static_tolerance: float = 0.05) -> dict[str, Any]:
+    """What heard mode hands the model for the test windows ``(ids[i], starts[i])`` of
+    ``length`` frames: ``mono`` (N, length * 1024) float32 at 30720 Hz, ``source_world`` (N,
+    length, 3) in the served windows' coordinates (:func:`mospa.data.heard_sources.heard_window_for`),
+    ``moving`` (N,) bool (a path straying more than ``static_tolerance`` m from its first frame),
+    ``approximate`` (the SAM fallback), ``source`` (the label of where they came from) and
+    ``renderer`` (the one that made the dataset's ears)."""
+    from mospa.data.datamodule import dataset_root
+    from mospa.data.heard_sources import has_side_folder, heard_window_for
+
+    root = dataset_root(data_cfg)
+    monos, paths, approx = [], [], []
+    for seq_id, start in zip(ids, starts):
+        w = heard_window_for(data_cfg, body_cfg, seq_id, int(start), int(length))
+        monos.append(w.mono)
+        paths.append(w.source_world)
+        approx.append(bool(w.approximate))
+    mono = torch.from_numpy(np.stack(monos)).float()
+    path = torch.from_numpy(np.stack(paths)).double()
+    moving = (path - path[:, :1]).norm(dim=-1).amax(dim=1) > float(static_tolerance)
+    approximate = any(approx)
+    side = has_side_folder(root)
+    return {"mono": mono, "source_world": path, "moving": moving, "approximate": approximate,
+            "source": HEARD_APPROXIMATION if approximate else HEARD_SIDE_FOLDER,
+            "renderer": heard_renderer(root) if side else "spherical"}
+
+
+def heard_generate_batched(module, inputs: dict, *, hops=None, steps: int | None = None,
+                           guidance: float | None = None, sampler: str | None = None,
+                           generator: torch.Generator | None = None, renderer: str = "spherical",
+                           batch_size: int = 16) -> Tensor:
+    """(N, T, 300) heard-mode samples in metres from ``inputs`` = ``{"mono", "source_world",
+    "genre"}`` and nothing else (the ground truth's audio features, SSL and motion are not
+    arguments), in batches, one generator over them in order (as world mode)."""
+    from mospa.heard import generate_heard
+
+    n = inputs["mono"].shape[0]
+    frames = int(inputs["source_world"].shape[1])
+    outs = []
+    for a in range(0, n, batch_size):
+        res = generate_heard(module, inputs["mono"][a:a + batch_size].numpy(),
+                             inputs["source_world"][a:a + batch_size].double().numpy(),
+                             inputs["genre"][a:a + batch_size], frames, hops=hops, steps=steps, guidance=guidance,
+                             sampler=sampler, generator=generator, renderer=renderer)
+        outs.append(torch.from_numpy(res.motion).float())
+    return torch.cat(outs)
+
+
+def heard_reaction_eval(module, dm, *, steps: int | None = None, seed: int = 0, batch_size: int = 16,
+                        limit: int | None = None, swap: bool = True, test: dict | None = None, hops=None,
+                        static_tolerance: float = 0.05) -> dict[str, Any]:
+    """:func:`mospa.behaviour.reaction_eval` with ``ssl="heard"``: the test clips (first window of
+    each sequence) generated from their mono source placed on its world path, heard through the
+    generated head (:func:`heard_generate_batched`; the model is given nothing of the ground
+    truth), and with ``swap`` their mirrors (the world path's x negated, the mono unchanged) from
+    the same seed; scored as reaction_eval scores (FK joints against the ground truth's). The
+    result also has ``ssl`` ("heard"), ``hands`` and ``heard_source`` (the side folder or the
+    SAM approximation, :data:`HEARD_APPROXIMATION`)."""
+    from mospa.behaviour import active_frames, fk_joints, stack_test
+    from mospa.metrics.reaction import reaction_summary
+    from mospa.metrics.spatial import mirror_ssl
+    from mospa.world import Hops
+
+    parts = list(module.cfg.data.feature_parts)
+    test = test if test is not None else stack_test(dm, limit)
+    n = len(test["id"])
+    hops = hops or Hops.from_cfg(module.cfg)
+    heard = heard_inputs(getattr(dm, "data_cfg", None) or module.cfg.data, module.cfg.body, test["id"],
+                         _window_starts(dm.datasets["test"], n), test["motion"].shape[1], static_tolerance)
+    t0 = time.perf_counter()
+    inputs = {"mono": heard["mono"], "source_world": heard["source_world"], "genre": test["genre"]}
+
+    def gen(model_in: dict) -> Tensor:
+        with torch.no_grad():
+            return heard_generate_batched(module, model_in, hops=hops, steps=steps, renderer=heard["renderer"],
+                                          generator=torch.Generator().manual_seed(int(seed)), batch_size=batch_size)
+
+    motion = gen(inputs)
+    mirrored = fk_joints(gen({**inputs, "source_world": mirror_ssl(inputs["source_world"])})) if swap else None
+    seconds = time.perf_counter() - t0
+    joints, gt = fk_joints(motion), fk_joints(test["motion"])
+    out = reaction_summary(joints, gt, test["ssl"], mirrored_joints=mirrored, genre=test["genre"],
+                           active=active_frames(test["audio"], parts))
+    root = joints[:, :, 0]
+    out["max_root_speed_mps"] = float((root[:, 1:] - root[:, :-1]).norm(dim=-1).max() * 30.0)
+    out["gt_max_root_speed_mps"] = float((gt[:, 1:, 0] - gt[:, :-1, 0]).norm(dim=-1).max() * 30.0)
+    out["steps"] = int(steps or module.cfg.diffusion.sample_steps)
+    out["sampling_seconds"] = round(seconds, 2)
+    out["ssl"], out["hands"] = "heard", SSL_HANDS["heard"]
+    out["heard_source"], out["heard_moving"] = heard["source"], int(heard["moving"].sum())
+    out["motion"] = motion
+    return out
+
+
+def _model_inputs(test: dict, ssl_mode: str) -> dict:
+    """What the model's generate() is given of the stacked test split: in heard mode only the
+    mono, the world path and the genre (never the ground truth's audio features, SSL or motion)."""
+    if ssl_mode == "heard":
+        return {k: test[k] for k in ("mono", "source_world", "genre")}
+    return test
 
 
 def _batched(fn: Callable[[dict], Tensor], data: dict, batch_size: int) -> Tensor:
-    n = data["audio"].shape[0]
+    n = next(v for v in data.values() if torch.is_tensor(v)).shape[0]
     outs = []
     for a in range(0, n, batch_size):
         outs.append(fn({k: v[a:a + batch_size] for k, v in data.items() if torch.is_tensor(v)}))
@@ -379,13 +524,24 @@ def evaluate(module, dm, evaluator, cfg, out: Path, progress: bool = True, evalu
     ssl_mode = str(e.get("ssl", "gt"))
     if ssl_mode not in SSL_MODES:
         raise EvaluationError(f"eval.ssl={ssl_mode!r}: choose one of {', '.join(SSL_MODES)} "
-                              f"(gt: the ground-truth local track, the paper's; world: the source placed in the world)")
-    hops = moving = None
-    if ssl_mode == "world":
-        from mospa.world import Hops, world_sources
+                              f"(gt: the ground-truth local track, the paper's; world: the source placed in the world; "
+                              f"heard: the mono source heard through the generated head)")
+    hops = moving = heard = None
+    if ssl_mode in ("world", "heard"):
+        from mospa.world import Hops
 
         hops = Hops.from_cfg(cfg)
+    if ssl_mode == "world":
+        from mospa.world import world_sources
+
         test["source_world"], moving = world_sources(test["ssl"], test["motion"], float(e.get("static_tolerance", 0.05)))
+    if ssl_mode == "heard":
+        t0 = time.perf_counter()
+        heard = heard_inputs(getattr(dm, "data_cfg", None) or cfg.data, cfg.body, test["id"],
+                             _window_starts(dm.datasets["test"], n), test["motion"].shape[1],
+                             float(e.get("static_tolerance", 0.05)))
+        test["mono"], test["source_world"], moving = heard["mono"], heard["source_world"], heard["moving"]
+        timings["heard_inputs"] = time.perf_counter() - t0
     # The ground truth is scored like every prediction: under fk, its FK on the same skeleton.
     test["motion"] = score(test["motion"])
     audio_emb = real_emb = None
@@ -407,6 +563,10 @@ def evaluate(module, dm, evaluator, cfg, out: Path, progress: bool = True, evalu
 
     def generate(batch: dict, gen: torch.Generator) -> Tensor:
         """The model's samples as they are scored."""
+        if ssl_mode == "heard":
+            return score(heard_generate_batched(module, batch, hops=hops, steps=steps, guidance=guidance,
+                                                sampler=sampler, generator=gen, renderer=heard["renderer"],
+                                                batch_size=e.batch_size))
         if ssl_mode == "world":
             from mospa.world import generate_world
 
@@ -430,7 +590,7 @@ def evaluate(module, dm, evaluator, cfg, out: Path, progress: bool = True, evalu
         seed = int(e.seed) + r
         g = torch.Generator().manual_seed(seed)
         t0 = time.perf_counter()
-        motion = _batched(lambda b: generate(b, g), test, e.batch_size)
+        motion = _batched(lambda b: generate(b, g), _model_inputs(test, ssl_mode), e.batch_size)
         timings["sampling"] += time.perf_counter() - t0
         t0 = time.perf_counter()
         emb = suite.encode(motion) if evaluator is not None else None
@@ -442,8 +602,12 @@ def evaluate(module, dm, evaluator, cfg, out: Path, progress: bool = True, evalu
         timings["metrics"] += time.perf_counter() - t0
         if r == 0 and e.swap_test:
             t0 = time.perf_counter()
-            mirrored = {**test, "audio": mirror_audio_features(test["audio"], list(cfg.data.feature_parts)),
-                        "ssl": mirror_ssl(test["ssl"])}
+            if ssl_mode == "heard":  # the world path mirrored, the mono unchanged (the head renders the ears)
+                mirrored = _model_inputs(test, ssl_mode)
+                mirrored = {**mirrored, "source_world": mirror_ssl(mirrored["source_world"])}
+            else:
+                mirrored = {**test, "audio": mirror_audio_features(test["audio"], list(cfg.data.feature_parts)),
+                            "ssl": mirror_ssl(test["ssl"])}
             if ssl_mode == "world":  # the world source mirrored (the frame-0 pose is canonical, facing +z)
                 mirrored["source_world"] = mirror_ssl(test["source_world"])
             # the same start noise as this repeat's own samples, mirrored conditions
@@ -510,7 +674,10 @@ def evaluate(module, dm, evaluator, cfg, out: Path, progress: bool = True, evalu
                                              "values": [row["FID"] for row in rows["model"]]}
             for k, v in (swap or {}).items():
                 metrics[k if k.startswith("swap_") else f"swap_{k}"] = {"mean": v, "ci": float("nan"), "n": 1}
-        result_rows.append({"method": name if name != "model" else "model", "metrics": metrics})
+        row = {"method": name if name != "model" else "model", "metrics": metrics}
+        if name == "model":  # which eval.ssl mode, and what it handed the model
+            row.update({"ssl": ssl_mode, "hands": SSL_HANDS[ssl_mode]})
+        result_rows.append(row)
     order = ["R@1", "R@2", "R@3", "FID", "FID_pooled", "Diversity", "APD", "MPJPE", "MPJPE_root", "PA_MPJPE",
              "M_MPJPE", "foot_skating", "PFC", "penetration_mm", "floating_mm"]
     extra = sorted({k for r in result_rows for k in r["metrics"]} - set(order) - {"FID_per_repeat"})
@@ -531,7 +698,12 @@ def evaluate(module, dm, evaluator, cfg, out: Path, progress: bool = True, evalu
         "ssl": SSL_DESCRIPTIONS[ssl_mode] if ssl_mode == "gt" else
                SSL_DESCRIPTIONS[ssl_mode].format(hop=hops.resolved(module.seq_len)[0], context=hops.resolved(module.seq_len)[1],
                                                  refresh="x0 refresh" if hops.refresh else "held pose",
-                                                 moving=int(moving.sum()), n=n),
+                                                 moving=int(moving.sum()), n=n,
+                                                 renderer=heard["renderer"] if heard else "",
+                                                 source=heard["source"] if heard else ""),
+        "ssl_mode": ssl_mode,
+        **({"heard": {"approximate": heard["approximate"], "source": heard["source"], "renderer": heard["renderer"]}}
+           if heard else {}),
         "seconds": {**{k: round(v, 2) for k, v in timings.items()}, "total": round(time.perf_counter() - t_start, 2)},
         "metric_order": [k for k in order + extra],
         "rows": result_rows,

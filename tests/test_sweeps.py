@@ -667,7 +667,7 @@ def test_dockerfile_installs_what_the_makefile_venv_installs():
     instr = _dockerfile_instructions()
     runs = [rest for op, rest in instr if op == "RUN"]
     docker = [t for r in runs for part in r.split("&&") if "pip install" in part for t in _install_targets(part)]
-    assert make == ["pip", "torch==2.13.0", "-e .[dev,live]"]
+    assert make == ["pip", "torch==2.13.0", "-e .[dev,live,hrtf]"]
     assert docker == make  # same things, same order (torch pinned before the package)
     torch_make = re.search(r"torch==([\w.+]+)", " ".join(_makefile_install_steps())).group(1)
     assert re.findall(r"torch==([\w.+]+)", " ".join(runs)) == [torch_make]

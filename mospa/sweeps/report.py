@@ -261,8 +261,27 @@ def _cell(v: tuple[float, float | None] | None) -> str:
     return _fmt(mean) + (f" ± {_fmt(ci, like=mean)}" if ci is not None else "")
 
 
-def _setting_cells(report: Report, e: Entry) -> list[str]:
-    return [format_value(e.params[k]) if k in e.params else "" for k in report.settings]
+# A run's eval.ssl setting, labelled with what that mode hands the model (and which input
+# carries the ground truth's answer): mospa.evaluation.SSL_HANDS, short, without torch.
+SSL_LABELS = {
+    "gt": "gt (GT ears + GT SSL: both carry the answer)",
+    "world": "world (GT ears + closed-loop SSL: the ears carry the answer)",
+    "heard": "heard (mono heard through the generated head + closed-loop SSL: nothing of the answer)",
+}
+
+
+def _setting_cell(key: str, value: Any) -> str:
+    text = format_value(value)
+    if key == "eval.ssl" and str(value) in SSL_LABELS:
+        return SSL_LABELS[str(value)]
+    return text
+
+
+def _setting_cells(report: Report, e: Entry, labelled: bool = True) -> list[str]:
+    """The row's setting cells; ``labelled``: an eval.ssl value with its :data:`SSL_LABELS` words
+    (the markdown table), else the bare value (the CSV)."""
+    cell = _setting_cell if labelled else (lambda k, v: format_value(v))
+    return [cell(k, e.params[k]) if k in e.params else "" for k in report.settings]
 
 
 def _paper_column(report: Report) -> str | None:
@@ -423,7 +442,7 @@ def write_csv(report: Report, path: Path) -> None:
                 row += ["" if v is None else repr(v[0]), "" if v is None or v[1] is None else repr(v[1])]
             w.writerow(row + [""])
         for e in report.entries:
-            row = [e.id, e.state] + _setting_cells(report, e)
+            row = [e.id, e.state] + _setting_cells(report, e, labelled=False)
             if val:
                 row.append("" if e.val is None else repr(e.val))
             for m in report.metrics:

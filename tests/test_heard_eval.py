@@ -1,0 +1,204 @@
+"""eval.ssl=heard (issue 23): the model hears the clip's mono source through its own generated head.
+
+A tiny untrained checkpoint (60-frame windows, hops of 30) scored by ``mospa eval`` on a tiny
+synthetic set (with its heard/ side folder) and on a fake SAM set (without one: the
+approximation), and the check that heard mode never hands the model the ground truth's audio
+features or SSL.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from omegaconf import OmegaConf
+
+from fakesam import write_fake_sam
+from helpers import one_thread  # noqa: F401  (autouse fixture)
+from mospa.cli import main
+from mospa.config import compose
+
+TINY = ["experiment=demo", "model.latent_dim=16", "model.num_layers=1", "model.num_heads=2", "model.ff_dim=32",
+        "model.audio_hidden=16", "data.feature_parts=[rms,active]", "data.extract_workers=1", "data.window=60",
+        "data.stride=60", "diffusion.steps=8", "diffusion.sample_steps=2", "sample.hop=30"]
+EVAL = ["eval.repeats=2", "eval.reference_repeats=2"]
+FINITE = ("APD", "MPJPE", "MPJPE_root", "foot_skating", "facing_error_deg", "approach_accuracy")
+
+
+def _ckpt(path: Path, *over: str) -> Path:
+    from mospa.data.audio import feature_dims
+    from mospa.training.module import MotionDiffusionModule
+
+    cfg = compose([*TINY, *over])
+    module = MotionDiffusionModule(cfg, audio_dim=feature_dims(list(cfg.data.feature_parts)))
+    torch.save({"hyper_parameters": {"cfg": OmegaConf.to_container(cfg, resolve=True), "audio_dim": module.audio_dim},
+                "state_dict": module.state_dict()}, path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def synth(tmp_path_factory):
+    """20 synthetic sequences (2 test clips) with heard/, and an untrained checkpoint for them."""
+    from mospa.synth.generate import generate_dataset
+
+    tmp = tmp_path_factory.mktemp("heard_eval")
+    root = generate_dataset(tmp / "syn", sequences=20, seed=3, workers=1, progress=False)
+    return root, _ckpt(tmp / "tiny.ckpt", f"data.root={root}")
+
+
+def _eval(ckpt, root, out, *over) -> dict:
+    assert main(["eval", "--ckpt", str(ckpt), "--out", str(out), f"data.root={root}", *EVAL, *over]) == 0
+    return json.loads((Path(out) / "eval.json").read_text())
+
+
+def _model(res):
+    return next(r for r in res["rows"] if r["method"] == "model")
+
+
+def test_mospa_eval_heard_labels_the_rows_and_scores_finite_numbers(synth, tmp_path, capsys):
+    root, ckpt = synth
+    t0 = time.perf_counter()
+    world = _eval(ckpt, root, tmp_path / "world", "eval.ssl=world")
+    t_world = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    res = _eval(ckpt, root, tmp_path / "heard", "eval.ssl=heard")
+    t_heard = time.perf_counter() - t0
+    assert res["ssl_mode"] == "heard" and world["ssl_mode"] == "world"
+    assert res["ssl"].startswith("heard (the clip's mono source placed in the world on its path, heard through the "
+                                 "generated head; SSL closed-loop; nothing of the ground truth's motion")
+    assert "heard/ side folder" in res["ssl"] and "hops of 30 frames" in res["ssl"] and "spherical" in res["ssl"]
+    assert res["heard"] == {"approximate": False, "source": res["heard"]["source"], "renderer": "spherical"}
+    model = _model(res)
+    assert model["ssl"] == "heard" and "nothing of the ground truth" in model["hands"]
+    assert _model(world)["ssl"] == "world"
+    for key in FINITE:
+        assert math.isfinite(model["metrics"][key]["mean"]), key
+    assert "swap_opposite_fraction" in model["metrics"]  # the swap test ran (mirrored world path)
+    assert "SSL: heard (" in (tmp_path / "heard" / "eval.md").read_text()
+    capsys.readouterr()
+    with capsys.disabled():
+        print(f"\n[heard eval timing] world {t_world:.2f} s (sampling {world['seconds']['sampling']} s), "
+              f"heard {t_heard:.2f} s (sampling {res['seconds']['sampling']} s, inputs "
+              f"{res['seconds']['heard_inputs']} s)")
+
+
+def test_heard_mode_never_hands_the_model_the_ground_truth(synth, tmp_path, monkeypatch):
+    """With the ground truth's audio features, SSL and motion replaced by NaN for the model
+    call, the samples are finite and the same as without; generate_heard is given mono, path and
+    genre only, and every denoiser call is fed finite audio and SSL."""
+    import mospa.evaluation as ev
+    from mospa.training.module import MotionDiffusionModule
+
+    root, ckpt = synth
+    calls, made = [], []
+    real_batched = ev.heard_generate_batched
+
+    def spy_batched(module, inputs, **kw):
+        calls.append(sorted(inputs))
+        out = real_batched(module, inputs, **kw)
+        made.append(out.clone())
+        return out
+
+    fed = []
+    real_generate = MotionDiffusionModule.generate
+
+    def spy_generate(self, cond, **kw):
+        fed.append(bool(torch.isfinite(cond["audio"]).all() and torch.isfinite(cond["ssl"]).all()))
+        return real_generate(self, cond, **kw)
+
+    monkeypatch.setattr(ev, "heard_generate_batched", spy_batched)
+    monkeypatch.setattr(MotionDiffusionModule, "generate", spy_generate)
+    clean = _eval(ckpt, root, tmp_path / "a", "eval.ssl=heard")
+    clean_made = [m.clone() for m in made]
+    made.clear()
+    real_inputs = ev._model_inputs
+
+    def poisoned(test, mode):
+        nan = {k: torch.full_like(test[k].float(), float("nan")) for k in ("audio", "ssl", "motion")}
+        return real_inputs({**test, **nan}, mode)
+
+    monkeypatch.setattr(ev, "_model_inputs", poisoned)
+    dirty = _eval(ckpt, root, tmp_path / "b", "eval.ssl=heard")
+    assert all(c == ["genre", "mono", "source_world"] for c in calls) and len(calls) == 2 * 3  # 2 repeats + swap
+    assert fed and all(fed)
+    assert len(made) == len(clean_made) == 3
+    for a, b in zip(clean_made, made):
+        assert torch.isfinite(b).all()
+        assert torch.equal(a, b)
+    assert _model(clean)["metrics"] == _model(dirty)["metrics"]
+
+
+def test_heard_on_a_set_without_the_side_folder_uses_the_approximation_and_says_so(tmp_path):
+    root = tmp_path / "sam"
+    write_fake_sam(root, n_train=3, n_val=1, n_test=2, seconds=3.0, sr=30720)
+    assert not (root / "heard").exists()
+    ckpt = _ckpt(tmp_path / "sam.ckpt", f"data.root={root}")
+    res = _eval(ckpt, root, tmp_path / "out", "eval.ssl=heard")
+    assert res["heard"]["approximate"] is True
+    assert "mono = mean of the recorded ears (approximation" in res["ssl"]
+    assert "mono = mean of the recorded ears (approximation" in (tmp_path / "out" / "eval.md").read_text()
+    model = _model(res)
+    assert model["ssl"] == "heard"
+    for key in FINITE:
+        assert math.isfinite(model["metrics"][key]["mean"]), key
+
+
+def test_eval_ssl_heard_is_an_accepted_value_and_a_bogus_one_is_not():
+    from mospa.config.validate import check_config
+    from mospa.evaluation import SSL_HANDS, SSL_MODES
+
+    assert SSL_MODES == ("gt", "world", "heard") and set(SSL_HANDS) == set(SSL_MODES)
+    check_config(compose(["eval.ssl=heard"]))
+    with pytest.raises(Exception, match="eval.ssl"):
+        check_config(compose(["eval.ssl=bogus"]))
+
+
+def _learning():
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "learning.py"
+    spec = importlib.util.spec_from_file_location("learning_benchmark", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_learning_benchmark_takes_heard_and_ears_only(capsys):
+    lb = _learning()
+    with pytest.raises(SystemExit) as e:
+        lb.main(["--help"])
+    assert e.value.code == 0
+    text = capsys.readouterr().out
+    assert "heard" in text and "--ears-only" in text
+    with pytest.raises(SystemExit):
+        lb.main(["--ssl", "gt,local"])
+    assert "--ssl takes any of gt, world, heard" in capsys.readouterr().err
+    assert lb.ears_only_overrides(compose(["experiment=demo"])) == ["diffusion.cond_drop.ssl=1.0"]
+    assert lb.ears_only_overrides(compose(["experiment=demo", "model=edge"]))[-1] == "diffusion.cond_drop_together=false"
+    for mode in ("gt", "world", "heard"):
+        assert lb.hands(mode) and lb.INPUTS[mode]
+    assert "ears alone" in lb.hands("heard", ears_only=True)
+
+
+def test_ssl_always_dropped_makes_the_samples_ignore_the_ssl():
+    from mospa.data.audio import feature_dims
+    from mospa.training.module import MotionDiffusionModule
+
+    lb = _learning()
+    cfg = compose([*TINY, "diffusion.cond_drop.ssl=1.0"])
+    module = MotionDiffusionModule(cfg, audio_dim=feature_dims(list(cfg.data.feature_parts))).eval()
+    g = torch.Generator().manual_seed(0)
+    cond = {"audio": torch.randn(2, 60, module.audio_dim, generator=g), "ssl": torch.randn(2, 60, 3, generator=g),
+            "genre": torch.tensor([0, 1])}
+    other = {**cond, "ssl": torch.randn(2, 60, 3, generator=g) * 5}
+    sample = lambda c: module.generate(c, generator=torch.Generator().manual_seed(1), steps=2)  # noqa: E731
+    assert not torch.equal(sample(cond), sample(other))  # the network reads the SSL ...
+    lb.ssl_always_dropped(module)
+    a, b = sample(cond), sample(other)
+    assert torch.equal(a, b) and np.isfinite(a.numpy()).all()  # ... until it is always dropped
+    zero = sample({**cond, "ssl": torch.zeros_like(cond["ssl"])})
+    assert torch.equal(a, zero)
