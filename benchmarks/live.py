@@ -1,7 +1,7 @@
 """``mospa live`` speed: real-time factor, hop compute time and onset-to-motion latency.
 
     python benchmarks/live.py [--size demo,paper] [--hops 15,30] [--steps 4] [--seconds 20]
-        [--threads 1] [--ckpt C] [--causal] [--buffer S,...] [--out live.json]
+        [--threads 1] [--ckpt C] [--causal] [--buffer S,...] [--modes binaural,heard] [--out live.json]
 
 For each model size (``demo`` = the ``experiment=demo`` config's model, ``paper`` =
 ``experiment=paper``; freshly initialised, which times the same as trained weights, or
@@ -19,6 +19,12 @@ it computes (``--fast``), with 4-step sampling. Reported:
   samples), it starts when that audio is there and the previous hop is done, and takes its
   measured compute time. So latency = the wait for the rest of the hop + any backlog +
   compute: about hop / 2 / 30 s + compute on average, hop / 30 s + compute at most;
+- modes: ``binaural`` feeds the clip's two ears (``mospa live --stereo``); ``heard`` feeds its
+  left channel as a MONO sound at the same world source (``mospa live --mono``), each hop
+  rendering the ears of its buffer from the generated head before the features (the render
+  ms column: the renderer plus the head's FK); one row of each, same run, same machine;
+- the machine's torch matmul speed (GFLOP/s of a 1024 x 1024 float32 product on the
+  benchmark's torch threads), measured in the same run, in the table's header;
 - with ``--ckpt``: reaction latency at the clip's onsets, to the emission of the first frame
   whose root yaw differs by more than 5 degrees from the yaw at the onset (a trained model
   turns toward the source; "-" where it did not within the sound).
@@ -54,13 +60,27 @@ gives the release's recipe 1.5 s of context (mospa live's default: the hop plus 
 15 frames); with the causal recipe (``data.features.causal``) that buffer makes the features
 exact. Every onset got a turn of more than 5 degrees, 1.1-1.9 s after it at the
 faster settings (the onset's wait for its hop, the compute and the model's own reaction).
-"""
+
+
+Heard mode (``--modes binaural,heard``, one run, fresh demo model, 20-s clip, hop 15, default
+1.5-s buffer; 2 x86_64 cores SHARED with other jobs, load average about 2, torch matmul 45
+GFLOP/s on 1 thread, measured in the run):
+
+| mode | RTF | hop ms mean / max | render / features / sampling ms | latency s mean / max |
+|---|---|---|---|---|
+| binaural | 1.48 | 338 / 463 | 0 / 230 / 107 | 0.60 / 0.96 |
+| heard | 1.29 | 389 / 669 | 26 / 251 / 113 | 0.68 / 1.22 |
+
+Rendering the buffer's ears (the spherical renderer on about 2 s of audio, plus the head's FK)
+is about 26 ms a hop, under a tenth of it; the features are most of it in both modes. On that
+loaded machine neither row met the goal (the binaural row made 2.10 on a quiet one, above)."""
 
 from __future__ import annotations
 
 import argparse
 import json
 import math
+import os
 import platform
 import sys
 import time
@@ -143,15 +163,30 @@ def yaw(motion: np.ndarray) -> np.ndarray:
     return np.degrees(np.arctan2(fwd[:, 0], fwd[:, 2]))
 
 
-def measure(module, hop: int, steps: int, seconds: float, buffer_s: float | None, reacts: bool) -> dict:
+def matmul_gflops(n: int = 1024, repeats: int = 20) -> float:
+    """GFLOP/s of torch's float32 ``(n, n) @ (n, n)`` on the current threads (best of 3)."""
+    a, b = torch.randn(n, n), torch.randn(n, n)
+    a @ b
+    best = float("inf")
+    for _ in range(3):
+        t = time.perf_counter()
+        for _ in range(repeats):
+            a @ b
+        best = min(best, (time.perf_counter() - t) / repeats)
+    return 2 * n ** 3 / best / 1e9
+
+
+def measure(module, hop: int, steps: int, seconds: float, buffer_s: float | None, reacts: bool,
+            mode: str = "binaural") -> dict:
     from mospa.world import Hops
 
     y, onsets = clip(seconds)
+    heard = mode == "heard"
     s = LiveSession(module, SOURCE, hops=Hops(hop=hop), steps=steps, seed=0,
-                    buffer_frames=None if buffer_s is None else math.ceil(buffer_s * 30))
+                    buffer_frames=None if buffer_s is None else math.ceil(buffer_s * 30), mono=heard)
     s.warm_up()
     t0 = time.perf_counter()
-    s.run(file_chunks(y, realtime=False, chunk=SAMPLES_PER_FRAME))
+    s.run(file_chunks(y[:1] if heard else y, realtime=False, chunk=SAMPLES_PER_FRAME))
     wall = time.perf_counter() - t0
     emitted = schedule(s)
     hop_idx = hop_of_frame(s)
@@ -159,10 +194,11 @@ def measure(module, hop: int, steps: int, seconds: float, buffer_s: float | None
     latency = emitted[hop_idx] - frame_t  # an onset at every frame's first sample
     comp = np.array([r.compute_s for r in s.records])
     row = {
-        "hop": hop, "steps": steps, "frames": s.frames, "hops": len(s.records),
+        "mode": mode, "hop": hop, "steps": steps, "frames": s.frames, "hops": len(s.records),
         "buffer_s": s.buffer_frames / 30, "audio_s": s.n / SAMPLE_RATE, "wall_s": wall,
         "rtf": (s.n / SAMPLE_RATE) / comp.sum(),
         "hop_ms_mean": 1000 * comp.mean(), "hop_ms_max": 1000 * comp.max(),
+        "render_ms_mean": 1000 * np.mean([r.render_s for r in s.records]),
         "features_ms_mean": 1000 * np.mean([r.features_s for r in s.records]),
         "sampling_ms_mean": 1000 * np.mean([r.sampling_s for r in s.records]),
         "latency_s_mean": float(latency.mean()), "latency_s_max": float(latency.max()),
@@ -203,19 +239,20 @@ def size_of(module) -> str:
     return "custom"
 
 
-def table(rows: list[dict], reacts: bool) -> str:
+def table(rows: list[dict], reacts: bool, gflops: float | None = None) -> str:
+    speed = f", torch matmul {gflops:.1f} GFLOP/s" if gflops is not None else ""
     head = (f"Goal: at demo size RTF >= {GOAL_RTF} and onset-to-motion latency <= {GOAL_LATENCY_S:.0f} s "
-            f"({platform.processor() or platform.machine()}, {torch.get_num_threads()} torch thread(s), "
-            f"{rows[0]['audio_s']:.0f}-s clip fed with --fast)\n\n")
-    cols = ["size", "params", "recipe", "hop", "steps", "buffer s", "RTF", "hop ms mean / max",
-            "features / sampling ms", "latency s mean / max", "goal"]
+            f"({platform.processor() or platform.machine()}, {os.cpu_count()} cores, {torch.get_num_threads()} "
+            f"torch thread(s){speed}, {rows[0]['audio_s']:.0f}-s clip fed with --fast)\n\n")
+    cols = ["size", "params", "recipe", "mode", "hop", "steps", "buffer s", "RTF", "hop ms mean / max",
+            "render / features / sampling ms", "latency s mean / max", "goal"]
     if reacts:
         cols.insert(-1, "yaw > 5 deg s (reacted)")
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for r in rows:
-        cells = [r["size"], f"{r['params'] / 1e6:.2f} M", r["recipe"], str(r["hop"]), str(r["steps"]),
+        cells = [r["size"], f"{r['params'] / 1e6:.2f} M", r["recipe"], r["mode"], str(r["hop"]), str(r["steps"]),
                  f"{r['buffer_s']:.1f}", f"{r['rtf']:.2f}", f"{r['hop_ms_mean']:.0f} / {r['hop_ms_max']:.0f}",
-                 f"{r['features_ms_mean']:.0f} / {r['sampling_ms_mean']:.0f}",
+                 f"{r['render_ms_mean']:.0f} / {r['features_ms_mean']:.0f} / {r['sampling_ms_mean']:.0f}",
                  f"{r['latency_s_mean']:.2f} / {r['latency_s_max']:.2f}",
                  goal(r) if r["size"].startswith("demo") else "-"]
         if reacts:
@@ -236,9 +273,17 @@ def main(argv=None) -> int:
     p.add_argument("--causal", action="store_true", help="data.features.causal=true (fresh models only)")
     p.add_argument("--buffer", default="", help="comma-separated feature buffer seconds, a row each (default: "
                    "mospa live's, the hop + 1.5 s)")
+    p.add_argument("--modes", default="binaural,heard",
+                   help="comma-separated: binaural (the ears fed), heard (a mono rendered from the generated head)")
     p.add_argument("--out", help="write the rows as JSON here")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
+    modes = [m for m in args.modes.split(",") if m]
+    if not modes or set(modes) - {"binaural", "heard"}:
+        p.error(f"--modes {args.modes}: choose from binaural, heard")
+    gflops = matmul_gflops()
+    print(f"torch matmul: {gflops:.1f} GFLOP/s (1024 x 1024 float32, {torch.get_num_threads()} thread(s))",
+          file=sys.stderr, flush=True)
     from mospa.data.audio import recipe_options
 
     rows = []
@@ -248,18 +293,18 @@ def main(argv=None) -> int:
         params = sum(p.numel() for p in getattr(module, "net", module).parameters())
         recipe = "causal" if recipe_options(module.cfg.data).get("causal") else "default"
         buffers = [float(b) for b in args.buffer.split(",") if b] or [None]
-        for hop, buf in ((int(h), b) for b in buffers for h in args.hops.split(",")):
-            row = measure(module, hop, args.steps, args.seconds, buf, reacts=bool(args.ckpt))
+        for hop, buf, mode in ((int(h), b, m) for b in buffers for h in args.hops.split(",") for m in modes):
+            row = measure(module, hop, args.steps, args.seconds, buf, reacts=bool(args.ckpt), mode=mode)
             label = f"{size_of(module)} ({Path(size).name})" if args.ckpt else size
             row.update(size=label, params=params, recipe=recipe, threads=torch.get_num_threads())
-            print(f"{row['size']} hop {hop}: RTF {row['rtf']:.2f}, hop {row['hop_ms_mean']:.0f} ms, "
+            print(f"{row['size']} {mode} hop {hop}: RTF {row['rtf']:.2f}, hop {row['hop_ms_mean']:.0f} ms, "
                   f"latency {row['latency_s_mean']:.2f} / {row['latency_s_max']:.2f} s ({row['wall_s']:.0f} s)",
                   file=sys.stderr, flush=True)
             rows.append(row)
-    print(table(rows, reacts=bool(args.ckpt)))
+    print(table(rows, reacts=bool(args.ckpt), gflops=gflops))
     if args.out:
         Path(args.out).write_text(json.dumps({"goal": {"rtf": GOAL_RTF, "latency_s": GOAL_LATENCY_S},
-                                              "rows": rows}, indent=2) + "\n")
+                                              "matmul_gflops": gflops, "rows": rows}, indent=2) + "\n")
     return 0
 
 

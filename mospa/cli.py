@@ -292,17 +292,28 @@ def build_parser() -> argparse.ArgumentParser:
                     "never the file a checkpoint names)")
     sp.add_argument("--out", required=True, help="output .npz (a folder with --input-dir)")
 
-    sp = add(sub, "live", cmd_live, "a character that reacts live to binaural audio (a file at its own pace, or "
+    sp = add(sub, "live", cmd_live, "a character that reacts live to binaural audio, or to a mono sound heard "
+             "through its moving head (--mono; a file at its own pace, or "
              "raw PCM on stdin), shown in the browser with a draggable sound source")
     sp.add_argument("--ckpt", required=True, help="checkpoint written by mospa train")
     sp.add_argument("--stereo", help="one stereo wav (channel 0 = left ear), played at its own pace")
     sp.add_argument("--left", help="left-ear mono wav")
     sp.add_argument("--right", help="right-ear mono wav")
+    sp.add_argument("--mono", nargs="?", const="-", metavar="S.wav",
+                    help="heard mode: one MONO wav (a stereo one is mixed down) placed at --source-world / "
+                    "--source-path / the dragged sphere; each hop renders both ears from the generated head "
+                    "(mospa.heard). With --stdin and no file: the raw PCM is mono")
+    sp.add_argument("--renderer", choices=["spherical", "kemar"],
+                    help="heard mode's ear renderer: spherical (built-in, the training audio's; default) or kemar "
+                    "(MIT KEMAR HRTF, pip install 'mospa[hrtf]')")
     sp.add_argument("--stdin", action="store_true",
-                    help="read raw s16le interleaved stereo PCM (left, right) at --rate Hz from stdin as it arrives")
+                    help="read raw s16le interleaved stereo PCM (left, right) at --rate Hz from stdin as it arrives "
+                    "(mono with --mono)")
     sp.add_argument("--rate", type=float, help="--stdin: the PCM's sample rate in Hz (default 30720; others are resampled)")
     sp.add_argument("--source-world", help="the sound source x,y,z in the world (metres, the output motion's "
                     "coordinates, as trans); drag it in the view to move it")
+    sp.add_argument("--source-path", help="a moving source: per-frame world positions (N, 3) .npy (resampled to "
+                    "a file's length; with --stdin one row a frame at 30 fps, the last held); a drag ends it")
     sp.add_argument("--genre", default="neutral", help="dull | neutral | sensitive")
     sp.add_argument("--hop", type=int, help="new frames per closed-loop pass (default 15, half a second)")
     sp.add_argument("--steps", type=int, help="sampling steps (default: the checkpoint's diffusion.sample_steps)")

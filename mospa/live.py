@@ -46,6 +46,26 @@ hop, so the buffer sets most of a hop's cost: with the release's recipe and its 
 about 0.8 s of a 0.95-s hop at demo size on 2 CPU cores; the causal recipe's 1.5-s reach keeps
 it short. ``--buffer`` trades context for speed, ``--threads 1`` keeps torch from spinning
 against other jobs on a busy machine.
+
+Heard mode (``--mono S.wav``, or ``--stdin --mono``: raw s16le MONO PCM; issue 23,
+:mod:`mospa.heard`): the sound is one MONO signal placed in the world (the view's draggable
+source, ``--source-world`` or a ``--source-path``) and the two ears are rendered every hop from
+the GENERATED head before the features: for the hop making frames ``done .. e - 1`` the ears of
+the trailing buffer (samples ``b * 1024 .. e * 1024 + lookahead``, as above) are rendered from
+the mono received so far with :func:`mospa.heard.render_hop` and the render pose track of
+:func:`mospa.heard.hop_track` (a frame before ``done``: its own generated head pose; from
+``done`` on: the head of frame ``done - 1``, the HELD pose; before the first hop
+:func:`mospa.heard.initial_pose`). The world source of that track: a frame before ``done`` the
+source it was generated with, from ``done`` on the source set when the hop starts (the dragged
+one; a ``--source-path`` gives its own future rows). So a record replays with
+:func:`mospa.heard.rerender_ears` (exactly, unless a drag moved the source: the hop before a drag
+rendered its last frame's interpolation toward the source it knew). ``--renderer`` picks the
+renderer (spherical, or the KEMAR HRTF of ``mospa[hrtf]``). The output npz adds what was heard:
+``ears`` (2, T * 1024), ``ear_pos`` / ``ear_rot`` (the pose each frame's ears were rendered
+from), ``hop_starts``, ``buffer_frames``, ``lookahead``, ``renderer`` and ``hop_render_s``
+(the render's seconds per hop, with the head's FK), as ``mospa sample --mono`` writes them. In
+both modes the npz's ``sound_source`` is the world source seen from the output's OWN body
+(:func:`mospa.sampling.write_motion_npz` with ``source_world``) and ``ssl_fed`` what was fed.
 """
 
 from __future__ import annotations
@@ -109,7 +129,7 @@ def default_buffer_frames(window: int, parts: Iterable[str] = (), causal: bool =
 class HopRecord:
     """One hop: frames ``start .. start + frames - 1``; times in seconds of the session's clock
     (``arrived``: when its last needed sample arrived; ``emitted``: when its frames were handed
-    on); ``features_s`` + ``sampling_s`` = its compute time."""
+    on); ``render_s`` (heard mode) + ``features_s`` + ``sampling_s`` = its compute time."""
 
     index: int
     start: int
@@ -121,10 +141,11 @@ class HopRecord:
     sampling_s: float
     emitted: float
     source: tuple[float, float, float]
+    render_s: float = 0.0  # heard mode: rendering the ears of the buffer (and the head's FK)
 
     @property
     def compute_s(self) -> float:
-        return self.features_s + self.sampling_s
+        return self.render_s + self.features_s + self.sampling_s
 
     @property
     def latency_s(self) -> float:
@@ -139,12 +160,19 @@ class LiveSession:
     stream; ``run(chunks)`` does both over an iterator of ``(samples, arrival time)``. The
     source used for a hop is the one set (``set_source``, thread-safe: the view's drag calls
     it) when the hop starts. ``motion`` / ``fed`` / ``sources`` hold every frame so far.
+
+    ``source_path`` (N, 3): a moving world source, row f for frame f (the last row held past its
+    end); a ``set_source`` ends it (the dragged point from the next hop on). ``mono=True``: heard
+    mode (module docstring); ``feed`` takes (n,) or (1, n) MONO samples and every hop renders the
+    ears of its buffer with ``renderer`` before the features; ``ears`` / ``ear_pos`` /
+    ``ear_rot`` / ``hop_starts`` hold what was heard.
     """
 
     def __init__(self, module, source_world, *, genre: int = 1, hops=None, steps: int | None = None,
                  guidance: float | None = None, sampler: str | None = None, seed: int = 0,
                  buffer_frames: int | None = None, view: "LiveView | None" = None,
-                 clock: Callable[[], float] = time.perf_counter, log: Callable[[str], None] | None = None) -> None:
+                 clock: Callable[[], float] = time.perf_counter, log: Callable[[str], None] | None = None,
+                 mono: bool = False, renderer: str = "spherical", source_path=None) -> None:
         from mospa.data.audio import recipe_options
         from mospa.world import ClosedLoop, Hops, WorldSourceError
 
@@ -178,12 +206,28 @@ class LiveSession:
         self.t0 = clock()
         self._lock = threading.Lock()
         self._source = _xyz(source_world)
+        self._path = None if source_path is None else _path(source_path)
         self.sources = np.zeros((0, 3), np.float64)  # the world source each frame was generated with
+        self.mono = bool(mono)
+        self.channels = 1 if self.mono else 2
+        if self.mono:
+            from mospa.heard import initial_pose, renderer_fn
+
+            self.render = renderer_fn(renderer)
+            self.renderer = renderer
+            self.skeleton = getattr(module, "skeleton", None)
+            self.head_pos = np.zeros((0, 3))  # the generated head of every frame ...
+            self.head_rot = np.zeros((0, 3, 3))
+            self.ear_pos = np.zeros((0, 3))  # ... and the pose its ears were rendered from
+            self.ear_rot = np.zeros((0, 3, 3))
+            self._ears: list[np.ndarray] = []  # (2, frames * 1024) per hop: the new frames' ears as fed
+            self.hop_starts: list[int] = []
+            self.held = initial_pose()
         self.history = np.zeros((0, 0), np.float32)  # (frames, F) features, as first computed
         self.records: list[HopRecord] = []
         # audio: chunks not yet consolidated, the kept samples from absolute index _a0, arrivals
         self._pending: list[np.ndarray] = []
-        self._audio = np.zeros((2, 0), np.float32)
+        self._audio = np.zeros((self.channels, 0), np.float32)
         self._a0 = 0
         self.n = 0  # samples received
         self._arr_end: list[int] = []  # cumulative sample count after each chunk ...
@@ -203,6 +247,13 @@ class LiveSession:
         n = self.hop * SAMPLES_PER_FRAME + MIN_SAMPLES
         # quiet noise, not silence: on silence the recipe skips steps (tuning) that compile on first use
         quiet = (0.01 * np.random.default_rng(0).standard_normal((2, n))).astype(np.float32)
+        if self.mono:  # the renderer's moving-source path once (its filters, the upsampler)
+            from mospa.synth.binaural import to_local
+
+            m = -(-n // SAMPLES_PER_FRAME) + 1
+            head = np.repeat(self.held[0][None], m, 0), np.repeat(self.held[1][None], m, 0)
+            local = to_local(np.linspace(self._source, self._source + [0.1, 0, 0], m), *head)
+            quiet = np.asarray(self.render(quiet[0], SAMPLE_RATE, local, fps=self.fps), np.float32)
         feats = extract_features(quiet[0], quiet[1], SAMPLE_RATE, parts=self.parts, fps=self.fps, **self.recipe)
         dev = self.module.device
         with torch.no_grad():
@@ -215,14 +266,24 @@ class LiveSession:
     # ------------------------------------------------------------------ source
     @property
     def source(self) -> np.ndarray:
-        with self._lock:
-            return self._source.copy()
+        """The world source the next hop starts with (a path's row for that frame)."""
+        return self._track(self.frames, 1)[0]
 
     def set_source(self, xyz) -> None:
-        """Move the world source; the next hop to start uses it."""
+        """Move the world source (a path given ends here); the next hop to start uses it."""
         s = _xyz(xyz)
         with self._lock:
             self._source = s
+            self._path = None
+
+    def _track(self, start: int, count: int) -> np.ndarray:
+        """(count, 3) the world source of frames start.. as it is set now: the path's rows (its
+        last one held past its end), else the static source."""
+        with self._lock:
+            if self._path is None:
+                return np.repeat(self._source[None], count, axis=0)
+            path = self._path
+        return path[np.minimum(np.arange(start, start + count), len(path) - 1)].copy()
 
     # ------------------------------------------------------------------ results
     @property
@@ -243,12 +304,18 @@ class LiveSession:
 
     # ------------------------------------------------------------------ audio in
     def feed(self, samples, arrival: float | None = None) -> list[HopRecord]:
-        """Append (2, n) samples (arrived at ``arrival``, default now) and generate every hop
-        whose audio is complete; returns the hops generated."""
+        """Append (2, n) samples ((n,) or (1, n) mono in heard mode; arrived at ``arrival``,
+        default now) and generate every hop whose audio is complete; returns the hops generated."""
         if self.finished:
             raise SamplingError("this live session has finished; start a new one")
         x = np.asarray(samples, np.float32)
-        if x.ndim != 2 or x.shape[0] != 2:
+        if self.mono:
+            if x.ndim == 1:
+                x = x[None]
+            if x.ndim != 2 or x.shape[0] != 1:
+                raise SamplingError(f"live heard audio: expected (n,) or (1, n) MONO samples (the ears are "
+                                    f"rendered from the generated head), got shape {x.shape}")
+        elif x.ndim != 2 or x.shape[0] != 2:
             raise SamplingError(f"live audio: expected (2, n) samples (left, right), got shape {x.shape}")
         if not np.isfinite(x).all():
             raise SamplingError("live audio: the stream contains NaN or inf samples")
@@ -319,12 +386,15 @@ class LiveSession:
         self.finish()
 
     # ------------------------------------------------------------------ one hop
-    def _samples(self, start: int, end: int) -> np.ndarray:
-        """(2, end - start) samples start..end-1 (absolute indices); silence outside the stream."""
+    def _consolidate(self) -> None:
         if self._pending:
             self._audio = np.concatenate([self._audio, *self._pending], axis=1)
             self._pending = []
-        out = np.zeros((2, end - start), np.float32)
+
+    def _samples(self, start: int, end: int) -> np.ndarray:
+        """(channels, end - start) samples start..end-1 (absolute indices); silence outside the stream."""
+        self._consolidate()
+        out = np.zeros((self.channels, end - start), np.float32)
         lo, hi = max(start, self._a0), min(end, self.n)
         if hi > lo:
             out[:, lo - start:hi - start] = self._audio[:, lo - self._a0:hi - self._a0]
@@ -355,25 +425,49 @@ class LiveSession:
         arrived = self._arrival(min(end, self.n) - 1)
         t_start = self.clock()
         # (at least one STFT frame long; the silence past the end reaches no frame before end_frame)
-        seg = self._samples(first * SAMPLES_PER_FRAME, max(end, first * SAMPLES_PER_FRAME + MIN_SAMPLES))
+        lo, hi = first * SAMPLES_PER_FRAME, max(end, first * SAMPLES_PER_FRAME + MIN_SAMPLES)
+        t_render = 0.0
+        if self.mono:
+            future = self._track(done, -(-hi // SAMPLES_PER_FRAME) + 2 - done)  # the hop's source, set now
+            seg = self._render(first, done, lo, hi, future)
+            t_render = self.clock() - t_start
+            src_new = future[:n_new]
+        else:
+            seg = self._samples(lo, hi)
+            src_new = self._track(done, n_new)
+        t_feat0 = self.clock()
         feats = extract_features(seg[0], seg[1], SAMPLE_RATE, parts=self.parts, fps=self.fps, **self.recipe)
         if len(feats) < end_frame - first:  # pragma: no cover - the recipe's frame count is fixed
             raise RuntimeError(f"features of a {end_frame - first}-frame buffer gave {len(feats)} frames")
         new = feats[done - first:end_frame - first]
+        if self.mono:
+            a, z = (done - first) * SAMPLES_PER_FRAME, (end_frame - first) * SAMPLES_PER_FRAME
+            self._ears.append(seg[:, a:z].copy())
+            self.ear_pos = np.concatenate([self.ear_pos, np.repeat(self.held[0][None], n_new, 0)])
+            self.ear_rot = np.concatenate([self.ear_rot, np.repeat(self.held[1][None], n_new, 0)])
+            self.hop_starts.append(done)
         if self.history.shape[1] != new.shape[1]:
             self.history = np.zeros((0, new.shape[1]), np.float32)
         self.history = np.concatenate([self.history, new])
         t_feat = self.clock()
-        src = self.source
-        path = np.concatenate([self.sources, src[None]])
+        src = src_new[0]
+        path = np.concatenate([self.sources, src_new])
         motion, fed = self.loop.step(torch.from_numpy(self.history)[None], torch.from_numpy(path)[None],
                                      frames=n_new)
         t_sample = self.clock()
-        self.sources = np.concatenate([self.sources, np.repeat(src[None], n_new, axis=0)])
+        if self.mono:  # the generated head: the next hop's render poses (its FK counts as rendering)
+            from mospa.heard import head_pose
+
+            hp, hr = head_pose(motion[0].detach().double().cpu(), self.skeleton)
+            self.head_pos = np.concatenate([self.head_pos, hp.numpy()])
+            self.head_rot = np.concatenate([self.head_rot, hr.numpy()])
+            self.held = (self.head_pos[-1].copy(), self.head_rot[-1].copy())
+            t_render += self.clock() - t_sample
+        self.sources = np.concatenate([self.sources, src_new])
         self._forget_before(end - self.buffer_frames * SAMPLES_PER_FRAME - self.hop * SAMPLES_PER_FRAME)
         rec_fields = dict(index=len(self.records), start=done, frames=n_new, end_sample=end,
-                          arrived=arrived - self.t0, started=t_start - self.t0, features_s=t_feat - t_start,
-                          sampling_s=t_sample - t_feat, source=tuple(float(v) for v in src))
+                          arrived=arrived - self.t0, started=t_start - self.t0, features_s=t_feat - t_feat0,
+                          sampling_s=t_sample - t_feat, source=tuple(float(v) for v in src), render_s=t_render)
         if self.view is not None:
             from mospa.data.motion import positions_from_vector
 
@@ -384,10 +478,28 @@ class LiveSession:
             self.view.set_stats(seconds=end_frame / self.fps, hop_ms=1000 * rec.compute_s, rtf=self.rtf(),
                                 source=src)
         if self.log is not None:
+            ears = f"render {1000 * rec.render_s:.0f}, " if self.mono else ""
             self.log(f"hop {rec.index}: frames {done}-{end_frame - 1}, compute {1000 * rec.compute_s:.0f} ms "
-                     f"(features {1000 * rec.features_s:.0f}, sampling {1000 * rec.sampling_s:.0f}), "
+                     f"({ears}features {1000 * rec.features_s:.0f}, sampling {1000 * rec.sampling_s:.0f}), "
                      f"latency {rec.latency_s:.2f} s, source {_fmt(src)}")
         return rec
+
+    def _render(self, first: int, done: int, lo: int, hi: int, future: np.ndarray) -> np.ndarray:
+        """Heard mode: the (2, hi - lo) ears of samples lo..hi-1 (the buffer from clip frame
+        ``first``) rendered from the mono received so far with :func:`mospa.heard.hop_track`'s
+        pose track; its world source: the recorded one before ``done``, ``future`` from ``done``."""
+        from mospa.heard import hop_track, render_hop
+
+        pos, rot = hop_track(self.head_pos, self.head_rot, self.held[0], self.held[1], first, done, hi)
+        m = len(pos)
+        past = self.sources[first:done]
+        src = np.concatenate([past, future[:m - len(past)]])
+        if len(src) < m:  # pragma: no cover - future reaches the track's last frame
+            src = np.concatenate([src, np.repeat(src[-1:], m - len(src), 0)])
+        self._consolidate()
+        # render_hop indexes the mono from sample 0 and the source from clip frame ``first``:
+        # here the kept audio starts at absolute sample _a0 and ``src`` at frame ``first``
+        return render_hop(self.render, self._audio[0], src, pos, rot, 0, lo - self._a0, hi - self._a0)
 
     # ------------------------------------------------------------------ summary, output
     def rtf(self) -> float:
@@ -403,25 +515,43 @@ class LiveSession:
             "audio_s": self.n / SAMPLE_RATE, "compute_s": float(sum(comp)), "rtf": self.rtf(),
             "hop_compute_ms_mean": 1000 * float(np.mean(comp)) if comp else 0.0,
             "hop_compute_ms_max": 1000 * float(np.max(comp)) if comp else 0.0,
+            "render_s": float(sum(r.render_s for r in self.records)),
             "latency_s_mean": float(np.mean(lat)) if lat else 0.0,
             "latency_s_max": float(np.max(lat)) if lat else 0.0,
         }
 
+    @property
+    def ears(self) -> np.ndarray:
+        """Heard mode: (2, frames * 1024) the ears of every hop's new frames, as they were fed."""
+        return np.concatenate([np.zeros((2, 0), np.float32), *self._ears], axis=1)
+
     def write(self, path: str | Path) -> Path:
-        """The SAM-style npz of ``mospa sample`` (``sound_source`` = the fed local track) plus
-        ``source_world`` (the world source each frame was generated with), ``hop`` and the
-        per-hop ``hop_frames`` (start, frames) and ``hop_times`` (arrived, emitted, features_s,
-        sampling_s; seconds)."""
+        """The SAM-style npz of ``mospa sample`` in world mode (``sound_source`` = the world source
+        seen from the output's own body, ``ssl_fed`` = the fed local track) plus ``source_world``
+        (the world source each frame was generated with), ``hop`` and the per-hop ``hop_frames``
+        (start, frames) and ``hop_times`` (arrived, emitted, features_s, sampling_s; seconds). Heard
+        mode adds ``ears``, ``ear_pos``, ``ear_rot``, ``hop_starts``, ``buffer_frames``,
+        ``lookahead``, ``renderer`` (as ``mospa sample --mono``) and ``hop_render_s``."""
         from mospa.sampling import write_motion_npz
 
         recs = self.records
-        return write_motion_npz(path, self.motion, self.fed, self.genre, self.module.skeleton, extra={
+        extra = {
             "source_world": self.sources.astype(np.float32),
             "hop": np.int64(self.hop),
             "hop_frames": np.asarray([[r.start, r.frames] for r in recs], np.int64).reshape(-1, 2),
             "hop_times": np.asarray([[r.arrived, r.emitted, r.features_s, r.sampling_s] for r in recs],
                                     np.float64).reshape(-1, 4),
-        })
+        }
+        if self.mono:
+            extra.update({
+                "ears": self.ears.astype(np.float32), "ear_pos": self.ear_pos.astype(np.float32),
+                "ear_rot": self.ear_rot.astype(np.float32), "hop_starts": np.asarray(self.hop_starts, np.int64),
+                "buffer_frames": np.int64(self.buffer_frames), "lookahead": np.int64(self.lookahead),
+                "renderer": np.str_(self.renderer),
+                "hop_render_s": np.asarray([r.render_s for r in recs], np.float64),
+            })
+        return write_motion_npz(path, self.motion, self.fed, self.genre, self.module.skeleton, extra=extra,
+                                source_world=self.sources)
 
 
 def _xyz(v) -> np.ndarray:
@@ -429,6 +559,13 @@ def _xyz(v) -> np.ndarray:
     if a.shape != (3,) or not np.isfinite(a).all():
         raise SamplingError(f"a world source is three finite numbers x,y,z, got {v!r}")
     return a
+
+
+def _path(v) -> np.ndarray:
+    a = np.asarray(v, np.float64)
+    if a.ndim != 2 or a.shape[1] != 3 or len(a) == 0 or not np.isfinite(a).all():
+        raise SamplingError(f"a world source path is (N >= 1, 3) finite positions, got shape {a.shape}")
+    return a.copy()
 
 
 def _fmt(v) -> str:
@@ -456,16 +593,18 @@ def file_chunks(ears: np.ndarray, *, realtime: bool = True, chunk: int = FILE_CH
 
 
 def pcm_chunks(stream: BinaryIO, rate: int = SAMPLE_RATE, *, read: int = STDIN_READ,
-               clock: Callable[[], float] = time.perf_counter) -> Iterator[tuple[np.ndarray, float]]:
-    """Raw s16le interleaved stereo PCM from ``stream`` at ``rate`` Hz as ``(chunk, arrival)``
-    at 30720 Hz, each chunk as soon as its bytes are there (resampled as a stream when ``rate``
-    is another)."""
+               clock: Callable[[], float] = time.perf_counter, channels: int = 2) -> Iterator[tuple[np.ndarray, float]]:
+    """Raw s16le interleaved PCM of ``channels`` channels (2: stereo, left first; 1: mono) from
+    ``stream`` at ``rate`` Hz as ``(chunk (channels, n), arrival)`` at 30720 Hz, each chunk as soon
+    as its bytes are there (resampled as a stream when ``rate`` is another)."""
+    ch = int(channels)
+    width = 2 * ch
     read1 = getattr(stream, "read1", None) or stream.read
     rs = None
     if int(rate) != SAMPLE_RATE:
         import soxr
 
-        rs = soxr.ResampleStream(int(rate), SAMPLE_RATE, 2, dtype="float32", quality="HQ")
+        rs = soxr.ResampleStream(int(rate), SAMPLE_RATE, ch, dtype="float32", quality="HQ")
     rest = b""
     while True:
         data = read1(read)
@@ -473,17 +612,17 @@ def pcm_chunks(stream: BinaryIO, rate: int = SAMPLE_RATE, *, read: int = STDIN_R
         if not data:
             break
         data = rest + data
-        n = len(data) // 4 * 4
+        n = len(data) // width * width
         rest = data[n:]
         if not n:
             continue
-        x = np.frombuffer(data[:n], "<i2").reshape(-1, 2).astype(np.float32) / 32768.0
+        x = np.frombuffer(data[:n], "<i2").reshape(-1, ch).astype(np.float32) / 32768.0
         if rs is not None:
             x = rs.resample_chunk(x)
         if len(x):
             yield np.ascontiguousarray(x.T), t
     if rs is not None:
-        x = rs.resample_chunk(np.zeros((0, 2), np.float32), last=True)
+        x = rs.resample_chunk(np.zeros((0, ch), np.float32), last=True)
         if len(x):
             yield np.ascontiguousarray(x.T), clock()
 
@@ -665,24 +804,36 @@ class LiveView:
 # ---------------------------------------------------------------------- the command
 def check_live_args(args) -> None:
     """Every flag of ``mospa live`` that can be judged before loading the checkpoint."""
-    from mospa.sampling import check_device, genre_index, parse_source
+    from mospa.sampling import check_device, check_positions_file, genre_index, parse_source
     from mospa.utils.io import output_problem
 
     if not args.ckpt:
         raise SamplingError("--ckpt is required")
     if not Path(args.ckpt).is_file():
         raise SamplingError(f"--ckpt {args.ckpt}: checkpoint file not found")
-    files = [f for f, v in (("--stereo", args.stereo), ("--left", args.left), ("--right", args.right)) if v]
+    mono = getattr(args, "mono", None)
+    ears = [f for f, v in (("--stereo", args.stereo), ("--left", args.left), ("--right", args.right)) if v]
+    if mono and ears:
+        raise SamplingError(f"--mono gives the sound for heard mode (the ears are rendered from the generated "
+                            f"head); leave out {' '.join(ears)} (or leave out --mono to feed the ears as given)")
+    files = ears + (["--mono"] if mono and mono != MONO_STDIN else [])
     if args.stdin and files:
         raise SamplingError(f"give either --stdin (raw PCM) or audio files, not both ({' '.join(files)})")
+    if mono == MONO_STDIN and not args.stdin:
+        raise SamplingError("--mono without a file reads raw s16le MONO PCM from stdin: add --stdin, or give "
+                            "--mono S.wav")
     if args.stereo and (args.left or args.right):
         raise SamplingError("give either --left L.wav --right R.wav or --stereo S.wav, not both")
     if not args.stdin:
-        if not args.stereo and not (args.left and args.right):
+        if mono:  # the file itself is read (and judged) by live_command, before the checkpoint loads
+            if not Path(mono).is_file():
+                raise SamplingError(f"--mono {mono}: audio file not found")
+        elif not args.stereo and not (args.left and args.right):
             if args.left or args.right:
                 raise SamplingError("--left and --right are both needed (one mono file per ear)")
             raise SamplingError("give the audio: --stereo S.wav, --left L.wav --right R.wav, or --stdin "
-                                "(raw s16le stereo PCM at --rate Hz)")
+                                "(raw s16le stereo PCM at --rate Hz); or heard mode: --mono S.wav (--stdin --mono: "
+                                "mono PCM)")
         for flag, wav in (("--stereo", args.stereo), ("--left", args.left), ("--right", args.right)):
             if wav and not Path(wav).is_file():
                 raise SamplingError(f"{flag} {wav}: audio file not found")
@@ -692,10 +843,24 @@ def check_live_args(args) -> None:
         shown = int(args.rate) if args.rate == int(args.rate) else args.rate
         raise SamplingError(f"--rate {shown}: the PCM's sample rate must be a whole number {PCM_RATES[0]}..{PCM_RATES[1]} Hz "
                             f"(e.g. 16000, 44100, 48000; default {SAMPLE_RATE})")
-    if not args.source_world:
+    source_path = getattr(args, "source_path", None)
+    if args.source_world and source_path:
+        raise SamplingError("give either --source-world x,y,z or --source-path P.npy, not both")
+    if not args.source_world and not source_path:
         raise SamplingError("give the source: --source-world x,y,z (metres, in the world: the output motion's "
-                            "coordinates; drag it in the view to move it)")
-    parse_source(args.source_world, "--source-world")
+                            "coordinates; drag it in the view to move it) or --source-path P.npy")
+    if args.source_world:
+        first = parse_source(args.source_world, "--source-world")
+    else:
+        first = check_positions_file(source_path, "--source-path")[0]
+    renderer = getattr(args, "renderer", None)
+    if mono:
+        from mospa.heard import check_heard_source, renderer_fn
+
+        check_heard_source(first, "--source-world" if args.source_world else f"--source-path {source_path}")
+        renderer_fn(renderer or "spherical")
+    elif renderer is not None:
+        raise SamplingError("--renderer sets how heard mode renders the ears; give --mono S.wav (or --stdin --mono)")
     genre_index(args.genre)
     if args.steps is not None and args.steps < 1:
         raise SamplingError(f"--steps must be a whole number >= 1, got {args.steps}; leave it out for the "
@@ -719,6 +884,9 @@ def check_live_args(args) -> None:
         import_viser()
         check_host(args.host)
 
+
+#: ``--mono`` given without a file (``--stdin --mono``: the raw PCM on stdin is mono).
+MONO_STDIN = "-"
 
 #: The sample rates ``--stdin --rate`` accepts (Hz): telephone 8 kHz to 384 kHz studio PCM.
 PCM_RATES = (8000, 384000)
@@ -809,21 +977,36 @@ def live_hops(module, hop: int | None):
 
 def live_command(args) -> int:
     from mospa.data.audio import load_ears, load_stereo
-    from mospa.sampling import check_steps, genre_index, load_checkpoint, parse_source
+    from mospa.sampling import (check_positions_file, check_steps, genre_index, load_checkpoint, parse_source,
+                                resample_frames)
 
     check_live_args(args)
+    mono = getattr(args, "mono", None)
+    heard = bool(mono)
+    ears = None
+    if heard and mono != MONO_STDIN:  # read (and refused: empty, truncated, unreadable) before the model loads
+        from mospa.heard import read_mono
+
+        ears = read_mono(mono, "--mono")[None]
     if args.threads:
         torch.set_num_threads(int(args.threads))
     module = load_checkpoint(args.ckpt, device=args.device, smplx_model=getattr(args, "smplx_model", None))
     check_steps(args.steps, module)
     hops = live_hops(module, args.hop)
-    source = parse_source(args.source_world, "--source-world")
-    ears = None
-    if not args.stdin:
+    if ears is None and not args.stdin:
         ears = load_stereo(args.stereo) if args.stereo else load_ears(args.left, args.right)
-    elif sys.stdin is None or sys.stdin.isatty():
-        raise SamplingError("--stdin reads raw s16le stereo PCM from a pipe, e.g. "
-                            "arecord -f S16_LE -c 2 -r 30720 -t raw | mospa live --stdin ...")
+    elif args.stdin and (sys.stdin is None or sys.stdin.isatty()):
+        kind, c = ("mono", 1) if heard else ("stereo", 2)
+        raise SamplingError(f"--stdin reads raw s16le {kind} PCM from a pipe, e.g. "
+                            f"arecord -f S16_LE -c {c} -r 30720 -t raw | mospa live --stdin ...")
+    path = None
+    if args.source_world:
+        source = parse_source(args.source_world, "--source-world")
+    else:  # a file's path is resampled to the clip (as mospa sample); --stdin's is per frame at 30 fps
+        path = check_positions_file(args.source_path, "--source-path")
+        if ears is not None:
+            path = resample_frames(path, -(-ears.shape[1] // SAMPLES_PER_FRAME))
+        source = path[0]
     view = None
     if not args.no_view:
         view = LiveView(source, host=args.host, port=args.port)
@@ -833,13 +1016,14 @@ def live_command(args) -> int:
         session = LiveSession(module, source, genre=genre_index(args.genre), hops=hops, steps=args.steps,
                               seed=args.seed, view=view,
                               buffer_frames=None if args.buffer is None else math.ceil(args.buffer * FPS),
-                              log=lambda line: print(line, file=err, flush=True))
+                              log=lambda line: print(line, file=err, flush=True), mono=heard,
+                              renderer=getattr(args, "renderer", None) or "spherical", source_path=path)
         session.warm_up()
         session.t0 = session.clock()
         if ears is not None:
             chunks = file_chunks(ears, realtime=not args.fast)
         else:
-            chunks = pcm_chunks(sys.stdin.buffer, int(args.rate or SAMPLE_RATE))
+            chunks = pcm_chunks(sys.stdin.buffer, int(args.rate or SAMPLE_RATE), channels=1 if heard else 2)
         interrupted = False
         try:
             session.run(chunks, threaded=not args.fast or ears is None)
@@ -849,15 +1033,19 @@ def live_command(args) -> int:
             if session.n and not session.finished:
                 session.finish()
         s = session.summary()
+        rendered = (f" (rendering the ears {1000 * s['render_s'] / max(1, s['hops']):.0f})"
+                    if heard else "")
         print(f"mospa live: {s['frames']} frames ({s['frames'] / FPS:.1f} s) in {s['hops']} hops of {s['hop']}; "
-              f"compute {1000 * s['compute_s'] / max(1, s['hops']):.0f} ms a hop (max {s['hop_compute_ms_max']:.0f}), "
+              f"compute {1000 * s['compute_s'] / max(1, s['hops']):.0f} ms a hop{rendered} "
+              f"(max {s['hop_compute_ms_max']:.0f}), "
               f"real-time factor {s['rtf']:.2f}, latency {s['latency_s_mean']:.2f} s (max {s['latency_s_max']:.2f})")
         if args.out and session.frames:
             from mospa.config import config_beside, save_config
 
             session.write(args.out)
             save_config(module.cfg, config_beside(args.out))
-            print(f"wrote {args.out}: {session.frames} frames at 30 fps")
+            mode = f" (heard mode, {session.renderer} ears)" if heard else ""
+            print(f"wrote {args.out}: {session.frames} frames at 30 fps{mode}")
         if view is not None and not interrupted:
             view.drain(timeout=view.queued / view.fps + 5)
             linger = 30.0 if args.linger is None else float(args.linger)
@@ -876,5 +1064,6 @@ def live_command(args) -> int:
 
 __all__ = [
     "FPS", "HopRecord", "LiveSession", "LiveView", "SAMPLES_PER_FRAME", "SAMPLE_RATE", "check_host", "check_live_args",
-    "default_buffer_frames", "feature_lookahead", "file_chunks", "live_command", "live_hops", "pcm_chunks",
+    "MONO_STDIN", "default_buffer_frames", "feature_lookahead", "file_chunks", "live_command", "live_hops",
+    "pcm_chunks",
 ]

@@ -147,9 +147,16 @@ def test_live_cli_writes_the_clip_and_closes_the_loop(ckpt, wav, tmp_path, capsy
     assert z["hop_frames"].tolist() == [[s, min(15, frames - s)] for s in range(0, frames, 15)]
     times = z["hop_times"]  # arrived, emitted, features_s, sampling_s
     assert (times[:, 1] >= times[:, 0]).all() and (times[:, 2:] > 0).all()
-    assert check_closed_loop(z["motion"], z["sound_source"], z["source_world"], 15) == 6
+    # what was fed is ssl_fed; sound_source is the world source seen from the output's own body
+    assert z["ssl_fed"].shape == (frames, 3) and np.isfinite(z["ssl_fed"]).all()
+    assert check_closed_loop(z["motion"], z["ssl_fed"], z["source_world"], 15) == 6
     # the fed track turns with the body: not one constant local position
-    assert np.ptp(z["sound_source"], axis=0).max() > 1e-4
+    assert np.ptp(z["ssl_fed"], axis=0).max() > 1e-4
+    own = numpy_local(z["source_world"].astype(np.float64), z["motion"][:, 75:81].astype(np.float64),
+                      z["motion"][:, 0:3].astype(np.float64))
+    np.testing.assert_allclose(z["sound_source"], own, atol=1e-3)  # 1 mm
+    assert np.abs(z["sound_source"][15:] - z["ssl_fed"][15:]).max() > 1e-4  # (fed one hop behind)
+    assert "ears" not in z.files  # binaural mode: the ears were fed as given
     assert (tmp_path / "o.config.yaml").is_file()
     printed = capsys.readouterr()
     assert "7 hops of 15" in printed.out and "real-time factor" in printed.out
@@ -252,7 +259,7 @@ def test_stdin_pcm(ckpt, module, tmp_path):
     assert res.returncode == 0, res.stderr.decode()[-2000:]
     z = np.load(out)
     assert z["motion"].shape == (60, 300) and np.isfinite(z["motion"]).all()  # 2 s: 61440 samples, 60 frames
-    check_closed_loop(z["motion"], z["sound_source"], z["source_world"], 20)
+    check_closed_loop(z["motion"], z["ssl_fed"], z["source_world"], 20)
 
 
 # ---------------------------------------------------------------------- errors
