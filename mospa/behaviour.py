@@ -69,15 +69,18 @@ def reaction_eval(module, dm, *, steps: int | None = None, seed: int = 0, batch_
 
     ``ssl``: ``gt`` feeds each clip's ground-truth local track (the paper's protocol); ``world``
     places the ground truth's source in the world and closes the loop (`mospa.world`, with
-    ``hops``; the mirror gets the mirrored world source)."""
+    ``hops``; the mirror gets the mirrored world source). Heard mode (the clip's mono source
+    through the generated head) is :func:`mospa.evaluation.heard_reaction_eval`."""
     from mospa.metrics.reaction import reaction_summary
     from mospa.metrics.spatial import mirror_audio_features, mirror_ssl
 
+    if ssl == "heard":  # (evaluation builds the heard inputs and imports this module: no call back up)
+        raise ValueError("ssl='heard' is scored by mospa.evaluation.heard_reaction_eval (same arguments, same keys)")
     parts = list(module.cfg.data.feature_parts)
     test = test if test is not None else stack_test(dm, limit)
     t0 = time.perf_counter()
     if ssl not in ("gt", "world"):
-        raise ValueError(f"ssl must be 'gt' or 'world', got {ssl!r}")
+        raise ValueError(f"ssl must be 'gt' or 'world' (heard: mospa.evaluation.heard_reaction_eval), got {ssl!r}")
 
     def gen(cond: dict) -> Tensor:
         if ssl == "gt":

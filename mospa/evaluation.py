@@ -43,6 +43,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from mospa.config.schema import SSL_MODES  # noqa: F401  (the one list of eval.ssl values)
+
 LOWER_IS_BETTER = {"FID", "FID_pooled", "MPJPE", "MPJPE_root", "PA_MPJPE", "M_MPJPE", "foot_skating",
                    "foot_skating_inst", "PFC", "penetration_mm", "floating_mm", "facing_error_deg",
                    "swap_yaw_diff_deg"}
@@ -64,7 +66,6 @@ def _stack_split(ds, limit: int | None = None) -> dict[str, Any]:
     return out
 
 
-SSL_MODES = ("gt", "world", "heard")
 SSL_DESCRIPTIONS = {
     "gt": "gt (each frame's ground-truth local source track, the paper's protocol; it encodes the ground-truth turn)",
     "world": "world (the ground truth's source placed in the world, {moving} of {n} clips moving; the model closes "

@@ -26,7 +26,7 @@ One hop, new frames ``done .. e - 1`` (``e = done + h``), for every clip:
    synthetic generator's heads start: the canonical start of the motion a model emits). No
    preliminary pass is spent on it (the SSL side keeps ClosedLoop's own preliminary pass);
 2. the ears of the buffer, samples ``first * 1024 .. e * 1024 + lookahead`` (the recipe's
-   lookahead, :func:`mospa.live.feature_lookahead`, as ``mospa live``), rendered from the mono
+   lookahead, :func:`mospa.data.streaming.feature_lookahead`, as ``mospa live``), rendered from the mono
    with that track (frame ``f`` of the track at ``(f - first) / 30`` s of the segment,
    linearly interpolated per sample by the renderer; silence past the clip's end);
 3. the features of that buffer (``extract_features`` with the checkpoint's recipe); the new
@@ -55,113 +55,25 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from mospa.sampling import SamplingError
-
-SAMPLE_RATE = 30720
-FPS = 30
-SAMPLES_PER_FRAME = SAMPLE_RATE // FPS  # 1024
-MIN_SAMPLES = 2048  # the shortest signal the feature recipe takes
-HEAD_JOINT = 15  # SMPL-X "head"
-#: Head height (metres) of the held pose before the first hop: the synthetic generator's
-#: standing head-joint height (``mospa.synth.generate.HEAD_HEIGHT``).
-INITIAL_HEAD_HEIGHT = 1.61
-#: A heard source closer than this to the character's start (the vertical x = z = 0 from the
-#: ground to the initial head) is refused: it would sit inside the body.
-MIN_SOURCE_DISTANCE = 0.2
-RENDERERS = ("spherical", "kemar")
+from mospa.utils.errors import SamplingError
+from mospa.synth.ears import (  # noqa: F401  (re-exported: mospa.heard's own names)
+    FPS, HEAD_JOINT, INITIAL_HEAD_HEIGHT, MIN_SAMPLES, MIN_SOURCE_DISTANCE, RENDERERS, SAMPLE_RATE,
+    SAMPLES_PER_FRAME, EarsError, _segment, head_pose, hop_span, hop_track, initial_pose, render_hop,
+    start_distance,
+)
+from mospa.synth.ears import renderer_fn as _renderer_fn
 
 
 class HeardError(SamplingError):
     """A heard-mode input that cannot be used, phrased for the user."""
 
 
-# ---------------------------------------------------------------------- the head
-def head_pose(motion, skeleton=None):
-    """(..., T, 300) motion in metres -> (head world position (..., T, 3), head global rotation
-    (..., T, 3, 3), local to world). Numpy in (float64 out), tensors in (tensors out)."""
-    from mospa.body.rotations import sixd_to_matrix
-    from mospa.body.skeleton import Skeleton
-    from mospa.data.motion import ROOT_POS, rot6d_from_vector
-
-    skeleton = skeleton or Skeleton.default()
-    as_numpy = not torch.is_tensor(motion)
-    v = torch.from_numpy(np.asarray(motion, np.float64)) if as_numpy else motion
-    rot = sixd_to_matrix(rot6d_from_vector(v))
-    trans = v[..., ROOT_POS] - skeleton.rest_like(v)[0]
-    joints, glob = skeleton.fk_matrices(rot, trans, return_global=True)
-    pos, g = joints[..., HEAD_JOINT, :], glob[..., HEAD_JOINT, :, :]
-    if as_numpy:
-        return pos.numpy(), g.numpy()
-    return pos, g
-
-
-def initial_pose() -> tuple[np.ndarray, np.ndarray]:
-    """The held pose before the first hop: identity at (0, INITIAL_HEAD_HEIGHT, 0)."""
-    return np.array([0.0, INITIAL_HEAD_HEIGHT, 0.0]), np.eye(3)
-
-
-def start_distance(point) -> float:
-    """Metres from ``point`` (3,) to the character's start: the segment x = z = 0, y in [0, head]."""
-    p = np.asarray(point, np.float64)
-    y = min(max(p[1], 0.0), INITIAL_HEAD_HEIGHT)
-    return float(np.linalg.norm(p - np.array([0.0, y, 0.0])))
-
-
-# ---------------------------------------------------------------------- rendering
 def renderer_fn(name: str):
-    """The binaural renderer called ``name`` (:data:`RENDERERS`), checked."""
-    from mospa.synth import binaural
-
-    if name == "spherical":
-        return binaural.render_binaural
-    if name == "kemar":
-        try:
-            binaural._import_slab()
-        except ImportError:
-            raise HeardError("--renderer kemar needs the MIT KEMAR HRTF of the optional extra: "
-                             "pip install 'mospa[hrtf]' (or use --renderer spherical)") from None
-        return binaural.render_binaural_hrtf
-    raise HeardError(f"--renderer {name}: choose one of {', '.join(RENDERERS)}")
-
-
-def _segment(mono: np.ndarray, lo: int, hi: int) -> np.ndarray:
-    out = np.zeros(hi - lo, np.float32)
-    a, b = max(lo, 0), min(hi, len(mono))
-    if b > a:
-        out[a - lo:b - lo] = mono[a:b]
-    return out
-
-
-def hop_span(done: int, end: int, buffer_frames: int, lookahead: int) -> tuple[int, int, int]:
-    """(first buffer frame, first sample, end sample) of the hop making frames done..end-1."""
-    first = max(0, end - buffer_frames)
-    lo = first * SAMPLES_PER_FRAME
-    return first, lo, max(end * SAMPLES_PER_FRAME + lookahead, lo + MIN_SAMPLES)
-
-
-def render_hop(render, mono: np.ndarray, source: np.ndarray, track_pos: np.ndarray, track_rot: np.ndarray,
-               first: int, lo: int, hi: int) -> np.ndarray:
-    """(2, hi - lo) ears of samples lo..hi-1 of ``mono`` from a per-frame head track whose row 0
-    is clip frame ``first`` (``source`` (frames, 3) world positions from clip frame 0)."""
-    from mospa.synth.binaural import to_local
-
-    m = len(track_pos)
-    local = to_local(source[first:first + m], track_pos, track_rot)
-    return np.asarray(render(_segment(mono, lo, hi), SAMPLE_RATE, local, fps=FPS), np.float32)
-
-
-def hop_track(head_pos: np.ndarray, head_rot: np.ndarray, held_pos: np.ndarray, held_rot: np.ndarray,
-              first: int, done: int, hi: int) -> tuple[np.ndarray, np.ndarray]:
-    """The render pose track of one hop: frames first..(last sample's frame + 1); a frame before
-    ``done`` its own head pose (``head_pos[f]``), a later one the held pose."""
-    last = -(-hi // SAMPLES_PER_FRAME)
-    m = last - first + 1
-    pos = np.repeat(np.asarray(held_pos, np.float64)[None], m, axis=0)
-    rot = np.repeat(np.asarray(held_rot, np.float64)[None], m, axis=0)
-    k = max(0, done - first)
-    if k:
-        pos[:k], rot[:k] = head_pos[first:done], head_rot[first:done]
-    return pos, rot
+    """:func:`mospa.synth.ears.renderer_fn`, its refusal as a :class:`HeardError` (one CLI line)."""
+    try:
+        return _renderer_fn(name)
+    except EarsError as e:
+        raise HeardError(str(e)) from None
 
 
 def _sources(source_world, b: int, frames: int) -> np.ndarray:
@@ -208,7 +120,7 @@ class HeardLoop:
                  generator: torch.Generator | None = None, renderer: str = "spherical",
                  buffer_frames: int | None = None) -> None:
         from mospa.data.audio import recipe_options
-        from mospa.live import default_buffer_frames, feature_lookahead
+        from mospa.data.streaming import default_buffer_frames, feature_lookahead
         from mospa.world import ClosedLoop, Hops, WorldSourceError
 
         cfg = module.cfg

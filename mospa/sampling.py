@@ -44,10 +44,7 @@ import numpy as np
 import torch
 
 from mospa.config.schema import GENRES
-
-
-class SamplingError(ValueError):
-    """A problem with sampling inputs, phrased for the user."""
+from mospa.utils.errors import SamplingError  # noqa: F401  (re-exported: its old home)
 
 
 def load_checkpoint(path: str | Path, device: str | torch.device = "cpu", smplx_model: str | None = None):

@@ -202,3 +202,26 @@ def test_ssl_always_dropped_makes_the_samples_ignore_the_ssl():
     assert torch.equal(a, b) and np.isfinite(a.numpy()).all()  # ... until it is always dropped
     zero = sample({**cond, "ssl": torch.zeros_like(cond["ssl"])})
     assert torch.equal(a, zero)
+
+
+def test_heard_reaction_eval_is_deterministic_and_reaction_eval_points_to_it(synth):
+    """heard_reaction_eval scores the same numbers from the same seed (its samples bit-identical),
+    and mospa.behaviour.reaction_eval(ssl="heard") names it instead of scoring another way."""
+    from mospa.behaviour import reaction_eval
+    from mospa.data.datamodule import SAMDataModule
+    from mospa.evaluation import heard_reaction_eval
+    from mospa.sampling import load_checkpoint
+
+    root, ckpt = synth
+    module = load_checkpoint(ckpt)
+    cfg = compose([*TINY, f"data.root={root}"])
+    dm = SAMDataModule(cfg.data, cfg.body)
+    dm.prepare_data()
+    dm.setup("test")
+    a = heard_reaction_eval(module, dm, steps=2, seed=5)
+    b = heard_reaction_eval(module, dm, steps=2, seed=5)
+    assert a["ssl"] == "heard" and torch.equal(a["motion"], b["motion"])
+    numeric = [k for k, v in a.items() if isinstance(v, float) and "seconds" not in k]
+    assert numeric and all(a[k] == b[k] or (math.isnan(a[k]) and math.isnan(b[k])) for k in numeric)
+    with pytest.raises(ValueError, match="heard_reaction_eval"):
+        reaction_eval(module, dm, steps=2, ssl="heard")

@@ -26,7 +26,7 @@ TIERS = {
     "mospa.registry": 5,
     "mospa.training.run": 6,
     "mospa.sampling": 7, "mospa.evaluation": 7, "mospa.behaviour": 7, "mospa.sweeps": 7, "mospa.demo": 7,
-    "mospa.world": 7, "mospa.live": 7,
+    "mospa.world": 7, "mospa.live": 7, "mospa.heard": 7,
     "mospa.report": 7,
     "mospa.cli": 8,
 }

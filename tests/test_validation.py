@@ -88,13 +88,17 @@ def test_accepted_edges_pass():
 
 
 def test_eval_ssl_accepts_what_evaluation_accepts(monkeypatch):
-    """One tuple (mospa.evaluation.SSL_MODES) says which eval.ssl values exist."""
+    """One tuple (mospa.config.schema.SSL_MODES, which evaluation imports) says which eval.ssl
+    values exist: heard is one; a mode added there is accepted."""
     import mospa.evaluation as evaluation
+    from mospa.config import schema
 
-    with pytest.raises(ConfigError, match="eval.ssl=heard: must be one of gt, world"):
-        check_config(compose(["eval.ssl=heard"]))
-    monkeypatch.setattr(evaluation, "SSL_MODES", (*evaluation.SSL_MODES, "heard"))
+    assert evaluation.SSL_MODES is schema.SSL_MODES and "heard" in schema.SSL_MODES
     check_config(compose(["eval.ssl=heard"]))
+    with pytest.raises(ConfigError, match="eval.ssl=later: must be one of gt, world, heard"):
+        check_config(compose(["eval.ssl=later"]))
+    monkeypatch.setattr(schema, "SSL_MODES", (*schema.SSL_MODES, "later"))
+    check_config(compose(["eval.ssl=later"]))
 
 
 def test_every_repository_config_is_in_range():

@@ -14,6 +14,12 @@ from typing import Any, Dict, List, Optional
 from mospa.data.audio import FEATURE_PARTS
 from mospa.data.layout import GENRES  # noqa: F401  (the SAM genres are a fact of the data layout)
 
+#: The values of ``eval.ssl``: what the model is handed of a test clip's source (gt: the ground
+#: truth's local track and ears; world: the ground truth's ears, the SSL closed-loop; heard: the
+#: mono source heard through the generated head). The one list: evaluation and the config
+#: check read it here.
+SSL_MODES = ("gt", "world", "heard")
+
 
 @dataclass
 class SynthConfig:
@@ -80,6 +86,17 @@ class DataConfig:
     # Of the held windows, the fraction held from frame 0 (the whole window sees the source from
     # its first pose, as a closed loop's first pass does); the rest from a uniform frame.
     ssl_hold_start: float = 0.0
+    # Probability that a training window is served with HELD EARS (mospa.data.held_ears): the
+    # ears re-rendered from the heard/ dry mono with the ground-truth head before a hold frame k
+    # and frame k's head from k on, and the SSL held from the same k (such a window takes no
+    # other ssl_hold): what heard mode (mospa.heard) feeds. The features are precomputed once in
+    # prepare_data (train split, beside the feature cache). Needs the heard/ side folder (the
+    # synthetic set; real SAM has no dry sources). 0 = never (the release).
+    ears_hold: float = 0.0
+    # The hold frames k (window-relative, each in [0, data.window)) a held window draws from,
+    # uniformly: 0 is heard mode's first hop, 210 its steady-state hop at the default
+    # sample.hop=30 / sample.context=210 of a 240-frame window.
+    ears_hold_frames: List[int] = field(default_factory=lambda: [0, 60, 120, 180, 210])
     # Rotate/translate each sequence to face +z and start at the origin before use.
     canonicalize: bool = False
     # Worker processes for feature extraction in prepare_data.

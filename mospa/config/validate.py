@@ -115,10 +115,26 @@ def _values(cfg, key: str, check) -> None:
             check(f"{key}.{k}", node[k])
 
 
-def _eval_ssl_modes() -> tuple[str, ...]:
-    from mospa.evaluation import SSL_MODES  # the one list of accepted eval.ssl values
+def _ears_hold_frames(cfg) -> None:
+    """data.ears_hold_frames: with data.ears_hold > 0, a non-empty list of whole frames in
+    [0, data.window) (each a frame of the window from which the ears are held)."""
+    hold, frames, window = _get(cfg, "data.ears_hold"), _get(cfg, "data.ears_hold_frames"), _get(cfg, "data.window")
+    if frames is _MISSING or not (_is_number(hold) and hold > 0):
+        return
+    if not isinstance(window, int) or isinstance(window, bool):
+        return
+    values = list(frames) if isinstance(frames, (ListConfig, list, tuple)) else None
+    ok = bool(values) and all(isinstance(k, int) and not isinstance(k, bool) and 0 <= k < window for k in values)
+    if not ok:
+        _refuse("data.ears_hold_frames", frames,
+                f"must be a non-empty list of whole frames in [0, {window}) (data.window={window}) "
+                f"while data.ears_hold > 0")
 
-    return tuple(SSL_MODES)
+
+def _eval_ssl_modes() -> tuple[str, ...]:
+    from mospa.config import schema  # the one list of accepted eval.ssl values, read at call time
+
+    return tuple(schema.SSL_MODES)
 
 
 def check_config(cfg: DictConfig | dict) -> None:
@@ -134,6 +150,8 @@ def check_config(cfg: DictConfig | dict) -> None:
     _prob(cfg, "data.mirror_augment", note=" (the share of training windows served mirrored)")
     _prob(cfg, "data.ssl_hold", note=" (the share of training windows whose SSL is held)")
     _prob(cfg, "data.ssl_hold_start", note=" (the share of held windows held from frame 0)")
+    _prob(cfg, "data.ears_hold", note=" (the share of training windows served with held ears)")
+    _ears_hold_frames(cfg)
 
     # ---- model
     for key in ("model.latent_dim", "model.num_layers", "model.num_heads", "model.ff_dim", "model.audio_hidden"):

@@ -129,3 +129,45 @@ def build_feature_cache(
             for _ in track(pool.map(_extract, jobs[1:]), description="audio features", total=len(jobs) - 1):
                 pass
     return paths
+
+
+# ---------------------------------------------------------------------- held-ear features
+#: Version of the held-ear entries (data.ears_hold, :mod:`mospa.data.held_ears`): bump it when
+#: the render track, the context before the window or the layout of an entry changes.
+HELD_EARS_VERSION = "held-ears-v1"
+
+
+def held_key(seq: SequenceFiles, parts: Sequence[str], fps: int, *, renderer: str, holds: Sequence[int],
+             window: int, stride: int, context: int, extra: str = "", mono: Path | None = None,
+             source: Path | None = None, recipe: dict | None = None) -> str:
+    """Key of one sequence's held-ear entry: the feature key (ears' content, recipe version and
+    options, parts, fps) plus the motion npz, the heard/ mono and world path, the renderer, the
+    hold frames, the window, stride and context frames, ``extra`` (whatever else shapes the
+    render: canonicalize, src_fps, the body) and :data:`HELD_EARS_VERSION`."""
+    recipe = dict(recipe or {})
+    h = hashlib.blake2b(digest_size=12)
+    h.update(cache_key(seq, parts, fps, **recipe).encode())
+    for p in (seq.motion, mono, source):
+        if p is not None:
+            _file_digest(Path(p), h)
+    h.update(f"|{HELD_EARS_VERSION}|renderer={renderer}|holds={','.join(str(int(k)) for k in holds)}".encode())
+    h.update(f"|window={int(window)}|stride={int(stride)}|context={int(context)}|{extra}".encode())
+    return h.hexdigest()
+
+
+def held_path(cache_dir: str | Path, seq: SequenceFiles, key: str) -> Path:
+    return Path(cache_dir) / "held_ears" / f"{seq.id}-{key}.npy"
+
+
+def load_held(path: Path, dims: int, holds: int, length: int, windows: int | None = None,
+              mmap: bool = True) -> np.ndarray | None:
+    """A held-ear entry as (windows, holds, length, dims), or None when it is missing, invalid
+    (:func:`load_entry`'s checks) or does not hold whole windows (``windows`` of them if given)."""
+    arr = load_entry(path, dims, mmap=mmap)
+    per = int(holds) * int(length)
+    if arr is None or per <= 0 or arr.shape[0] % per:
+        return None
+    n = arr.shape[0] // per
+    if windows is not None and n != int(windows):
+        return None
+    return arr.reshape(n, int(holds), int(length), dims)

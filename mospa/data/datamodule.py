@@ -80,13 +80,21 @@ class WindowDataset(Dataset):
     """Fixed-length windows over whole sequences."""
 
     def __init__(self, sequences: list[Sequence], windows: list[tuple[int, int]], length: int, stats=None,
-                 mirror: float = 0.0, ssl_hold: float = 0.0, ssl_hold_start: float = 0.0):
+                 mirror: float = 0.0, ssl_hold: float = 0.0, ssl_hold_start: float = 0.0,
+                 ears_hold: float = 0.0, held=None, hold_frames=()):
         """mirror: probability that an item is served mirrored left/right (training only): motion
         through `mospa.data.motion.mirror_vector`, the ears swapped, the SSL's x negated.
         ssl_hold: probability that an item's SSL is served held from a random frame k on (see
         :func:`hold_ssl`), what a closed loop (`mospa.world`) feeds for frames not yet made;
         ssl_hold_start: of those, the fraction held from frame 0 (k = 0: the whole window sees the
-        source from its first pose, as a loop's first pass), the rest from a uniform k."""
+        source from its first pose, as a loop's first pass), the rest from a uniform k.
+        ears_hold: probability that an item is served with HELD EARS (:mod:`mospa.data.held_ears`,
+        what heard mode feeds): k drawn uniformly from ``hold_frames``, the audio features
+        ``held[i][j]`` ((len(hold_frames), length, D) per window, precomputed: the ears rendered
+        from the ground-truth head before frame k and frame k's head from k on) and the SSL
+        held from the same k (:func:`hold_ssl`); such an item takes no other SSL hold (ssl_hold
+        applies to the other items, with the ground-truth ears). Mirroring comes after holding
+        (the held window mirrored: ears swapped, SSL x negated, motion mirrored)."""
         self.sequences = sequences
         self.windows = windows  # (sequence index, start frame)
         self.length = length
@@ -94,6 +102,11 @@ class WindowDataset(Dataset):
         self.mirror = float(mirror)
         self.ssl_hold = float(ssl_hold)
         self.ssl_hold_start = float(ssl_hold_start)
+        self.ears_hold = float(ears_hold)
+        self.held = held
+        self.hold_frames = [int(k) for k in hold_frames]
+        if self.ears_hold > 0 and (held is None or len(held) != len(windows) or not self.hold_frames):
+            raise ValueError("ears_hold > 0 needs held features for every window and at least one hold frame")
 
     def __len__(self) -> int:
         return len(self.windows)
@@ -111,6 +124,12 @@ class WindowDataset(Dataset):
         motion = np.asarray(s.motion[sl], dtype=np.float32)
         audio = np.array(s.audio[sl], dtype=np.float32)
         ssl = np.array(s.ssl[sl], dtype=np.float32)
+        held = False
+        if self.ears_hold > 0 and float(torch.rand(())) < self.ears_hold:
+            j = int(torch.randint(0, len(self.hold_frames), ()))
+            audio = np.array(self.held[i][j], dtype=np.float32)
+            ssl = hold_ssl(ssl, motion, self.hold_frames[j])
+            held = True
         if self.mirror > 0 and float(torch.rand(())) < self.mirror:
             from mospa.data.motion import mirror_vector
             from mospa.data.mirror import mirror_audio_features, mirror_ssl
@@ -118,7 +137,7 @@ class WindowDataset(Dataset):
             motion = mirror_vector(motion).astype(np.float32)
             audio = mirror_audio_features(audio)
             ssl = mirror_ssl(ssl)
-        if self.ssl_hold > 0 and float(torch.rand(())) < self.ssl_hold:
+        if not held and self.ssl_hold > 0 and float(torch.rand(())) < self.ssl_hold:
             from_start = self.ssl_hold_start > 0 and float(torch.rand(())) < self.ssl_hold_start
             ssl = hold_ssl(ssl, motion, 0 if from_start else int(torch.randint(0, self.length, ())))
         if self.stats is not None:
@@ -161,6 +180,13 @@ def first_windows(lengths: list[int], window: int) -> list[tuple[int, int]]:
 
 def load_sequence(seq: SequenceFiles, features: np.ndarray, data_cfg, body_cfg) -> Sequence:
     """One sequence at 30 fps: cached features, 300-d motion and local SSL, cut to the shorter."""
+    vec, ssl30 = sequence_vectors(seq, data_cfg, body_cfg)
+    n = min(len(vec), len(features))
+    return Sequence(id=seq.id, genre=seq.genre, audio=features[:n], ssl=ssl30[:n], motion=vec[:n])
+
+
+def sequence_vectors(seq: SequenceFiles, data_cfg, body_cfg) -> tuple[np.ndarray, np.ndarray]:
+    """(300-d motion vectors (T, 300), local SSL (T, 3)) float32 of a sequence at data.fps, as served."""
     from mospa.data.motion import sam_to_vector
 
     m = load_motion(seq.motion)
@@ -172,10 +198,7 @@ def load_sequence(seq: SequenceFiles, features: np.ndarray, data_cfg, body_cfg) 
         m["poses"], m["trans"], skeleton, src_fps=data_cfg.src_fps, fps=data_cfg.fps,
         canonicalize=data_cfg.canonicalize, sound_source=ssl,
     )
-    vec = np.asarray(vec, dtype=np.float32)
-    ssl30 = np.asarray(ssl30, dtype=np.float32)
-    n = min(len(vec), len(features))
-    return Sequence(id=seq.id, genre=seq.genre, audio=features[:n], ssl=ssl30[:n], motion=vec[:n])
+    return np.asarray(vec, dtype=np.float32), np.asarray(ssl30, dtype=np.float32)
 
 
 _SKELETON = None
@@ -229,11 +252,21 @@ class SAMDataModule(L.LightningDataModule):
             check_dataset(self.root, self.data_cfg, deep=True, progress=self.progress).raise_if_bad()
         index = self._index()
         seqs = [s for split in SPLITS for s in index[split]]
+        ears_hold = float(self.data_cfg.get("ears_hold", 0.0))
+        if ears_hold > 0:
+            from mospa.data.held_ears import require_sources
+
+            require_sources(self.data_cfg)  # before any work: SAM has no dry sources
         build_feature_cache(
             seqs, cache_dir(self.data_cfg), list(self.data_cfg.feature_parts), self.data_cfg.fps,
             workers=self.data_cfg.extract_workers, progress=self.progress,
             **recipe_options(self.data_cfg),
         )
+        if ears_hold > 0:  # the held-ear features of the training windows (data.ears_hold)
+            from mospa.data.held_ears import build_held_cache
+
+            build_held_cache(index["train"], self.data_cfg, self.body_cfg, cache_dir(self.data_cfg),
+                             workers=self.data_cfg.extract_workers, progress=self.progress)
 
     def setup(self, stage: str | None = None) -> None:
         if self.splits:
@@ -269,8 +302,40 @@ class SAMDataModule(L.LightningDataModule):
                 warnings.warn(f"{split}: {short} sequence(s) shorter than {w} frames are left out", stacklevel=2)
             mirror = float(self.data_cfg.get("mirror_augment", 0.0)) if split == "train" else 0.0
             hold = float(self.data_cfg.get("ssl_hold", 0.0)) if split == "train" else 0.0
-            self.datasets[split] = WindowDataset(self.splits[split], windows, w, self.stats, mirror=mirror,
-                                                 ssl_hold=hold, ssl_hold_start=float(self.data_cfg.get("ssl_hold_start", 0.0)))
+            ears_hold = float(self.data_cfg.get("ears_hold", 0.0)) if split == "train" else 0.0
+            held, frames = self._held(index[split], windows) if ears_hold > 0 else (None, ())
+            self.datasets[split] = WindowDataset(
+                self.splits[split], windows, w, self.stats, mirror=mirror, ssl_hold=hold,
+                ssl_hold_start=float(self.data_cfg.get("ssl_hold_start", 0.0)),
+                ears_hold=ears_hold, held=held, hold_frames=frames)
+
+    def _held(self, files: list[SequenceFiles], windows: list[tuple[int, int]]):
+        """(per window its (holds, window, D) held-ear features (memory-mapped), the hold frames)."""
+        from mospa.data.cache import load_held
+        from mospa.data.held_ears import held_entry, hold_frames, require_sources
+
+        require_sources(self.data_cfg)
+        frames = hold_frames(self.data_cfg)
+        w = self.data_cfg.window
+        count: dict[int, int] = {}
+        for si, _ in windows:
+            count[si] = count.get(si, 0) + 1
+        entries = {}
+        for si, n in count.items():
+            path = held_entry(files[si], self.data_cfg, self.body_cfg, cache_dir(self.data_cfg))
+            arr = load_held(path, self.audio_dim, len(frames), w, windows=n)
+            if arr is None:
+                raise DatasetError(
+                    f"{path}: held-ear cache entry for {files[si].id} is missing or invalid (data.ears_hold); "
+                    f"run prepare_data (mospa train does) first")
+            entries[si] = arr
+        seen: dict[int, int] = {}
+        held = []
+        for si, _ in windows:  # train_windows: each sequence's windows in order of start
+            j = seen.get(si, 0)
+            held.append(entries[si][j])
+            seen[si] = j + 1
+        return held, frames
 
     def _motion_stats(self):
         from mospa.data.motion import MotionStats

@@ -133,7 +133,7 @@ def _from_side_folder(root: Path, seq_id: str, src_fps: float | None) -> HeardSo
 
 def _sam_fallback(root: Path, seq_id: str, src_fps: float, skeleton) -> HeardSource:
     from mospa.data.motion import sam_to_vector
-    from mospa.metrics.spatial import ssl_to_world
+    from mospa.data.motion import ssl_to_world
 
     ears = []
     rates = []

@@ -428,6 +428,30 @@ def world_to_local_ssl(source_world: Any, root_rot_matrices: Any, root_pos: Any)
     return io.out((rel @ rot).squeeze(-2))
 
 
+def ssl_to_world(ssl_local: Any, vectors: Any) -> Tensor:
+    """s_world(t) = R_root(t) s_local(t) + p_root(t), the inverse of
+    :func:`world_to_local_ssl`.
+
+    ssl_local (..., T, 3) in the character's frame; vectors (..., T, 300), whose [75:81] is the
+    root's global rotation (6D) and [0:3] the root (pelvis) world position. -> (..., T, 3)
+    tensor (float64 unless the inputs are a float tensor of another precision).
+    """
+    s = ssl_local if torch.is_tensor(ssl_local) else torch.as_tensor(np.asarray(ssl_local))
+    v = vectors if torch.is_tensor(vectors) else torch.as_tensor(np.asarray(vectors))
+    if v.dim() < 2 or v.shape[-1] != MOTION_DIM:
+        raise ValueError(f"vectors: expected shape (..., T, {MOTION_DIM}), got {tuple(v.shape)}")
+    if tuple(s.shape) != tuple(v.shape[:-1]) + (3,):
+        raise ValueError(
+            f"ssl_local: expected shape {tuple(v.shape[:-1]) + (3,)}, got {tuple(s.shape)}"
+        )
+    dtype = torch.promote_types(s.dtype, v.dtype)
+    if not dtype.is_floating_point:
+        dtype = torch.float64
+    s, v = s.to(dtype), v.to(device=s.device, dtype=dtype)
+    rot = sixd_to_matrix(v[..., ROOT_ROT])
+    return (rot @ s[..., None])[..., 0] + v[..., ROOT_POS]
+
+
 # ---------------------------------------------------------------------- normalization
 @dataclass
 class MotionStats:

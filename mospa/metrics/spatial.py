@@ -28,15 +28,14 @@ from __future__ import annotations
 import math
 from typing import Any
 
-import numpy as np
 import torch
 from torch import Tensor
 from torchmetrics import Metric
 
 from mospa.body.joints import MIRROR, NUM_JOINTS
-from mospa.body.rotations import sixd_to_matrix
 from mospa.data.mirror import mirror_audio_features, mirror_ssl  # noqa: F401 (re-exported)
-from mospa.data.motion import MOTION_DIM, MOTION_FPS, ROOT_POS, ROOT_ROT, facing_direction
+from mospa.data.motion import MOTION_FPS, facing_direction
+from mospa.data.motion import ssl_to_world  # noqa: F401  (re-exported: defined beside its inverse)
 from mospa.metrics.base import as_tensor, check_joints, check_same_shape
 
 ROOT = 0
@@ -45,30 +44,6 @@ CLASS_NAMES = ("approach", "neither", "avoid")
 
 
 # ---------------------------------------------------------------------- conditions
-def ssl_to_world(ssl_local: Any, vectors: Any) -> Tensor:
-    """s_world(t) = R_root(t) s_local(t) + p_root(t), the inverse of
-    `mospa.data.motion.world_to_local_ssl`.
-
-    ssl_local (..., T, 3) in the character's frame; vectors (..., T, 300), whose [75:81] is the
-    root's global rotation (6D) and [0:3] the root (pelvis) world position. -> (..., T, 3)
-    tensor (float64 unless the inputs are a float tensor of another precision).
-    """
-    s = as_tensor(ssl_local, "ssl_local")
-    v = as_tensor(vectors, "vectors")
-    if v.dim() < 2 or v.shape[-1] != MOTION_DIM:
-        raise ValueError(f"vectors: expected shape (..., T, {MOTION_DIM}), got {tuple(v.shape)}")
-    if tuple(s.shape) != tuple(v.shape[:-1]) + (3,):
-        raise ValueError(
-            f"ssl_local: expected shape {tuple(v.shape[:-1]) + (3,)}, got {tuple(s.shape)}"
-        )
-    dtype = torch.promote_types(s.dtype, v.dtype)
-    if not dtype.is_floating_point:
-        dtype = torch.float64
-    s, v = s.to(dtype), v.to(device=s.device, dtype=dtype)
-    rot = sixd_to_matrix(v[..., ROOT_ROT])
-    return (rot @ s[..., None])[..., 0] + v[..., ROOT_POS]
-
-
 def mirror_joints(joints: Any) -> Any:
     """Mirror a motion left/right: x -> -x and each left_/right_ joint pair swapped
     (`mospa.body.joints.MIRROR`). (..., 25, 3); numpy or torch."""
