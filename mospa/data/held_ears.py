@@ -289,7 +289,12 @@ def build_held_cache(sequences: Sequence[SequenceFiles], data_cfg, body_cfg, cac
         # As build_feature_cache: the first job in this process compiles librosa's numba kernels
         # (and writes their on-disk cache) before any worker starts.
         compute_sequence(jobs[0])
-        with ProcessPoolExecutor(max_workers=workers, initializer=_one_blas_thread) as pool:
+        # spawn, not fork: that first job ran torch (the head's FK), whose OpenMP pool a forked
+        # worker inherits locked: the workers then wait forever (seen: 2 workers at 0% CPU).
+        import multiprocessing
+
+        with ProcessPoolExecutor(max_workers=workers, initializer=_one_blas_thread,
+                                 mp_context=multiprocessing.get_context("spawn")) as pool:
             for _ in track(pool.map(compute_sequence, jobs[1:]), description="held-ear features",
                            total=len(jobs) - 1):
                 pass
