@@ -73,7 +73,17 @@ GFLOP/s on 1 thread, measured in the run):
 
 Rendering the buffer's ears (the spherical renderer on about 2 s of audio, plus the head's FK)
 is about 26 ms a hop, under a tenth of it; the features are most of it in both modes. On that
-loaded machine neither row met the goal (the binaural row made 2.10 on a quiet one, above)."""
+loaded machine neither row met the goal (the binaural row made 2.10 on a quiet one, above).
+
+The same command on the machine with nothing else running (``--size demo --hops 15 --modes
+binaural,heard``; torch matmul 75.8 GFLOP/s on 1 thread, measured in the run): both rows meet
+the goal.
+
+| mode | RTF | hop ms mean / max | render / features / sampling ms | latency s mean / max |
+|---|---|---|---|---|
+| binaural | 2.60 | 192 / 218 | 0 / 130 / 62 | 0.46 / 0.72 |
+| heard | **2.29** | 218 / 269 | 16 / 132 / 70 | **0.48 / 0.77** |
+"""
 
 from __future__ import annotations
 
