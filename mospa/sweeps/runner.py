@@ -631,6 +631,13 @@ def sweep_run_command(
             outcomes += runner.results
         done_ids = {o.run.id for o in outcomes}
         for r in todo:
+            # A run whose worker had not written its end when the threads were left behind
+            # (seen once under load: status.json still "running") is marked interrupted here.
+            status_path = sweep_dir / r.id / STATUS_FILE
+            st = read_json(status_path) or {}
+            if st.get("state") == "running":
+                st.update(state="failed", error="interrupted", ended=_now())
+                _write_json(status_path, st)
             if r.id not in done_ids:
                 outcomes.append(Outcome(r, "interrupted", error="interrupted", tail=log_tail(sweep_dir / r.id)))
     finally:
