@@ -44,7 +44,7 @@ def batches(n: int, batch: int, audio_dim: int, seed: int = 0) -> list[dict]:
 
 def build(name: str, size: str, audio_dim: int, data: list[dict]):
     from mospa.config import compose
-    from mospa.registry import build_module
+    from mospa.training.registry import build_module
 
     cfg = compose([f"experiment={size}", f"model={name}", "logger.wandb.enabled=false"])
     module = build_module(cfg, audio_dim=audio_dim)
@@ -55,7 +55,7 @@ def build(name: str, size: str, audio_dim: int, data: list[dict]):
 
 def time_steps(module, cfg, data, steps: int, stage: str | None) -> float:
     """Seconds per step (after 2 warm-up steps) of the module's own loss and optimiser."""
-    from mospa.optim import build_optimizer
+    from mospa.training.optim import build_optimizer
 
     module.train()
     if stage is None:

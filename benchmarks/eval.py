@@ -24,8 +24,8 @@ def main() -> None:
 
     from mospa.config import compose
     from mospa.data.datamodule import SAMDataModule
-    from mospa.evaluation import ensure_evaluator, evaluate
-    from mospa.sampling import load_checkpoint
+    from mospa.evaluation.protocol import ensure_evaluator, evaluate
+    from mospa.generation.sample import load_checkpoint
     from mospa.training.run import train
 
     out = Path(args.out).resolve()

@@ -12,12 +12,12 @@
 3. **react**: its last checkpoint samples every test clip (and its mirror, ears swapped and SSL
    mirrored) at each of ``--sample-steps``: turn-toward rate, yaw ratio, swap mirror,
    approach/avoid agreement, APD / real APD, fastest root, and per genre the speed and the
-   reaction latency (`mospa.behaviour`, `mospa.metrics.reaction`); with ``--ssl`` (default
+   reaction latency (`mospa.evaluation.behaviour`, `mospa.evaluation.metrics.reaction`); with ``--ssl`` (default
    gt,world,heard) at the first setting also ``world`` (the source placed in the world and the
-   SSL loop closed by the model, `mospa.world`; the ears are still the ground truth's, which
+   SSL loop closed by the model, `mospa.generation.world`; the ears are still the ground truth's, which
    carry the turn) and ``heard`` (the clip's mono source on its world path, rendered through
-   the generated head, SSL closed-loop: nothing of the ground truth's motion, `mospa.heard`,
-   `mospa.evaluation.heard_reaction_eval`). Each row says its mode and what it hands the model;
+   the generated head, SSL closed-loop: nothing of the ground truth's motion, `mospa.generation.heard`,
+   `mospa.evaluation.protocol.heard_reaction_eval`). Each row says its mode and what it hands the model;
 3b. **ears only** (``--ears-only``): the same recipe trained again with the SSL input always
    dropped (``diffusion.cond_drop.ssl=1``, and at sampling the SSL replaced by the model's null
    condition in every pass, :func:`ssl_always_dropped`), scored in heard mode: do the ears alone
@@ -82,8 +82,8 @@ SSL_MODES = ("gt", "world", "heard")
 
 
 def hands(mode: str, ears_only: bool = False) -> str:
-    """What a row's model was handed, in words (mospa.evaluation.SSL_HANDS)."""
-    from mospa.evaluation import SSL_HANDS
+    """What a row's model was handed, in words (mospa.evaluation.protocol.SSL_HANDS)."""
+    from mospa.evaluation.protocol import SSL_HANDS
 
     if ears_only:
         return ("the clip's mono source rendered through the generated head, the SSL input always dropped "
@@ -126,9 +126,9 @@ def ssl_always_dropped(module):
 
 def spatial_extra(module, dm, motion: torch.Tensor, test: dict) -> dict:
     """Approach/avoid agreement and APD against the real APD (FK joints)."""
-    from mospa.behaviour import fk_joints
-    from mospa.metrics import APD, ApproachAgreement
-    from mospa.metrics.spatial import ssl_to_world
+    from mospa.evaluation.behaviour import fk_joints
+    from mospa.evaluation.metrics import APD, ApproachAgreement
+    from mospa.evaluation.metrics.spatial import ssl_to_world
 
     joints, gt = fk_joints(motion), fk_joints(test["motion"])
     src = ssl_to_world(test["ssl"].double(), test["motion"].double())
@@ -170,9 +170,9 @@ def main(argv=None) -> int:
     args.data = (args.data or args.out / f"data-{args.seed}-{args.sequences}").resolve()
     torch.set_num_threads(max(1, torch.get_num_threads()))
 
-    from mospa.behaviour import reaction_eval, stack_test
+    from mospa.evaluation.behaviour import reaction_eval, stack_test
     from mospa.data.datamodule import SAMDataModule, ensure_synthetic
-    from mospa.sampling import load_checkpoint
+    from mospa.generation.sample import load_checkpoint
     from mospa.training.run import train
 
     phases: dict[str, float] = {}
@@ -214,7 +214,7 @@ def main(argv=None) -> int:
                    **{k2: v for k2, v in r.items()}}
             if k == 0 and not args.no_eval:
                 t = time.perf_counter()
-                from mospa.evaluation import ensure_evaluator, evaluate
+                from mospa.evaluation.protocol import ensure_evaluator, evaluate
 
                 if evaluator is None:
                     evaluator, edm = ensure_evaluator(cfg0, dm)
@@ -232,7 +232,7 @@ def main(argv=None) -> int:
                 phases[f"eval {model} {st} steps"] = time.perf_counter() - t
             results.append(row)
             if k == 0 and "world" in modes:
-                from mospa.world import Hops
+                from mospa.generation.world import Hops
 
                 t = time.perf_counter()
                 w = reaction_eval(module, dm, steps=st, seed=args.seed, test=test, ssl="world",
@@ -263,8 +263,8 @@ def main(argv=None) -> int:
 def heard_row(module, dm, test: dict, args, model: str, st: int, run_dir: Path, phases: dict,
               ears_only: bool = False) -> dict:
     """The heard-mode reaction row of one model at ``st`` sampler steps."""
-    from mospa.evaluation import heard_reaction_eval
-    from mospa.world import Hops
+    from mospa.evaluation.protocol import heard_reaction_eval
+    from mospa.generation.world import Hops
 
     name = f"{model}{' ears-only' if ears_only else ''} {st} steps heard"
     t = time.perf_counter()
@@ -281,7 +281,7 @@ def heard_row(module, dm, test: dict, args, model: str, st: int, run_dir: Path, 
 def ears_only_row(model: str, args, extra: list[str], dm, test: dict, sample_steps: list[int], phases: dict) -> dict:
     """Train ``model``'s recipe with the SSL always dropped and score it in heard mode."""
     from mospa.data.datamodule import SAMDataModule
-    from mospa.sampling import load_checkpoint
+    from mospa.generation.sample import load_checkpoint
     from mospa.training.run import train
 
     base = compose_for(model, args, extra)

@@ -6,7 +6,7 @@
 For each model size (``demo`` = the ``experiment=demo`` config's model, ``paper`` =
 ``experiment=paper``; freshly initialised, which times the same as trained weights, or
 ``--ckpt`` for a trained one, whose own config then sets the size) and hop length, one
-:class:`mospa.live.LiveSession` is fed a synthetic 20-s binaural clip (silence, then sounds
+:class:`mospa.generation.live.LiveSession` is fed a synthetic 20-s binaural clip (silence, then sounds
 with sharp onsets at irregular times, louder on the left; the source 2 m to the left) as fast as
 it computes (``--fast``), with 4-step sampling. Reported:
 
@@ -101,7 +101,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from mospa.live import SAMPLE_RATE, SAMPLES_PER_FRAME, LiveSession, file_chunks  # noqa: E402
+from mospa.generation.live import SAMPLE_RATE, SAMPLES_PER_FRAME, LiveSession, file_chunks  # noqa: E402
 
 GOAL_RTF = 1.5
 GOAL_LATENCY_S = 1.0
@@ -132,12 +132,12 @@ def clip(seconds: float, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
 
 def build(size: str | None, ckpt: str | None, causal: bool):
     if ckpt:
-        from mospa.sampling import load_checkpoint
+        from mospa.generation.sample import load_checkpoint
 
         return load_checkpoint(ckpt)
     from mospa.config import compose
     from mospa.data.audio import feature_dims
-    from mospa.registry import build_module
+    from mospa.training.registry import build_module
 
     over = [f"experiment={size}", "logger.wandb.enabled=false"]
     if causal:
@@ -188,7 +188,7 @@ def matmul_gflops(n: int = 1024, repeats: int = 20) -> float:
 
 def measure(module, hop: int, steps: int, seconds: float, buffer_s: float | None, reacts: bool,
             mode: str = "binaural") -> dict:
-    from mospa.world import Hops
+    from mospa.generation.world import Hops
 
     y, onsets = clip(seconds)
     heard = mode == "heard"

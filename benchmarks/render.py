@@ -6,7 +6,7 @@ Makes a seeded 8-s walking motion (240 frames at 30 fps, built-in skeleton) with
 source and times, in this process:
 
 - naive: a new matplotlib Figure with a 3-D (mplot3d) axis every frame, the skeleton drawn
-  with ``mospa.viz.draw_skeleton`` plus the root path and the source, full ``canvas.draw()``,
+  with ``mospa.media.preview.draw_skeleton`` plus the root path and the source, full ``canvas.draw()``,
   RGB buffer read. It is slow, so only ``--naive-frames`` frames are timed and the seconds
   for all frames are EXTRAPOLATED (said so in the table);
 - draw-once, full redraw: ``FrameDrawer(blit=False)``, one figure, artists updated, the whole
@@ -83,7 +83,7 @@ def naive_frames(joints: np.ndarray, source: np.ndarray, frames: int, size: tupl
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    from mospa.viz import draw_skeleton
+    from mospa.media.preview import draw_skeleton
 
     pts = np.concatenate([joints.reshape(-1, 3), source[None]])
     lo, hi = pts.min(0), pts.max(0)

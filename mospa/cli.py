@@ -112,19 +112,19 @@ def cmd_train(args):
 
 
 def cmd_train_evaluator(args):
-    from mospa.evaluator.train import train_evaluator
+    from mospa.evaluation.evaluator.train import train_evaluator
 
     train_evaluator(_config(args))  # prints the evaluator's path
 
 
 def cmd_sample(args):
-    from mospa.sampling import sample_command
+    from mospa.generation.sample import sample_command
 
     return sample_command(args)
 
 
 def cmd_live(args):
-    from mospa.live import live_command
+    from mospa.generation.live import live_command
 
     if args.overrides:
         raise CLIError(f"mospa live takes no config overrides (got {' '.join(args.overrides)}); "
@@ -133,7 +133,7 @@ def cmd_live(args):
 
 
 def cmd_eval(args):
-    from mospa.evaluation import eval_command
+    from mospa.evaluation.protocol import eval_command
 
     _at_least("--repeats", args.repeats, 1)
     _out("--out", args.out, folder=True)
@@ -142,7 +142,7 @@ def cmd_eval(args):
 
 
 def cmd_run(args):
-    from mospa.evaluation import run_command
+    from mospa.evaluation.protocol import run_command
 
     _check_config(args)
     return run_command(list(args.overrides))
@@ -204,7 +204,7 @@ def cmd_demo(args):
 
 
 def cmd_report(args):
-    from mospa.report import ReportError, report_command
+    from mospa.media.report import ReportError, report_command
 
     if args.overrides:
         raise CLIError(f"mospa report takes no config overrides (got {' '.join(args.overrides)})")
@@ -265,7 +265,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--stereo", help="one stereo wav (channel 0 = left ear), fed as given; with --source-world: "
                     "world mode (only the SSL loop is closed)")
     sp.add_argument("--mono", help="heard mode: one MONO wav placed at --source-world / --source-path; each hop "
-                    "renders both ears from the generated head (mospa.heard; a stereo file is mixed down)")
+                    "renders both ears from the generated head (mospa.generation.heard; a stereo file is mixed down)")
     sp.add_argument("--renderer", choices=["spherical", "kemar"],
                     help="heard mode's ear renderer: spherical (built-in, the training audio's; default) or kemar "
                     "(MIT KEMAR HRTF, pip install 'mospa[hrtf]')")
@@ -274,7 +274,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--source", help="static source position x,y,z (metres, character's local frame)")
     sp.add_argument("--source-file", help="per-frame source positions (N, 3) .npy, resampled to the clip")
     sp.add_argument("--source-world", help="static source x,y,z in the world (metres, the output motion's "
-                    "coordinates, as trans): the SSL loop is closed hop by hop (mospa.world); with --stereo / "
+                    "coordinates, as trans): the SSL loop is closed hop by hop (mospa.generation.world); with --stereo / "
                     "--left --right: world mode, with --mono: heard mode (the ears closed too)")
     sp.add_argument("--source-path", help="a moving source: per-frame world positions (N, 3) .npy, resampled "
                     "to the clip; closed-loop like --source-world")
@@ -302,7 +302,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--mono", nargs="?", const="-", metavar="S.wav",
                     help="heard mode: one MONO wav (a stereo one is mixed down) placed at --source-world / "
                     "--source-path / the dragged sphere; each hop renders both ears from the generated head "
-                    "(mospa.heard). With --stdin and no file: the raw PCM is mono")
+                    "(mospa.generation.heard). With --stdin and no file: the raw PCM is mono")
     sp.add_argument("--renderer", choices=["spherical", "kemar"],
                     help="heard mode's ear renderer: spherical (built-in, the training audio's; default) or kemar "
                     "(MIT KEMAR HRTF, pip install 'mospa[hrtf]')")
@@ -450,10 +450,10 @@ def _user_errors() -> tuple[type[BaseException], ...]:
         from mospa.runs import CheckpointError, TrainingError
 
         errs += [TrainingError, CheckpointError]
-        from mospa.sampling import SamplingError
+        from mospa.generation.sample import SamplingError
 
         errs.append(SamplingError)
-        from mospa.evaluation import EvaluationError
+        from mospa.evaluation.protocol import EvaluationError
 
         errs.append(EvaluationError)
     except ImportError:  # pragma: no cover

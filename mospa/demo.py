@@ -44,7 +44,7 @@ def genre_previews(root: Path, out: Path, cfg) -> list[Path]:
     from mospa.config.schema import GENRES
     from mospa.data.datamodule import build_skeleton
     from mospa.data.layout import index_dataset, load_motion, read_audio_labels
-    from mospa.viz import save_preview, source_to_world
+    from mospa.media.preview import save_preview, source_to_world
 
     index = index_dataset(root, cfg.data.genre_map, cfg.data.ignore_list)
     seqs = [s for split in index.values() for s in split]
@@ -78,8 +78,8 @@ def sample_test_clips(run_dir: Path, dm, out: Path, k: int = 3, keep: dict | Non
     import torch
 
     from mospa.config.schema import GENRES
-    from mospa.sampling import load_checkpoint, write_motion_npz
-    from mospa.viz import save_preview, source_to_world
+    from mospa.generation.sample import load_checkpoint, write_motion_npz
+    from mospa.media.preview import save_preview, source_to_world
 
     module = load_checkpoint(run_dir / "checkpoints" / "last.ckpt")
     ds = dm.datasets["test"]
@@ -180,8 +180,8 @@ def demo_command(out: str | Path, overrides: list[str] | None = None) -> int:
     print(f"   {time.perf_counter() - t:.1f} s")
 
     t = _step(6, "evaluator (experiment=demo: evaluator=demo) and evaluation table")
-    from mospa.evaluation import _table_markdown, ensure_evaluator, evaluate
-    from mospa.sampling import load_checkpoint
+    from mospa.evaluation.protocol import _table_markdown, ensure_evaluator, evaluate
+    from mospa.generation.sample import load_checkpoint
 
     evaluator, edm = ensure_evaluator(cfg, dm)
     ckpt = run_dir / "checkpoints" / "last.ckpt"
@@ -189,7 +189,7 @@ def demo_command(out: str | Path, overrides: list[str] | None = None) -> int:
     result = evaluate(module, dm, evaluator, cfg, out / "eval", evaluator_dm=edm,
                       checkpoint={"path": str(ckpt), "reason": "last (the demo scores its last checkpoint)"})
     print(_table_markdown(result))
-    from mospa.behaviour import reaction_lines_from_eval
+    from mospa.evaluation.behaviour import reaction_lines_from_eval
 
     reaction = reaction_lines_from_eval(result)
     for line in reaction:
@@ -200,7 +200,7 @@ def demo_command(out: str | Path, overrides: list[str] | None = None) -> int:
     print(f"   {time.perf_counter() - t:.1f} s")
 
     t = _step(7, "videos of two sample clips, and the report")
-    from mospa.report import build_report
+    from mospa.media.report import build_report
 
     videos = render_sample_videos(kept, dm, out / "videos")
     for p in videos:
@@ -225,9 +225,9 @@ def demo_command(out: str | Path, overrides: list[str] | None = None) -> int:
 
 def world_reaction_lines(module, dm) -> list[str]:
     """The reaction with each test clip's source placed in the world and the loop closed by the
-    model (`mospa.world`: no ground-truth track given; the mirror gets the mirrored source)."""
-    from mospa.behaviour import reaction_eval
-    from mospa.world import Hops
+    model (`mospa.generation.world`: no ground-truth track given; the mirror gets the mirrored source)."""
+    from mospa.evaluation.behaviour import reaction_eval
+    from mospa.generation.world import Hops
 
     hops = Hops.from_cfg(module.cfg)
     r = reaction_eval(module, dm, ssl="world", hops=hops, seed=int(module.cfg.eval.seed))

@@ -2,7 +2,7 @@
 # paper's protocol (eval.ssl=gt: every frame's ground-truth local source track, which already
 # encodes the ground-truth turn) and with the source placed in the world (eval.ssl=world: the
 # ground truth's world position, and the model closes the SSL loop itself, hop by hop;
-# mospa.world, settings sample.*). Each is trained with the release's full-track SSL
+# mospa.generation.world, settings sample.*). Each is trained with the release's full-track SSL
 # (data.ssl_hold=0) and with the held-track augmentation a closed loop needs (data.ssl_hold=1:
 # every training window sees the source from one frame's pose on, from the first frame for
 # half of them, data.ssl_hold_start=0.5).

@@ -598,7 +598,7 @@ def test_evaluator_records_the_options():
     from omegaconf import OmegaConf
 
     from mospa.config.schema import DataConfig
-    from mospa.evaluator.module import EvaluatorError, check_compatible, data_meta
+    from mospa.evaluation.evaluator.model import EvaluatorError, check_compatible, data_meta
 
     cfg = OmegaConf.structured(DataConfig)
     dm = SimpleNamespace(data_cfg=cfg, audio_dim=2272, fingerprint="f", root="r")

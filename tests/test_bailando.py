@@ -355,7 +355,7 @@ def fake_batch(b=2, t=240, audio_dim=8, seed=0):
 
 
 def test_module_stages_generate_and_conversion():
-    from mospa.baselines.bailando import BailandoModule
+    from mospa.baselines.bailando_module import BailandoModule
     from mospa.config import compose
 
     torch.manual_seed(0)
@@ -401,9 +401,9 @@ def test_module_stages_generate_and_conversion():
 def test_trainer_runs_all_three_stages_and_checkpoint_reloads(tmp_path_factory):
     from fakesam import write_fake_sam
 
-    from mospa.baselines.bailando import BailandoModule
+    from mospa.baselines.bailando_module import BailandoModule
     from mospa.config import compose
-    from mospa.sampling import load_checkpoint
+    from mospa.generation.sample import load_checkpoint
     from mospa.training.run import train
 
     root = tmp_path_factory.mktemp("sam")

@@ -19,7 +19,7 @@ from mospa.body.skeleton import Skeleton
 from mospa.config import compose
 from mospa.config.compose import ConfigError
 from mospa.data.motion import positions_from_vector, vector_from_rotations
-from mospa.registry import build_module
+from mospa.training.registry import build_module
 
 TINY = [
     "experiment=demo",
@@ -227,7 +227,7 @@ TRAIN = [
 
 @pytest.mark.parametrize("name", ["edge", "popdg"])
 def test_edge_family_trains_resumes_and_samples_through_the_cli_path(sam, tmp_path, name):
-    from mospa.sampling import load_checkpoint
+    from mospa.generation.sample import load_checkpoint
     from mospa.training.run import train
 
     run = tmp_path / "run"
@@ -275,7 +275,7 @@ def test_a_non_finite_loss_names_the_stage_clips_and_terms():
 def test_one_window_models_refuse_long_clips_and_edge_continues_them():
     import numpy as np
 
-    from mospa.sampling import SamplingError, generate_long
+    from mospa.generation.sample import SamplingError, generate_long
 
     lodge = build_module(compose([*TINY, "model=lodge", "data.window=48", "model.lodge.num_primitives=1"]), audio_dim=12)
     audio, ssl = np.zeros((60, 12), np.float32), np.ones((60, 3), np.float32)
@@ -314,7 +314,7 @@ def test_staged_baselines_train_under_ddp(sam, tmp_path, name, extra):
     with open(run / "metrics.csv") as fh:
         stages = {float(row["train/stage"]) for row in csv.DictReader(fh) if row.get("train/stage")}
     assert stages == set(range(len(module_class(name).STAGES)))
-    from mospa.sampling import load_checkpoint
+    from mospa.generation.sample import load_checkpoint
 
     m = load_checkpoint(run / "checkpoints" / "last.ckpt")
     b = {"audio": torch.randn(1, 240, m.audio_dim), "ssl": torch.randn(1, 240, 3), "genre": torch.tensor([0])}

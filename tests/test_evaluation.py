@@ -16,8 +16,8 @@ from mospa.body.skeleton import Skeleton
 from mospa.cli import main
 from mospa.config import compose
 from mospa.data.motion import vector_from_rotations
-from mospa.evaluation import EvaluationError, MetricSuite, evaluate
-from mospa.metrics.stats import mean_ci
+from mospa.evaluation.protocol import EvaluationError, MetricSuite, evaluate
+from mospa.evaluation.metrics.stats import mean_ci
 
 TINY = [
     "experiment=demo", "model.latent_dim=32", "model.num_layers=1", "model.num_heads=2", "model.ff_dim=64",
@@ -393,7 +393,7 @@ def test_training_validation_scores_samples_like_mospa_eval(scoring):
 def test_eval_ssl_world_closes_the_loop_and_the_table_names_the_mode(tmp_path):
     """eval.ssl=world: the model is never given the ground-truth local track; every pass is fed
     the world source seen from the motion it generated itself. eval.ssl=gt feeds the track."""
-    from mospa.registry import build_module
+    from mospa.training.registry import build_module
 
     def spied(*over):
         cfg = compose(["experiment=demo", "model.latent_dim=16", "model.num_layers=1", "model.num_heads=2",
@@ -431,7 +431,7 @@ def test_eval_ssl_world_closes_the_loop_and_the_table_names_the_mode(tmp_path):
 
 
 def test_the_cached_evaluator_is_keyed_by_the_feature_recipe():
-    from mospa.evaluation import evaluator_cache_key
+    from mospa.evaluation.protocol import evaluator_cache_key
 
     base = evaluator_cache_key(compose([]))
     assert evaluator_cache_key(compose(["data.features.causal=false"])) == base

@@ -14,11 +14,11 @@ from fakesam import write_fake_sam
 from mospa.config import compose
 from mospa.data.audio import RECIPE_VERSION
 from mospa.data.datamodule import SAMDataModule
-from mospa.evaluator import (
+from mospa.evaluation.evaluator import (
     EvaluatorError, build_encoders, check_compatible, contrastive_loss, load_evaluator, pairwise_distances,
 )
-from mospa.evaluator.encoders import TransformerReconDecoder, encoder_config, unit_direction
-from mospa.evaluator.train import train_evaluator
+from mospa.evaluation.evaluator.encoders import TransformerReconDecoder, encoder_config, unit_direction
+from mospa.evaluation.evaluator.train import train_evaluator
 from mospa.training.run import TrainingError
 
 PARTS = "data.feature_parts=[mfcc,rms,active]"
@@ -299,7 +299,7 @@ def test_release_protocol_trains_on_test_too_through_the_cli(sam, tmp_path, caps
 
 
 def test_holdout_is_whole_sequences_and_seeded(sam):
-    from mospa.evaluator.train import pool_datasets
+    from mospa.evaluation.evaluator.train import pool_datasets
 
     cfg = compose([*TINY, f"data.root={sam}", "data.stride=5"])  # several overlapping windows per sequence
     dm = SAMDataModule(cfg.data, cfg.body)

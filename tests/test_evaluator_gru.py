@@ -1,4 +1,4 @@
-"""The evaluator's CPU GRU (mospa.evaluator.gru) computes nn.GRU's function and gradients."""
+"""The evaluator's CPU GRU (mospa.evaluation.evaluator.gru) computes nn.GRU's function and gradients."""
 
 from __future__ import annotations
 
@@ -6,8 +6,8 @@ import pytest
 import torch
 from torch import nn
 
-from mospa.evaluator.encoders import AudioEncoder, MotionEncoder
-from mospa.evaluator.gru import covered, gru
+from mospa.evaluation.evaluator.encoders import AudioEncoder, MotionEncoder
+from mospa.evaluation.evaluator.gru import covered, gru
 
 
 def _grads(out, h_n, g_out, g_h, inputs):

@@ -18,7 +18,7 @@ from mospa.cli import main
 from mospa.data.motion import sam_to_vector
 from mospa.media import MediaError, export_bvh, export_json, export_motion, export_smplx
 from mospa.media.export import EULER_ORDERS, euler_from_matrix, matrix_from_euler
-from mospa.sampling import write_motion_npz
+from mospa.generation.sample import write_motion_npz
 
 
 def random_motion(frames: int = 16, seed: int = 0, joints: int = 55):

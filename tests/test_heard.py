@@ -11,7 +11,7 @@ from scipy.spatial.transform import Rotation
 from helpers import one_thread  # noqa: F401  (autouse fixture)
 from mospa.body.skeleton import Skeleton
 from mospa.cli import main
-from mospa.heard import (INITIAL_HEAD_HEIGHT, SAMPLES_PER_FRAME, generate_heard, head_pose, initial_pose,
+from mospa.generation.heard import (INITIAL_HEAD_HEIGHT, SAMPLES_PER_FRAME, generate_heard, head_pose, initial_pose,
                          rerender_ears)
 from test_bad_input import _refused, junk_ckpt, tiny_ckpt, wavs  # noqa: F401  (fixtures)
 
@@ -29,7 +29,7 @@ def _mono(seconds: float, seed: int = 0) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def module(tiny_ckpt):  # noqa: F811
-    from mospa.sampling import load_checkpoint
+    from mospa.generation.sample import load_checkpoint
 
     return load_checkpoint(tiny_ckpt)
 
@@ -38,7 +38,7 @@ def module(tiny_ckpt):  # noqa: F811
 def run(module):
     """Two clips in one batch: a static source on the left, a source walking past in front."""
     torch.set_num_threads(1)
-    from mospa.world import Hops
+    from mospa.generation.world import Hops
 
     n = int(2.4 * SR) + 300  # 73 frames: hops of 20, 20, 20, 13
     mono = np.stack([_mono(n / SR, 0), _mono(n / SR, 1)])[:, :n]
@@ -95,7 +95,7 @@ def test_render_poses_are_the_outputs_own_heads_at_most_one_hop_behind(run, modu
 # ---------------------------------------------------------------- (d) the head pose of the 300-d vector
 @pytest.mark.parametrize("canonicalize", [False, True])
 def test_head_pose_of_the_vector_is_the_synthetic_generators(monkeypatch, canonicalize):
-    import mospa.synth.reactions as reactions
+    import mospa.synth.choreography as reactions
     from mospa.data.motion import canonicalize as canon
     from mospa.data.motion import sam_to_vector
     from mospa.synth.generate import plan_dataset, render_sequence

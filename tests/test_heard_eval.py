@@ -92,7 +92,7 @@ def test_heard_mode_never_hands_the_model_the_ground_truth(synth, tmp_path, monk
     """With the ground truth's audio features, SSL and motion replaced by NaN for the model
     call, the samples are finite and the same as without; generate_heard is given mono, path and
     genre only, and every denoiser call is fed finite audio and SSL."""
-    import mospa.evaluation as ev
+    import mospa.evaluation.protocol as ev
     from mospa.training.module import MotionDiffusionModule
 
     root, ckpt = synth
@@ -151,7 +151,7 @@ def test_heard_on_a_set_without_the_side_folder_uses_the_approximation_and_says_
 
 def test_eval_ssl_heard_is_an_accepted_value_and_a_bogus_one_is_not():
     from mospa.config.validate import check_config
-    from mospa.evaluation import SSL_HANDS, SSL_MODES
+    from mospa.evaluation.protocol import SSL_HANDS, SSL_MODES
 
     assert SSL_MODES == ("gt", "world", "heard") and set(SSL_HANDS) == set(SSL_MODES)
     check_config(compose(["eval.ssl=heard"]))
@@ -206,11 +206,11 @@ def test_ssl_always_dropped_makes_the_samples_ignore_the_ssl():
 
 def test_heard_reaction_eval_is_deterministic_and_reaction_eval_points_to_it(synth):
     """heard_reaction_eval scores the same numbers from the same seed (its samples bit-identical),
-    and mospa.behaviour.reaction_eval(ssl="heard") names it instead of scoring another way."""
-    from mospa.behaviour import reaction_eval
+    and mospa.evaluation.behaviour.reaction_eval(ssl="heard") names it instead of scoring another way."""
+    from mospa.evaluation.behaviour import reaction_eval
     from mospa.data.datamodule import SAMDataModule
-    from mospa.evaluation import heard_reaction_eval
-    from mospa.sampling import load_checkpoint
+    from mospa.evaluation.protocol import heard_reaction_eval
+    from mospa.generation.sample import load_checkpoint
 
     root, ckpt = synth
     module = load_checkpoint(ckpt)

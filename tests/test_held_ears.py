@@ -66,11 +66,11 @@ def test_only_the_train_split_and_only_when_on(held):
 
 
 def test_k0_is_an_independent_render_from_frame_0s_head(held):
-    """k = 0: the cached features are the recipe on the window's mono rendered, by mospa.heard's
+    """k = 0: the cached features are the recipe on the window's mono rendered, by mospa.generation.heard's
     own functions, with the head fixed at frame 0's pose (the window starts at frame 0 here: no
     context before it)."""
     from mospa.data.heard_sources import heard_window_for
-    from mospa.heard import SAMPLE_RATE, head_pose, render_hop, renderer_fn
+    from mospa.generation.heard import SAMPLE_RATE, head_pose, render_hop, renderer_fn
 
     dm, cfg = held["dm"], held["cfg"]
     ds = dm.datasets["train"]

@@ -1,6 +1,7 @@
-"""Dependencies point one way: the CLI on top, then the commands, the trainers, the Lightning
-modules, then models / diffusion / losses / metrics (and the shared run machinery), then data
-and body at the bottom. Every import in mospa/ counts, module-level or inside a function."""
+"""Dependencies point one way, wing by wing: the CLI on top, then the commands (generation,
+evaluation, sweeps, the report, the demo), the trainer, the LightningModules, then models /
+diffusion / losses / metrics / media (and the shared run machinery), then data and body at the
+bottom. Every import in mospa/ counts, module-level or inside a function."""
 
 from __future__ import annotations
 
@@ -11,34 +12,40 @@ import mospa
 
 PACKAGE = Path(mospa.__file__).resolve().parent
 
-# Rooms and their tier: an import from one room to another must go to the same tier or a lower
-# one, and no rooms may import each other in a circle. mospa.training holds two rooms: MOSPA's
-# LightningModule (below the baselines, whose modules extend it) and the trainer (above every
-# module it builds). mospa.synth (the built-in dataset) and mospa.config (whose schema names the
-# data's feature parts and genres) are part of the data room.
-TIERS = {
-    "mospa": 0, "mospa.utils": 0, "mospa.body": 0,
-    "mospa.data": 1,
-    "mospa.models": 2, "mospa.diffusion": 2, "mospa.losses": 2, "mospa.metrics": 2, "mospa.optim": 2,
-    "mospa.media": 2, "mospa.viz": 2, "mospa.runs": 2,
-    "mospa.training": 3, "mospa.training.module": 3, "mospa.evaluator": 3,
-    "mospa.baselines": 4,
-    "mospa.registry": 5,
-    "mospa.training.run": 6,
-    "mospa.sampling": 7, "mospa.evaluation": 7, "mospa.behaviour": 7, "mospa.sweeps": 7, "mospa.demo": 7,
-    "mospa.world": 7, "mospa.live": 7, "mospa.heard": 7,
-    "mospa.report": 7,
-    "mospa.cli": 8,
-}
+# The wings in order, bottom first, and their rooms (a room is a wing, or a part of one where
+# the wing spans tiers). An import from one room to another must go to the same tier or a
+# lower one, and no rooms may import each other in a circle. mospa.training holds several
+# rooms: the losses and optimisers (beside the models), MOSPA's LightningModule (below the
+# baselines, whose modules extend it), the registry of modules, and the trainer (above every
+# module it builds). mospa.evaluation: its metrics sit beside the models (the LightningModules
+# log them), its evaluator beside the LightningModules, its protocol and reaction summaries
+# with the commands. mospa.synth (the built-in dataset) and mospa.config (whose schema names
+# the data's feature parts and genres) are part of the data room.
+WINGS = [
+    ("mospa", "mospa.utils", "mospa.body"),
+    ("mospa.data",),
+    ("mospa.models", "mospa.diffusion", "mospa.training", "mospa.training.losses", "mospa.training.optim",
+     "mospa.evaluation.metrics", "mospa.media", "mospa.runs"),
+    ("mospa.training.module", "mospa.evaluation.evaluator"),
+    ("mospa.baselines",),
+    ("mospa.training.registry",),
+    ("mospa.training.run",),
+    ("mospa.generation", "mospa.evaluation", "mospa.sweeps", "mospa.media.report", "mospa.demo"),
+    ("mospa.cli",),
+]
+TIERS = {name: tier for tier, rooms in enumerate(WINGS) for name in rooms}
 MERGED = {"mospa.synth": "mospa.data", "mospa.config": "mospa.data"}
 
 
 def room(module: str) -> str:
+    """The most specific room in TIERS that holds ``module`` (``mospa`` itself only for the
+    package's own __init__; an unknown wing is its own room, which has no tier)."""
     parts = module.split(".")
-    if parts[:2] == ["mospa", "training"] and len(parts) > 2:
-        return ".".join(parts[:3])
-    name = ".".join(parts[:2])
-    return MERGED.get(name, name)
+    wing = MERGED.get(".".join(parts[:2]), ".".join(parts[:2]))
+    for n in range(len(parts), 1, -1):
+        if ".".join(parts[:n]) in TIERS:
+            return ".".join(parts[:n])
+    return wing
 
 
 def module_name(path: Path) -> str:
@@ -116,19 +123,19 @@ def test_dependencies_point_one_way():
 def test_the_check_sees_upward_imports_and_circles():
     # What mospa had before: training's module built the baselines, which extend it; the
     # evaluator borrowed the training module's hooks while training loaded the evaluator.
-    old = {"mospa.training.module": {"mospa.baselines", "mospa.evaluator"},
+    old = {"mospa.training.module": {"mospa.baselines", "mospa.evaluation.evaluator"},
            "mospa.baselines": {"mospa.training.module"},
-           "mospa.evaluator": {"mospa.training.module", "mospa.training.run"}}
+           "mospa.evaluation.evaluator": {"mospa.training.module", "mospa.training.run"}}
     found = violations(old)
     assert "mospa.training.module -> mospa.baselines (tier 3 imports tier 4)" in found
-    assert "mospa.evaluator -> mospa.training.run (tier 3 imports tier 6)" in found
-    assert any(v.startswith("circle: ") and "mospa.evaluator" in v for v in found)
+    assert "mospa.evaluation.evaluator -> mospa.training.run (tier 3 imports tier 6)" in found
+    assert any(v.startswith("circle: ") and "mospa.evaluation.evaluator" in v for v in found)
 
 
 def test_trainers_share_the_public_run_machinery():
     """Neither trainer imports the other's private names; both take the run folder, loggers and
     trainer arguments from mospa.runs."""
-    for rel in ("training/run.py", "evaluator/train.py"):
+    for rel in ("training/run.py", "evaluation/evaluator/train.py"):
         tree = ast.parse((PACKAGE / rel).read_text())
         froms = [n for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and (n.module or "").startswith("mospa")]
         private = [f"{n.module}.{a.name}" for n in froms for a in n.names if a.name.startswith("_")]

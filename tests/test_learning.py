@@ -12,11 +12,11 @@ from __future__ import annotations
 import pytest
 import torch
 
-from mospa.behaviour import fk_joints, generate_batched
+from mospa.evaluation.behaviour import fk_joints, generate_batched
 from mospa.config import compose
 from mospa.data.datamodule import SAMDataModule
-from mospa.metrics.reaction import TURN_DEG, yaw_change_deg
-from mospa.sampling import load_checkpoint
+from mospa.evaluation.metrics.reaction import TURN_DEG, yaw_change_deg
+from mospa.generation.sample import load_checkpoint
 from mospa.synth.generate import generate_dataset
 from mospa.training.run import train
 

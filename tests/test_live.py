@@ -24,7 +24,7 @@ import torch
 from fakesam import write_fake_sam
 from helpers import numpy_local
 from mospa.config import compose
-from mospa.live import SAMPLE_RATE, LiveSession, LiveView, file_chunks, pcm_chunks
+from mospa.generation.live import SAMPLE_RATE, LiveSession, LiveView, file_chunks, pcm_chunks
 from mospa.training.run import train
 
 CHROMIUM = shutil.which("chromium")
@@ -74,7 +74,7 @@ def ckpt(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def module(ckpt):
-    from mospa.sampling import load_checkpoint
+    from mospa.generation.sample import load_checkpoint
 
     return load_checkpoint(ckpt)
 
@@ -124,7 +124,7 @@ def _chromium(url: str, tmp: Path, *flags: str, timeout: float = 60) -> subproce
 
 
 def session(module, hop: int = 15, **kw) -> LiveSession:
-    from mospa.world import Hops
+    from mospa.generation.world import Hops
 
     return LiveSession(module, SOURCE, hops=Hops(hop=hop), steps=2, seed=3, **kw)
 
@@ -217,8 +217,8 @@ def test_causal_features_streamed_are_the_clips():
     (the default buffer, the hop plus 1.5 s, reaches back far enough); one of the hop plus 0.2 s
     does not (the 1-s running maximum of the dB references reaches further)."""
     from mospa.data.audio import extract_features, feature_dims, recipe_options
-    from mospa.registry import build_module
-    from mospa.world import Hops
+    from mospa.training.registry import build_module
+    from mospa.generation.world import Hops
 
     cfg = compose([*TINY, "data.feature_parts=[mfcc,onset,rms]", "data.features.causal=true"])
     assert recipe_options(cfg.data).get("causal") is True

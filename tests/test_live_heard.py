@@ -1,6 +1,6 @@
 """``mospa live --mono``: a mono sound heard through the generated head, hop by hop (issue 23).
 
-The record of a live heard session is proved by replaying it: :func:`mospa.heard.rerender_ears`
+The record of a live heard session is proved by replaying it: :func:`mospa.generation.heard.rerender_ears`
 renders every hop again from the npz's own motion and recorded render poses, and must give the
 ears that were fed. The untrained tiny checkpoint of tests/test_bad_input.py keeps every hop a
 few tens of ms."""
@@ -19,8 +19,8 @@ from scipy.spatial.transform import Rotation
 from helpers import one_thread  # noqa: F401  (autouse fixture)
 from mospa.body.skeleton import Skeleton
 from mospa.cli import main
-from mospa.heard import head_pose, read_mono, rerender_ears
-from mospa.live import SAMPLE_RATE, LiveSession, pcm_chunks
+from mospa.generation.heard import head_pose, read_mono, rerender_ears
+from mospa.generation.live import SAMPLE_RATE, LiveSession, pcm_chunks
 from test_bad_input import _refused, junk_ckpt, tiny_ckpt, wavs  # noqa: F401  (fixtures)
 
 SR = SAMPLE_RATE
@@ -68,13 +68,13 @@ def _no_ground_truth(monkeypatch):
 
 @pytest.fixture(scope="module")
 def module(tiny_ckpt):  # noqa: F811
-    from mospa.sampling import load_checkpoint
+    from mospa.generation.sample import load_checkpoint
 
     return load_checkpoint(tiny_ckpt)
 
 
 def _session(module, **kw) -> LiveSession:
-    from mospa.world import Hops
+    from mospa.generation.world import Hops
 
     return LiveSession(module, kw.pop("source", LEFT_FRONT), hops=Hops(hop=15), steps=2, seed=3, mono=True, **kw)
 
@@ -189,7 +189,7 @@ def test_heard_session_streams_as_one_chunk_and_hears_the_drag(module):
     # hop (frames first..29) and frame 29's head from then on (what the replay of the new frames'
     # ears cannot see: those hear only the held pose)
     from mospa.data.audio import extract_features
-    from mospa.heard import hop_span, hop_track, render_hop
+    from mospa.generation.heard import hop_span, hop_track, render_hop
     from mospa.synth.binaural import render_binaural
 
     first, lo, hi = hop_span(30, 45, whole.buffer_frames, whole.lookahead)

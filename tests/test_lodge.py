@@ -105,7 +105,7 @@ def test_primitive_extraction_windows_and_relative_root():
 def test_mirror_is_an_involution_and_matches_mirrored_fk():
     from mospa.body.rotations import axis_angle_to_6d
     from mospa.body.skeleton import Skeleton
-    from mospa.metrics import mirror_joints
+    from mospa.evaluation.metrics import mirror_joints
 
     g = torch.Generator().manual_seed(0)
     x = torch.randn(3, 5, 157, generator=g, dtype=torch.float64)
@@ -161,7 +161,7 @@ def test_cue_layout():
 
 def test_local_sampler_hard_cue_exact_and_soft_cue_only_while_t_above_50():
     from mospa.diffusion import GaussianDiffusion
-    from mospa.diffusion.sampling import sample
+    from mospa.diffusion.samplers import sample
 
     t = 64
     prims, values, hard, soft = _cue_setup(t)
@@ -324,7 +324,7 @@ def test_trains_through_lightning_across_both_stages_and_reloads(tmp_path):
 
     from fakesam import write_fake_sam
     from mospa.config import compose
-    from mospa.sampling import load_checkpoint
+    from mospa.generation.sample import load_checkpoint
     from mospa.training.run import train
 
     root = tmp_path / "sam"

@@ -1,4 +1,4 @@
-"""mospa.losses: each term by hand, foot contact masking, FK sharing and the weight schedule."""
+"""mospa.training.losses: each term by hand, foot contact masking, FK sharing and the weight schedule."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from mospa import losses as L
+from mospa.training import losses as L
 from mospa.body.rotations import axis_angle_to_matrix
 from mospa.body.skeleton import Skeleton
 from mospa.data.motion import MotionStats, vector_from_rotations

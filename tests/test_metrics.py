@@ -1,4 +1,4 @@
-"""mospa.metrics against independent numpy/scipy computations and hand-made motions."""
+"""mospa.evaluation.metrics against independent numpy/scipy computations and hand-made motions."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ from mospa.body.joints import FOOT_JOINTS, JOINT_NAMES, NUM_JOINTS
 from mospa.body.rotations import matrix_to_6d, rotation_about_y
 from mospa.body.skeleton import Skeleton
 from mospa.data.motion import MOTION_DIM, facing_direction, world_to_local_ssl
-from mospa.metrics import (
+from mospa.evaluation.metrics import (
     APD,
     MPJPE,
     PFC,
@@ -36,9 +36,9 @@ from mospa.metrics import (
     ssl_to_world,
     summarize,
 )
-from mospa.metrics.distribution import draw_batches, draw_pairs, draw_pools
-from mospa.metrics.motion import procrustes_align
-from mospa.metrics.spatial import net_yaw_change
+from mospa.evaluation.metrics.distribution import draw_batches, draw_pairs, draw_pools
+from mospa.evaluation.metrics.joint_metrics import procrustes_align
+from mospa.evaluation.metrics.spatial import net_yaw_change
 
 LA, RA = JOINT_NAMES.index("left_ankle"), JOINT_NAMES.index("right_ankle")
 LF, RF = JOINT_NAMES.index("left_foot"), JOINT_NAMES.index("right_foot")

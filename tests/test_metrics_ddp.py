@@ -12,7 +12,7 @@ import torch.distributed as dist
 import torch.multiprocessing as mp
 
 from mospa.body.joints import FOOT_JOINTS, NUM_JOINTS
-from mospa.metrics import (
+from mospa.evaluation.metrics import (
     APD,
     MPJPE,
     PFC,

@@ -1,4 +1,4 @@
-"""mospa.metrics.scoring: a prediction is judged by its rotations, not by its position channels."""
+"""mospa.evaluation.metrics.scoring: a prediction is judged by its rotations, not by its position channels."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import torch
 from mospa.body.joints import NUM_JOINTS, PARENTS
 from mospa.body.rotations import axis_angle_to_matrix, matrix_to_6d
 from mospa.body.skeleton import Skeleton
-from mospa.metrics.scoring import scored_motion, scoring_of
+from mospa.evaluation.metrics.scoring import scored_motion, scoring_of
 
 
 def numpy_fk(rotmats: np.ndarray, root: np.ndarray, rest: np.ndarray) -> np.ndarray:

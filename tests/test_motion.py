@@ -298,7 +298,7 @@ def test_motion_stats_grouped_by_layout_part():
 
 
 def test_mirror_vector_is_the_mirrored_motion(skel):
-    from mospa.metrics.spatial import mirror_joints
+    from mospa.evaluation.metrics.spatial import mirror_joints
 
     poses, trans, _ = _sequence(n=121, seed=5)
     vec = M.sam_to_vector(poses, trans, skel)
@@ -315,7 +315,7 @@ def test_mirror_vector_is_the_mirrored_motion(skel):
     np.testing.assert_allclose((r6[:, :3] * r6[:, 3:]).sum(1), 0.0, atol=1e-5)
     np.testing.assert_allclose(M.mirror_vector(mir), vec, atol=1e-6)
     # a left turn becomes a right turn
-    from mospa.metrics.reaction import yaw_change_deg
+    from mospa.evaluation.metrics.reaction import yaw_change_deg
 
     j = torch.as_tensor(M.positions_from_vector(vec))[None].double()
     jm = torch.as_tensor(M.positions_from_vector(mir))[None].double()

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from mospa.config import compose
-from mospa.optim import Adan, build_optimizer, cosine_factor
+from mospa.training.optim import Adan, build_optimizer, cosine_factor
 
 
 def adan_reference(grads, theta0, lr, betas, eps, wd):
@@ -83,7 +83,7 @@ def test_warmup_cosine_schedule():
 
     import torch
 
-    from mospa.optim import warmup_cosine
+    from mospa.training.optim import warmup_cosine
 
     p = torch.nn.Parameter(torch.zeros(1))
     opt = torch.optim.SGD([p], lr=2e-3)

@@ -1,4 +1,4 @@
-"""Reaction metrics (mospa.metrics.reaction) against numpy formulas on hand-made motions."""
+"""Reaction metrics (mospa.evaluation.metrics.reaction) against numpy formulas on hand-made motions."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from mospa.body.skeleton import Skeleton
-from mospa.metrics.reaction import (
+from mospa.evaluation.metrics.reaction import (
     mean_joint_speed,
     mirrored_turn,
     reaction_latency_s,
@@ -19,7 +19,7 @@ from mospa.metrics.reaction import (
     turns_toward,
     yaw_change_deg,
 )
-from mospa.metrics.spatial import mirror_joints
+from mospa.evaluation.metrics.spatial import mirror_joints
 
 T = 60
 

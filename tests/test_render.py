@@ -19,7 +19,7 @@ from mospa.cli import main
 from mospa.data.motion import sam_to_vector
 from mospa.media import MediaError, camera_limits, load_motion_file, loudness_from_audio, render_clip
 from mospa.media.render import FrameDrawer, View, floor_grid
-from mospa.sampling import write_motion_npz
+from mospa.generation.sample import write_motion_npz
 
 SIZE = (160, 120)
 

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from mospa.cli import main
-from mospa.report import ReportError, build_report, curve_panels, folder_kind, markdown_tables
+from mospa.media.report import ReportError, build_report, curve_panels, folder_kind, markdown_tables
 
 CHROMIUM = shutil.which("chromium")
 

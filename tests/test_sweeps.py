@@ -493,8 +493,8 @@ def test_report_marks_the_best_and_plots(fake_sweep, capsys):
 
 
 def test_report_directions_agree_with_the_evaluation():
-    from mospa.evaluation import LOWER_IS_BETTER
-    from mospa.sweeps.report import metric_goal
+    from mospa.evaluation.protocol import LOWER_IS_BETTER
+    from mospa.sweeps.summary import metric_goal
 
     assert {m: metric_goal(m) for m in LOWER_IS_BETTER} == {m: "min" for m in LOWER_IS_BETTER}
     names = ("R@1", "R@3", "approach_accuracy", "swap_opposite_fraction", "Diversity", "APD", "FID", "facing_error_last_deg")

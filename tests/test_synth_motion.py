@@ -1,4 +1,4 @@
-"""mospa.synth.reactions: the synthetic listener's motion.
+"""mospa.synth.choreography: the synthetic listener's motion.
 
 Checked against independent computations (FK through mospa.body, facing and local SSL written
 out here), on behaviour (turning to the source, fleeing, approaching, tempo, genres) and on
@@ -17,8 +17,8 @@ import torch
 
 from mospa.body.joints import FOOT_JOINTS, JOINT_NAMES
 from mospa.body.skeleton import Skeleton
-from mospa.synth import reactions as R
-from mospa.synth.reactions import (
+from mospa.synth import choreography as R
+from mospa.synth.choreography import (
     GENRE_PARAMS,
     REACTION_TABLE,
     REACTIONS,

@@ -233,7 +233,7 @@ def test_guidance_drops_only_what_training_dropped(sam):
     assert n.generate(_batch(), steps=1, guidance=1.0).shape == (2, 240, 300)  # no guidance: fine
     # the baselines' sampler arguments follow the same rule
     from mospa.baselines.base import BaselineModule
-    from mospa.losses import LOSS_TERMS
+    from mospa.training.losses import LOSS_TERMS
 
     class Tiny(BaselineModule):
         TERMS = LOSS_TERMS
@@ -260,8 +260,8 @@ def test_mospa_run_scores_the_checkpoint_the_config_names(tmp_path, monkeypatch)
     import json
 
     import mospa.data.datamodule as D
-    import mospa.evaluation as E
-    import mospa.sampling as S
+    import mospa.evaluation.protocol as E
+    import mospa.generation.sample as S
     import mospa.training.run as R
 
     run = tmp_path / "run"
@@ -459,7 +459,7 @@ def test_ddp_two_cpu_processes(sam, tmp_path):
     import lightning as L
 
     from mospa.data.datamodule import SAMDataModule
-    from mospa.sampling import load_checkpoint
+    from mospa.generation.sample import load_checkpoint
 
     module = load_checkpoint(run / "checkpoints" / "last.ckpt")
     module.cfg.train.sample_clips = 0
@@ -489,10 +489,10 @@ def test_root_from_velocity_integrates_the_root_velocity():
 
 
 def test_root_weight_adds_the_root_term_for_mospa_only():
-    """loss.root_weight: MOSPA's total gains w * root (the term of mospa.losses, checked by
+    """loss.root_weight: MOSPA's total gains w * root (the term of mospa.training.losses, checked by
     recomputing it) and val/loss_unweighted counts it; EDGE, sharing the config, ignores it."""
-    from mospa.losses import compute_losses
-    from mospa.registry import build_module
+    from mospa.training.losses import compute_losses
+    from mospa.training.registry import build_module
 
     cfg = compose([*TINY, "loss.root_weight=10.0"])
     m = MotionDiffusionModule(cfg, audio_dim=4).eval()

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mospa.report import build_report
+from mospa.media.report import build_report
 from test_report import EVAL, parse, write_gif, write_metrics, write_mp4
 
 # Tags the report itself writes; anything else in a parsed page came from a user's string.
@@ -244,7 +244,7 @@ def gui_calls(monkeypatch):
     """Every element any viser GUI adds, as (kind, handle), and every LiveView made."""
     viser = pytest.importorskip("viser")  # the optional extra mospa[live]: no view to test without it
 
-    import mospa.live as live
+    import mospa.generation.live as live
 
     calls: list[tuple[str, object]] = []
 

@@ -90,7 +90,7 @@ def test_accepted_edges_pass():
 def test_eval_ssl_accepts_what_evaluation_accepts(monkeypatch):
     """One tuple (mospa.config.schema.SSL_MODES, which evaluation imports) says which eval.ssl
     values exist: heard is one; a mode added there is accepted."""
-    import mospa.evaluation as evaluation
+    import mospa.evaluation.protocol as evaluation
     from mospa.config import schema
 
     assert evaluation.SSL_MODES is schema.SSL_MODES and "heard" in schema.SSL_MODES
@@ -196,7 +196,7 @@ def test_sample_refuses_a_bad_clip_source_in_input_dir(capsys, tmp_path, junk_ck
 
 
 def test_good_source_files_pass_the_check(tmp_path):
-    from mospa.sampling import check_positions_file, load_path
+    from mospa.generation.sample import check_positions_file, load_path
 
     np.save(tmp_path / "one.npy", np.array([0.0, 1.0, 2.0]))
     np.save(tmp_path / "path.npy", np.arange(12, dtype=np.int64).reshape(4, 3))
@@ -256,7 +256,7 @@ def test_live_refuses_ports_out_of_range(capsys, wavs, junk_ckpt, port):
 
 
 def test_local_hosts_pass_the_check():
-    from mospa.live import check_host
+    from mospa.generation.live import check_host
 
     for host in ("127.0.0.1", "0.0.0.0", "localhost", ""):
         check_host(host)

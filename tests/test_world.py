@@ -1,4 +1,4 @@
-"""Sources placed in the world (mospa.world): the closed-loop SSL track, checked against the
+"""Sources placed in the world (mospa.generation.world): the closed-loop SSL track, checked against the
 generated motion with a plain numpy formula, for every model that continues by inpainting."""
 
 from __future__ import annotations
@@ -11,8 +11,8 @@ from mospa.body.rotations import sixd_to_matrix
 from mospa.config import compose
 from mospa.data.datamodule import hold_ssl
 from mospa.data.motion import ROOT_POS, ROOT_ROT
-from mospa.registry import build_module
-from mospa.world import Hops, WorldSourceError, generate_world, local_track, world_sources
+from mospa.training.registry import build_module
+from mospa.generation.world import Hops, WorldSourceError, generate_world, local_track, world_sources
 
 from helpers import numpy_local
 
@@ -37,7 +37,7 @@ def test_local_track_is_the_numpy_formula():
 
 
 def test_world_sources_tell_static_from_moving():
-    from mospa.metrics.spatial import ssl_to_world
+    from mospa.evaluation.metrics.spatial import ssl_to_world
 
     t = 20
     motion = torch.zeros(2, t, 300, dtype=torch.float64)

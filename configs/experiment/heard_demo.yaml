@@ -1,4 +1,4 @@
-# experiment=demo trained for heard mode (mospa.heard, issue 24: the ears rendered from the
+# experiment=demo trained for heard mode (mospa.generation.heard, issue 24: the ears rendered from the
 # generated head). An experiment cannot pick another, so the demo recipe is repeated here
 # (keep the two in step); the only changes are the data.ears_hold block at the end of data.
 # Needs the built-in synthetic set (its heard/ dry mono sources; real SAM has none).

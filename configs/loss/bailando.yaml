@@ -1,4 +1,4 @@
-# Bailando's terms (mospa.baselines.bailando). VQ-VAE stage: L1 reconstruction, velocity and
+# Bailando's terms (mospa.baselines.bailando_module). VQ-VAE stage: L1 reconstruction, velocity and
 # acceleration (weights 1), commitment 0.02, root-velocity head 1. GPT stage: cross-entropy of
 # both halves. Actor-critic stage: actor and critic 1. ac_reward is only logged (not a term).
 terms: [vq_rec, vq_vel, vq_acc, vq_commit, vq_root, gpt_ce, ac_actor, ac_critic]

@@ -1,4 +1,4 @@
-# Bailando (CVPR 2022) adapted to spatial audio (mospa.baselines.bailando): two body-half
+# Bailando (CVPR 2022) adapted to spatial audio (mospa.baselines.bailando_module): two body-half
 # VQ-VAEs (upper / lower, root-relative joint positions, root velocity), a three-stream GPT
 # over [music; upper tokens; lower tokens], then actor-critic fine-tuning with a spatial reward.
 # Paper sizes: GPT 768 wide, 12 heads, 6 base + 6 head layers, dropout 0.1; VQ-VAE width 512,

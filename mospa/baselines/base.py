@@ -34,14 +34,14 @@ from typing import Any, Iterable, Mapping
 import torch
 from torch import Tensor, nn
 
-from mospa.losses import total_loss
+from mospa.training.losses import total_loss
 from mospa.training.module import CONDITIONS, EMA, MotionDiffusionModule
 
 
 class BaselineModule(MotionDiffusionModule):
     STAGES: tuple[str, ...] = ("main",)
     TERMS: tuple[str, ...] = ()
-    # Whether mospa.sampling.generate_long may continue a clip by inpainting in this model's
+    # Whether mospa.generation.sample.generate_long may continue a clip by inpainting in this model's
     # sampling space (to_model_space + self.diffusion); one-window models say False.
     SUPPORTS_LONG: bool = False
 
@@ -108,7 +108,7 @@ class BaselineModule(MotionDiffusionModule):
         return torch.cat(ts).to(device), torch.stack(noises).to(device)
 
     def sample_kwargs(self, steps=None, guidance=None, sampler=None) -> dict[str, Any]:
-        """Keyword arguments for mospa.diffusion.sampling.sample from cfg.diffusion."""
+        """Keyword arguments for mospa.diffusion.samplers.sample from cfg.diffusion."""
         d = self.cfg.diffusion
         guidance = float(d.guidance if guidance is None else guidance)
         return {
@@ -206,7 +206,7 @@ class BaselineModule(MotionDiffusionModule):
 
     # ------------------------------------------------------------ optimisation
     def configure_optimizers(self):
-        from mospa.optim import build_optimizer
+        from mospa.training.optim import build_optimizer
 
         o = self.cfg.optim
         floor = float(o.lr_min) / float(o.lr) if float(o.lr) > 0 else 1.0
@@ -268,7 +268,7 @@ class _CosineLambda:
         self.steps, self.floor = int(steps), float(floor)
 
     def __call__(self, step: int) -> float:
-        from mospa.optim import cosine_factor
+        from mospa.training.optim import cosine_factor
 
         return cosine_factor(step, self.steps, self.floor)
 

@@ -282,7 +282,7 @@ class CueCallback:
     def __init__(self, diffusion, values: Tensor, hard_mask: Tensor, soft_mask: Tensor, *,
                  soft: float = 1.0, soft_until: int = 50, generator: torch.Generator | None = None,
                  then=None) -> None:
-        from mospa.diffusion.sampling import Inpaint
+        from mospa.diffusion.samplers import Inpaint
 
         self.hard = Inpaint(diffusion, hard_mask, values, t_min=-1, generator=generator)
         soft_mask = soft_mask & ~hard_mask
@@ -361,7 +361,7 @@ def hinge_g_loss(fake: Tensor) -> Tensor:
 
 # ====================================================================== the module
 from mospa.baselines.base import BaselineModule  # noqa: E402
-from mospa.baselines.edge import NormalizedLayoutMixin  # noqa: E402
+from mospa.baselines.edge_module import NormalizedLayoutMixin  # noqa: E402
 from mospa.baselines.representation import EDGE_TERMS, MinMaxNormalizer, Representation, edge_losses  # noqa: E402
 
 STAGE_NAMES = ("global", "local")
@@ -488,7 +488,7 @@ class LODGEModule(NormalizedLayoutMixin, BaselineModule):
     def configure_optimizers(self):
         opts, scheds = super().configure_optimizers()
         if "disc" in self.net:
-            from mospa.optim import build_optimizer
+            from mospa.training.optim import build_optimizer
 
             lr = self._stage_lrs[-1] if self._stage_lrs[-1] is not None else float(self.cfg.optim.lr)
             d_opt = build_optimizer(list(self.net["disc"].parameters()), self.cfg.optim, lr=lr)
@@ -516,7 +516,7 @@ class LODGEModule(NormalizedLayoutMixin, BaselineModule):
     def generate_primitives(self, cond_batch, generator=None, steps=None, guidance=None, sampler=None):
         """The global stage: (normalised primitives (B, (K + 2) W, 157), centre frames of the K
         beat primitives on the clip's timeline (B, K))."""
-        from mospa.diffusion.sampling import sample
+        from mospa.diffusion.samplers import sample
 
         audio = cond_batch["audio"]
         cond = self.global_conditions(cond_batch)
@@ -529,7 +529,7 @@ class LODGEModule(NormalizedLayoutMixin, BaselineModule):
     @torch.no_grad()
     def generate(self, cond_batch, generator=None, steps=None, guidance=None, sampler=None,
                  step_callback=None, noise=None) -> Tensor:
-        from mospa.diffusion.sampling import sample
+        from mospa.diffusion.samplers import sample
         from mospa.diffusion.gaussian import randn_like_with
 
         s = self.settings()

@@ -80,7 +80,7 @@ class DataConfig:
     # swapped, SSL x negated): every turn is seen both ways. 0 = never (the release).
     mirror_augment: float = 0.0
     # Probability that a training window's SSL is held from a random frame k on (frames k..
-    # see the source from frame k's pose): the track a closed loop (mospa.world, eval.ssl=world)
+    # see the source from frame k's pose): the track a closed loop (mospa.generation.world, eval.ssl=world)
     # feeds for frames not yet generated. 0 = never (the release: the full ground-truth track).
     ssl_hold: float = 0.0
     # Of the held windows, the fraction held from frame 0 (the whole window sees the source from
@@ -89,7 +89,7 @@ class DataConfig:
     # Probability that a training window is served with HELD EARS (mospa.data.held_ears): the
     # ears re-rendered from the heard/ dry mono with the ground-truth head before a hold frame k
     # and frame k's head from k on, and the SSL held from the same k (such a window takes no
-    # other ssl_hold): what heard mode (mospa.heard) feeds. The features are precomputed once in
+    # other ssl_hold): what heard mode (mospa.generation.heard) feeds. The features are precomputed once in
     # prepare_data (train split, beside the feature cache). Needs the heard/ side folder (the
     # synthetic set; real SAM has no dry sources). 0 = never (the release).
     ears_hold: float = 0.0
@@ -197,7 +197,7 @@ class BailandoConfig:
     base_layers: int = 6
     head_layers: int = 6
     # Actor-critic: tokens acted on (greedy = argmax, as Bailando; or multinomial), and the
-    # reward = reward_beat * beat term + reward_face * facing term (mospa.baselines.bailando).
+    # reward = reward_beat * beat term + reward_face * facing term (mospa.baselines.bailando_module).
     ac_sampling: str = "greedy"
     reward_beat: float = 1.0
     reward_face: float = 1.0
@@ -298,14 +298,14 @@ class LossConfig:
     # Ground-truth foot speed (metres per 30-fps frame) under which a foot counts as planted.
     foot_threshold: float = 0.01
     # MOSPA only (baselines ignore it, so it survives a model= switch): weight of the "root"
-    # term (root position, rotation and velocity, plus delta; mospa.losses), added to the
+    # term (root position, rotation and velocity, plus delta; mospa.training.losses), added to the
     # terms above whatever the epoch. 0 = off (the release).
     root_weight: float = 0.0
 
 
 @dataclass
 class OptimConfig:
-    # adamw (MOSPA), adam (Bailando) or adan (EDGE, POPDG, LODGE; mospa.optim.Adan).
+    # adamw (MOSPA), adam (Bailando) or adan (EDGE, POPDG, LODGE; mospa.training.optim.Adan).
     name: str = "adamw"
     lr: float = 1e-4
     weight_decay: float = 0.0
@@ -410,7 +410,7 @@ class RunConfig:
 @dataclass
 class EvaluatorConfig:
     """The audio/motion embedding network behind R-precision, FID and Diversity
-    (``mospa train-evaluator``; see :mod:`mospa.evaluator`)."""
+    (``mospa train-evaluator``; see :mod:`mospa.evaluation.evaluator`)."""
 
     # mospa: trained on train + val windows. release: train + val + test, the release's defect,
     # kept only to reproduce its numbers (recorded in the checkpoint, warned about).
@@ -439,7 +439,7 @@ class EvaluatorConfig:
     motion_ff: int = 1024
     dropout: float = 0.1
     # Standardise audio features with the training pool's per-dimension mean/std (stored in the
-    # evaluator). The release feeds raw features (false); see mospa.evaluator.encoders.
+    # evaluator). The release feeds raw features (false); see mospa.evaluation.evaluator.encoders.
     normalize_audio: bool = True
     # The motion encoder's reconstruction decoder: linear (one Linear per frame) or transformer
     # (the release's: a TransformerDecoder whose queries are the time-mean latent plus positional
@@ -477,7 +477,7 @@ class EvalConfig:
     swap_test: bool = True
     # Evaluate only the first N test clips (null: all).
     max_clips: Optional[int] = None
-    # What the metrics and the evaluator judge (mospa.metrics.scoring): fk = every motion rebuilt
+    # What the metrics and the evaluator judge (mospa.evaluation.metrics.scoring): fk = every motion rebuilt
     # by FK of its 6D rotations and root (the release), raw = the network's own position channels.
     scoring: str = "fk"
     # Floor height (metres, Y up) for foot skating, penetration and floating; null = estimated
@@ -488,7 +488,7 @@ class EvalConfig:
     # The SSL the model is given: gt = each frame's ground-truth local track (the paper's
     # protocol; it already encodes the ground-truth turn); world = the source's world position
     # from the ground truth (static: the first frame's; moving: the world path) and the model
-    # closes the loop itself (mospa.world, settings sample.*).
+    # closes the loop itself (mospa.generation.world, settings sample.*).
     ssl: str = "gt"
     # With ssl=world: a source whose world path strays further than this (metres) from its
     # first-frame position is moving (fed its path); otherwise static.
@@ -499,7 +499,7 @@ class EvalConfig:
 class SampleConfig:
     """Generation with a source placed in the world (``mospa sample --source-world`` /
     ``--source-path``, ``eval.ssl=world``, ``mospa live``): closed-loop SSL, hop by hop
-    (mospa.world explains the choice of defaults)."""
+    (mospa.generation.world explains the choice of defaults)."""
 
     # New frames generated per pass (30 = 1 s at 30 fps).
     hop: int = 30

@@ -85,7 +85,7 @@ class WindowDataset(Dataset):
         """mirror: probability that an item is served mirrored left/right (training only): motion
         through `mospa.data.motion.mirror_vector`, the ears swapped, the SSL's x negated.
         ssl_hold: probability that an item's SSL is served held from a random frame k on (see
-        :func:`hold_ssl`), what a closed loop (`mospa.world`) feeds for frames not yet made;
+        :func:`hold_ssl`), what a closed loop (`mospa.generation.world`) feeds for frames not yet made;
         ssl_hold_start: of those, the fraction held from frame 0 (k = 0: the whole window sees the
         source from its first pose, as a loop's first pass), the rest from a uniform k.
         ears_hold: probability that an item is served with HELD EARS (:mod:`mospa.data.held_ears`,
@@ -156,7 +156,7 @@ def hold_ssl(ssl: np.ndarray, motion: np.ndarray, k: int) -> np.ndarray:
     """The local track (T, 3) with frames k.. seen from frame k's root pose:
     ``R(k)^T (s_world(t) - p(k))``, ``s_world(t) = R(t) s_local(t) + p(t)`` (motion (T, 300) in
     metres). Frames before k keep their own pose's view. This is the track a closed loop feeds
-    while frames k.. are being generated (`mospa.world`); trained on it, a model cannot read the
+    while frames k.. are being generated (`mospa.generation.world`); trained on it, a model cannot read the
     turn off the future track and must predict it from where the source is."""
     from mospa.body.rotations import sixd_to_matrix
     from mospa.data.motion import ROOT_POS, ROOT_ROT

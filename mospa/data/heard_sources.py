@@ -11,7 +11,7 @@ sound and where the source is in the world; this module reads them.
 - A dataset without the side folder (real SAM: it has no dry sources) gets an approximation,
   ``approximate=True``: mono = the mean of the two recorded ears, and the world path = the npz
   ``sound_source`` (local to the root) taken to the world with the sequence's own root pose,
-  ``s_world(t) = R_root(t) s_local(t) + p_root(t)`` (:func:`mospa.metrics.spatial.ssl_to_world`,
+  ``s_world(t) = R_root(t) s_local(t) + p_root(t)`` (:func:`mospa.evaluation.metrics.spatial.ssl_to_world`,
   the inverse of :func:`mospa.data.motion.world_to_local_ssl`).
 
 :func:`heard_window` cuts one model window out of that: the mono samples of frames

@@ -1,6 +1,6 @@
 """Held ears: training windows whose binaural audio is what heard mode feeds (issue 24).
 
-In heard mode (:mod:`mospa.heard`) the ears of a hop's new frames are rendered from the head of
+In heard mode (:mod:`mospa.generation.heard`) the ears of a hop's new frames are rendered from the head of
 the last generated frame (HELD: the future head is not known yet) and the ears of the frames
 already generated from their own head. A model trained only on the ground-truth ears (rendered
 from the moving head, so they carry the reaction: the ILD goes to 0 as the subject faces the
@@ -15,9 +15,9 @@ pose track
 - frames ``f < s + k``: the ground-truth head pose of frame ``f``;
 - frames ``f >= s + k``: the head pose of frame ``s + k`` (held),
 
-the head pose taken from the served 300-d motion vectors by :func:`mospa.heard.head_pose` (the
-pose heard mode computes from the generated motion), rendered by :func:`mospa.heard.render_hop`
-with the renderer of the set's ``heard.json`` and the track of :func:`mospa.heard.hop_track`
+the head pose taken from the served 300-d motion vectors by :func:`mospa.generation.heard.head_pose` (the
+pose heard mode computes from the generated motion), rendered by :func:`mospa.generation.heard.render_hop`
+with the renderer of the set's ``heard.json`` and the track of :func:`mospa.generation.heard.hop_track`
 (``done = s + k``). The rendered segment starts :func:`context_frames` before the window (the
 reach of heard mode's trailing buffer: 1.5 s, 10.5 s with the tempogram; clipped at frame 0)
 and ends at the window's end plus the recipe's lookahead, as a heard hop's buffer does; the
@@ -54,7 +54,7 @@ import numpy as np
 from mospa.data.layout import DatasetError, SequenceFiles
 
 #: The default hold frames (window-relative): the first hop (k = 0) and, at the default hop of
-#: 30 frames and context of 210 (``sample.hop``/``sample.context``, :mod:`mospa.world`), the
+#: 30 frames and context of 210 (``sample.hop``/``sample.context``, :mod:`mospa.generation.world`), the
 #: steady-state hop (k = 210), with three between.
 DEFAULT_HOLD_FRAMES = (0, 60, 120, 180, 210)
 
@@ -116,7 +116,7 @@ def held_segment(mono: np.ndarray, source_world: np.ndarray, head_pos: np.ndarra
                  done: int, first: int, lo: int, hi: int, renderer: str = "spherical") -> np.ndarray:
     """(2, hi - lo) ears of samples lo..hi-1 with the head of every frame before ``done`` (sequence
     frames) and the head of frame ``done`` (the last frame's when ``done`` is past the motion)
-    from then on: :func:`mospa.heard.hop_track` and :func:`mospa.heard.render_hop`, as a heard
+    from then on: :func:`mospa.generation.heard.hop_track` and :func:`mospa.generation.heard.render_hop`, as a heard
     hop renders its buffer. ``mono`` (n,) at 30720 Hz from sequence frame 0; ``source_world``
     (frames, 3) and ``head_pos`` (frames, 3) / ``head_rot`` (frames, 3, 3) per 30-fps frame."""
     from mospa.synth.ears import SAMPLES_PER_FRAME, hop_track, render_hop, renderer_fn

@@ -1,6 +1,6 @@
 """Left/right mirroring of the conditions: swap the ears of the audio features, flip the
 sound-source locations' x. Data-layer maths, shared by training-window augmentation and the
-spatial metrics' swap-the-ears probe (`mospa.metrics.spatial` re-exports both)."""
+spatial metrics' swap-the-ears probe (`mospa.evaluation.metrics.spatial` re-exports both)."""
 
 from __future__ import annotations
 

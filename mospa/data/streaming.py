@@ -1,7 +1,7 @@
 """Features of a stream, a trailing buffer at a time: how many samples past a frame its
 features read (:func:`feature_lookahead`), how far back the causal recipe remembers, and the
 buffer each hop's features are computed on (:func:`default_buffer_frames`). Shared by
-``mospa live``, heard mode (:mod:`mospa.heard`) and the held-ear training windows."""
+``mospa live``, heard mode (:mod:`mospa.generation.heard`) and the held-ear training windows."""
 
 from __future__ import annotations
 

@@ -2,7 +2,7 @@
 respacing, DDPM / DDIM sampling, classifier-free guidance and condition dropout.
 
 The denoiser protocol is `model_fn(x_t, t, cond, drop_mask=None) -> model_out` (see
-`mospa.diffusion.sampling`).
+`mospa.diffusion.samplers`).
 """
 
 from mospa.diffusion.gaussian import (
@@ -12,7 +12,7 @@ from mospa.diffusion.gaussian import (
     gaussian_nll,
     normal_kl,
 )
-from mospa.diffusion.sampling import (
+from mospa.diffusion.samplers import (
     Inpaint,
     condition_dropout_masks,
     full_drop_mask,

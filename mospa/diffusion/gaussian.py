@@ -414,8 +414,8 @@ class GaussianDiffusion:
 
     def sample(self, model_fn: Callable[..., Tensor], shape: tuple[int, ...], **kwargs: Any) -> Tensor:
         """Generate samples; the keyword arguments and the contract are those of
-        :func:`mospa.diffusion.sampling.sample`."""
-        from mospa.diffusion.sampling import sample
+        :func:`mospa.diffusion.samplers.sample`."""
+        from mospa.diffusion.samplers import sample
 
         return sample(self, model_fn, shape, **kwargs)
 

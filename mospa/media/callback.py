@@ -6,7 +6,7 @@ the same ones), generates motion for them with a generator seeded by ``run.seed`
 each next to its ground truth with the sound source (:func:`mospa.media.render.render_clip`,
 with the clip's binaural audio when the dataset's wav files can be read). The videos go to
 ``run.dir/media/epoch_NNNN/val_clip_<i>.mp4`` (NNNN = the 0-based epoch, as in metrics.csv), with
-a ``captions.json`` beside them that :mod:`mospa.report` shows, and to the run's wandb logger
+a ``captions.json`` beside them that :mod:`mospa.media.report` shows, and to the run's wandb logger
 as ``wandb.Video`` under ``media/val_clip_<i>``.
 
 Only global rank 0 renders. Generation runs inside :func:`torch.random.fork_rng`, so training
@@ -86,7 +86,7 @@ def clip_arrays(pred: torch.Tensor, gt: torch.Tensor, ssl: torch.Tensor) -> list
     (B, T, 3) -> per clip ``joints`` (T, 25, 3), ``gt_joints`` (T, 25, 3) and ``source_world``
     (T, 3) placed by the ground-truth root."""
     from mospa.data.motion import positions_from_vector
-    from mospa.metrics.spatial import ssl_to_world
+    from mospa.evaluation.metrics.spatial import ssl_to_world
 
     pred = pred.detach().float().cpu()
     gt = gt.detach().float().cpu()

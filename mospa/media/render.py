@@ -1,7 +1,7 @@
 """``mospa render``: a video of a clip, its skeleton, its path and its sound source.
 
 Picture: the 25 joints as a stick figure (bones from :data:`mospa.body.joints.PARENTS`, left
-bones blue, right bones red, midline grey, as in :mod:`mospa.viz`), a floor grid with the
+bones blue, right bones red, midline grey, as in :mod:`mospa.media.preview`), a floor grid with the
 figure's shadow, the root path of the last 2 s as a fading trail on the floor, the sound source
 as a star with a ring whose size follows the loudness of the two ears, a caption and the clock.
 With a ground truth the two motions stand side by side in two panels of one camera.
@@ -270,7 +270,7 @@ def load_motion_file(path: str | os.PathLike, *, skeleton=None, smplx_model: str
 
     Positions: the 300-d vector's own positions when there is one, else FK of poses + trans on
     ``skeleton`` (default :meth:`Skeleton.default`, or ``Skeleton.from_smplx(smplx_model, betas)``).
-    The source is put in world coordinates with :func:`mospa.viz.source_to_world`.
+    The source is put in world coordinates with :func:`mospa.media.preview.source_to_world`.
 
     Returns dict(joints (T, 25, 3), source_world (T, 3) or None, caption, genre, scene, id, fps,
     rotmats (T, 25, 3, 3) local rotations or None, trans (T, 3) or None, hand_poses (T, 30, 3)
@@ -282,7 +282,7 @@ def load_motion_file(path: str | os.PathLike, *, skeleton=None, smplx_model: str
     from mospa.body.rotations import axis_angle_to_matrix, sixd_to_matrix
     from mospa.body.skeleton import Skeleton
     from mospa.data.motion import positions_from_vector, rot6d_from_vector
-    from mospa.viz import source_to_world
+    from mospa.media.preview import source_to_world
 
     path = Path(path)
     data = _read_arrays(path)

@@ -1,7 +1,7 @@
 """Bailando (Siyao et al., CVPR 2022) networks, adapted to spatial audio (REFERENCE 10).
 
 Everything here is a plain ``nn.Module`` or a pure torch function; the Lightning module that
-trains them in three stages is :mod:`mospa.baselines.bailando`.
+trains them in three stages is :mod:`mospa.baselines.bailando_module`.
 
 Motion representation (Bailando's): per frame, root-relative 3D joint positions of the 25
 joints, with the root (pelvis) channel holding the root velocity instead (forward

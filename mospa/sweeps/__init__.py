@@ -5,7 +5,7 @@ The same files work with wandb's own controller: ``wandb sweep FILE`` then ``wan
 See docs/sweeps.md.
 """
 
-from mospa.sweeps.report import make_report, sweep_report_command
+from mospa.sweeps.summary import make_report, sweep_report_command
 from mospa.sweeps.runner import sweep_run_command
 from mospa.sweeps.spec import Run, Sweep, SweepError, expand, load, parse, shard
 

@@ -1,7 +1,7 @@
 """The ears of a listener in the world: its head pose from a motion vector, and binaural
 audio rendered from a mono source at that head, a trailing buffer at a time.
 
-One home, in the data wing, for what heard mode (:mod:`mospa.heard`, ``mospa live --mono``) and
+One home, in the data wing, for what heard mode (:mod:`mospa.generation.heard`, ``mospa live --mono``) and
 the held-ear training windows (:mod:`mospa.data.held_ears`) both render: the same renderer that
 made the synthetic set's ears (:mod:`mospa.synth.binaural`), fed the source seen from the head
 joint's world pose per frame (30 fps control rate, 1024 samples a frame at 30720 Hz).

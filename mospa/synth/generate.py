@@ -8,7 +8,7 @@ Ids: ``{audio:03d}{location:02d}{genre}``: the first three digits are the audio 
 the genre digit (0 dull, 1 neutral, 2 sensitive, matching the default ``data.genre_map``).
 
 Per sequence: the dry clip gets its own onset shift and loudness; the character reacts
-(:mod:`mospa.synth.reactions`); the source is rendered binaurally in the frame of the moving,
+(:mod:`mospa.synth.choreography`); the source is rendered binaurally in the frame of the moving,
 turning head (:mod:`mospa.synth.binaural`), so what the ears get is what that body would hear;
 ``sound_source`` is the source in the character's (root) local frame every frame.
 
@@ -162,7 +162,7 @@ def render_sequence(spec: SeqSpec, seed: int, renderer: str = "spherical") -> di
     ``source_world`` (frames, 3) is the source in the motion's world (that of ``trans``).
     """
     from mospa.synth.binaural import to_local
-    from mospa.synth.reactions import choose_reaction, generate_motion
+    from mospa.synth.choreography import choose_reaction, generate_motion
     from mospa.synth.sounds import SOUND_CLASSES, envelope
 
     rng = np.random.default_rng([seed, 2, spec.index])

@@ -19,9 +19,9 @@ from omegaconf import DictConfig, OmegaConf
 from torch import Tensor, nn
 
 from mospa.diffusion import GaussianDiffusion
-from mospa.diffusion.sampling import condition_dropout_masks, guidance_conditions
+from mospa.diffusion.samplers import condition_dropout_masks, guidance_conditions
 from mospa.diffusion.schedule import sample_timesteps
-from mospa.losses import LOSS_TERMS, compute_losses, total_loss, weights_at_epoch
+from mospa.training.losses import LOSS_TERMS, compute_losses, total_loss, weights_at_epoch
 from mospa.runs import restore_rng_state, save_rng_state
 
 CONDITIONS = ("audio", "ssl", "genre")
@@ -137,8 +137,8 @@ class MotionDiffusionModule(L.LightningModule):
         # Optional evaluator for val/FID and val/R@1 (kept out of the state dict: a plain list).
         self._evaluator: list = []
         if self.cfg.train.get("evaluator"):
-            from mospa.evaluator import load_evaluator
-            from mospa.metrics import FrechetDistance, RPrecision
+            from mospa.evaluation.evaluator import load_evaluator
+            from mospa.evaluation.metrics import FrechetDistance, RPrecision
 
             ev = load_evaluator(self.cfg.train.evaluator)
             self._evaluator.append(ev)
@@ -330,7 +330,7 @@ class MotionDiffusionModule(L.LightningModule):
             sub = {key: (v[:k] if torch.is_tensor(v) else v[:k]) for key, v in batch.items()}
             gen = torch.Generator(device=batch["motion"].device).manual_seed(int(self.cfg.run.seed))
             from mospa.data.motion import positions_from_vector
-            from mospa.metrics.scoring import scored_motion, scoring_of
+            from mospa.evaluation.metrics.scoring import scored_motion, scoring_of
 
             # scored as mospa eval scores (eval.scoring; fk: FK of the rotations), sample and truth alike
             pred = scored_motion(self.generate(sub, generator=gen), self.skeleton, scoring_of(self.cfg))
@@ -388,7 +388,7 @@ class MotionDiffusionModule(L.LightningModule):
             else self.denormalize(x)
 
     def configure_optimizers(self):
-        from mospa.optim import build_optimizer
+        from mospa.training.optim import build_optimizer
 
         o = self.cfg.optim
         opt = build_optimizer(self.net.parameters(), o, lr=o.lr)
@@ -396,7 +396,7 @@ class MotionDiffusionModule(L.LightningModule):
         total = int(total) if total and math.isfinite(total) else 1
         warmup = int(o.get("warmup_steps", 0) or 0)
         if warmup > 0:
-            from mospa.optim import warmup_cosine
+            from mospa.training.optim import warmup_cosine
 
             sched = warmup_cosine(opt, total=max(1, total), warmup=warmup, lr=o.lr, lr_min=o.lr_min)
         else:

@@ -96,7 +96,7 @@ def _train(cfg: DictConfig, run_dir: Path, datamodule, callbacks) -> Path:
     from mospa.config import save_config
     from mospa.data.audio import feature_dims
     from mospa.data.datamodule import SAMDataModule, ensure_synthetic, train_motion_windows
-    from mospa.registry import build_module
+    from mospa.training.registry import build_module
 
     overwrite = claim_run_dir(cfg, run_dir)
     # The checkpoint to resume is read (as data) and checked before the data is touched.

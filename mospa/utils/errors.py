@@ -1,9 +1,9 @@
 """The user-facing error of the generation commands, in one low place.
 
-``mospa sample``, ``mospa live`` and heard mode (:mod:`mospa.heard`) all refuse bad input with a
+``mospa sample``, ``mospa live`` and heard mode (:mod:`mospa.generation.heard`) all refuse bad input with a
 :class:`SamplingError` (one ``mospa: error:`` line from the CLI). It lives here, below every
 wing, so the generation modules can share it without importing each other in a circle;
-:mod:`mospa.sampling` re-exports it under its old name.
+:mod:`mospa.generation.sample` re-exports it under its old name.
 """
 
 from __future__ import annotations

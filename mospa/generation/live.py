@@ -3,7 +3,7 @@
 Audio comes in at real time: a file played at its own pace (read in chunks, sleeping to the
 wall clock; ``--fast`` feeds it as fast as it can, for tests and benchmarks) or raw PCM from
 stdin as it arrives. Every time the audio of the next ``hop`` frames has arrived, one step of
-the closed SSL loop (:class:`mospa.world.ClosedLoop`) generates those frames, with the world
+the closed SSL loop (:class:`mospa.generation.world.ClosedLoop`) generates those frames, with the world
 source as it is now, and the frames go to the browser view.
 
 Frames and samples. The motion runs at ``data.fps`` = 30 fps on audio at 30720 Hz: frame f
@@ -48,24 +48,24 @@ it short. ``--buffer`` trades context for speed, ``--threads 1`` keeps torch fro
 against other jobs on a busy machine.
 
 Heard mode (``--mono S.wav``, or ``--stdin --mono``: raw s16le MONO PCM; issue 23,
-:mod:`mospa.heard`): the sound is one MONO signal placed in the world (the view's draggable
+:mod:`mospa.generation.heard`): the sound is one MONO signal placed in the world (the view's draggable
 source, ``--source-world`` or a ``--source-path``) and the two ears are rendered every hop from
 the GENERATED head before the features: for the hop making frames ``done .. e - 1`` the ears of
 the trailing buffer (samples ``b * 1024 .. e * 1024 + lookahead``, as above) are rendered from
-the mono received so far with :func:`mospa.heard.render_hop` and the render pose track of
-:func:`mospa.heard.hop_track` (a frame before ``done``: its own generated head pose; from
+the mono received so far with :func:`mospa.generation.heard.render_hop` and the render pose track of
+:func:`mospa.generation.heard.hop_track` (a frame before ``done``: its own generated head pose; from
 ``done`` on: the head of frame ``done - 1``, the HELD pose; before the first hop
-:func:`mospa.heard.initial_pose`). The world source of that track: a frame before ``done`` the
+:func:`mospa.generation.heard.initial_pose`). The world source of that track: a frame before ``done`` the
 source it was generated with, from ``done`` on the source set when the hop starts (the dragged
 one; a ``--source-path`` gives its own future rows). So a record replays with
-:func:`mospa.heard.rerender_ears` (exactly, unless a drag moved the source: the hop before a drag
+:func:`mospa.generation.heard.rerender_ears` (exactly, unless a drag moved the source: the hop before a drag
 rendered its last frame's interpolation toward the source it knew). ``--renderer`` picks the
 renderer (spherical, or the KEMAR HRTF of ``mospa[hrtf]``). The output npz adds what was heard:
 ``ears`` (2, T * 1024), ``ear_pos`` / ``ear_rot`` (the pose each frame's ears were rendered
 from), ``hop_starts``, ``buffer_frames``, ``lookahead``, ``renderer`` and ``hop_render_s``
 (the render's seconds per hop, with the head's FK), as ``mospa sample --mono`` writes them. In
 both modes the npz's ``sound_source`` is the world source seen from the output's OWN body
-(:func:`mospa.sampling.write_motion_npz` with ``source_world``) and ``ssl_fed`` what was fed.
+(:func:`mospa.generation.sample.write_motion_npz` with ``source_world``) and ``ssl_fed`` what was fed.
 """
 
 from __future__ import annotations
@@ -84,8 +84,8 @@ from typing import BinaryIO, Callable, Iterable, Iterator
 import numpy as np
 import torch
 
-from mospa.sampling import SamplingError
-from mospa.data.streaming import (  # noqa: F401  (re-exported: mospa.live's own names)
+from mospa.generation.sample import SamplingError
+from mospa.data.streaming import (  # noqa: F401  (re-exported: mospa.generation.live's own names)
     CAUSAL_REACH_S, CAUSAL_REACH_TEMPOGRAM_S, FPS, MIN_SAMPLES, SAMPLE_RATE, SAMPLES_PER_FRAME,
     default_buffer_frames, feature_lookahead,
 )
@@ -148,7 +148,7 @@ class LiveSession:
                  clock: Callable[[], float] = time.perf_counter, log: Callable[[str], None] | None = None,
                  mono: bool = False, renderer: str = "spherical", source_path=None) -> None:
         from mospa.data.audio import recipe_options
-        from mospa.world import ClosedLoop, Hops, WorldSourceError
+        from mospa.generation.world import ClosedLoop, Hops, WorldSourceError
 
         cfg = module.cfg
         self.module = module
@@ -185,7 +185,7 @@ class LiveSession:
         self.mono = bool(mono)
         self.channels = 1 if self.mono else 2
         if self.mono:
-            from mospa.heard import initial_pose, renderer_fn
+            from mospa.generation.heard import initial_pose, renderer_fn
 
             self.render = renderer_fn(renderer)
             self.renderer = renderer
@@ -430,7 +430,7 @@ class LiveSession:
                                      frames=n_new)
         t_sample = self.clock()
         if self.mono:  # the generated head: the next hop's render poses (its FK counts as rendering)
-            from mospa.heard import head_pose
+            from mospa.generation.heard import head_pose
 
             hp, hr = head_pose(motion[0].detach().double().cpu(), self.skeleton)
             self.head_pos = np.concatenate([self.head_pos, hp.numpy()])
@@ -460,9 +460,9 @@ class LiveSession:
 
     def _render(self, first: int, done: int, lo: int, hi: int, future: np.ndarray) -> np.ndarray:
         """Heard mode: the (2, hi - lo) ears of samples lo..hi-1 (the buffer from clip frame
-        ``first``) rendered from the mono received so far with :func:`mospa.heard.hop_track`'s
+        ``first``) rendered from the mono received so far with :func:`mospa.generation.heard.hop_track`'s
         pose track; its world source: the recorded one before ``done``, ``future`` from ``done``."""
-        from mospa.heard import hop_track, render_hop
+        from mospa.generation.heard import hop_track, render_hop
 
         pos, rot = hop_track(self.head_pos, self.head_rot, self.held[0], self.held[1], first, done, hi)
         m = len(pos)
@@ -506,7 +506,7 @@ class LiveSession:
         (start, frames) and ``hop_times`` (arrived, emitted, features_s, sampling_s; seconds). Heard
         mode adds ``ears``, ``ear_pos``, ``ear_rot``, ``hop_starts``, ``buffer_frames``,
         ``lookahead``, ``renderer`` (as ``mospa sample --mono``) and ``hop_render_s``."""
-        from mospa.sampling import write_motion_npz
+        from mospa.generation.sample import write_motion_npz
 
         recs = self.records
         extra = {
@@ -778,7 +778,7 @@ class LiveView:
 # ---------------------------------------------------------------------- the command
 def check_live_args(args) -> None:
     """Every flag of ``mospa live`` that can be judged before loading the checkpoint."""
-    from mospa.sampling import check_device, check_positions_file, genre_index, parse_source
+    from mospa.generation.sample import check_device, check_positions_file, genre_index, parse_source
     from mospa.utils.io import output_problem
 
     if not args.ckpt:
@@ -829,7 +829,7 @@ def check_live_args(args) -> None:
         first = check_positions_file(source_path, "--source-path")[0]
     renderer = getattr(args, "renderer", None)
     if mono:
-        from mospa.heard import check_heard_source, renderer_fn
+        from mospa.generation.heard import check_heard_source, renderer_fn
 
         check_heard_source(first, "--source-world" if args.source_world else f"--source-path {source_path}")
         renderer_fn(renderer or "spherical")
@@ -937,7 +937,7 @@ LIVE_HOP = 15
 def live_hops(module, hop: int | None):
     """The checkpoint's ``sample.*`` closed loop with ``--hop`` (default :data:`LIVE_HOP`),
     checked against its window."""
-    from mospa.world import Hops, WorldSourceError
+    from mospa.generation.world import Hops, WorldSourceError
 
     base = Hops.from_cfg(module.cfg)
     hops = Hops(hop=hop if hop is not None else min(LIVE_HOP, module.seq_len), context=None,
@@ -951,7 +951,7 @@ def live_hops(module, hop: int | None):
 
 def live_command(args) -> int:
     from mospa.data.audio import load_ears, load_stereo
-    from mospa.sampling import (check_positions_file, check_steps, genre_index, load_checkpoint, parse_source,
+    from mospa.generation.sample import (check_positions_file, check_steps, genre_index, load_checkpoint, parse_source,
                                 resample_frames)
 
     check_live_args(args)
@@ -959,7 +959,7 @@ def live_command(args) -> int:
     heard = bool(mono)
     ears = None
     if heard and mono != MONO_STDIN:  # read (and refused: empty, truncated, unreadable) before the model loads
-        from mospa.heard import read_mono
+        from mospa.generation.heard import read_mono
 
         ears = read_mono(mono, "--mono")[None]
     if args.threads:

@@ -21,12 +21,12 @@ space in which R-precision, FID and Diversity are measured.
   the default of ``protocol=mospa`` (and of evaluator files written before the key). The
   motion is the 300-d vector of :mod:`mospa.data.motion` as the data module gives it
   (velocities per 30-fps frame, the one convention of this project), never normalised;
-  `mospa eval` feeds it the scored vector (`mospa.metrics.scoring`: by default FK of the 6D
+  `mospa eval` feeds it the scored vector (`mospa.evaluation.metrics.scoring`: by default FK of the 6D
   rotations and root).
 
 The embedding of both is the **last GRU layer's** final hidden states, forward then backward,
 concatenated (:func:`bigru_embedding`). The GRUs have no inter-layer dropout (the release
-gives none). On CPU with gradients they run through :func:`mospa.evaluator.gru.gru`, the same
+gives none). On CPU with gradients they run through :func:`mospa.evaluation.evaluator.gru.gru`, the same
 function with a cheaper backward (about 2x at the demo size); elsewhere through ``nn.GRU``.
 
 :func:`contrastive_loss` is the release's margin loss over all B x B pairs of a batch.
@@ -39,7 +39,7 @@ from typing import Any, Mapping
 import torch
 from torch import Tensor, nn
 
-from mospa.evaluator.gru import gru as run_gru
+from mospa.evaluation.evaluator.gru import gru as run_gru
 from mospa.models.embeddings import SinusoidalPositionalEncoding
 
 # Extra per-frame inputs of the audio encoder: unit source direction (3) + genre id (1).

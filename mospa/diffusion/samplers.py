@@ -225,7 +225,7 @@ def sample(
     - step_callback: see the module docstring.
     - x0_callback(pred_x0, i): called after every model call with that step's x0 estimate (in
       the sampling space); it may change the tensors in `cond` in place, which the next step
-      reads (the closed-loop SSL of `mospa.world` refreshes the source track this way).
+      reads (the closed-loop SSL of `mospa.generation.world` refreshes the source track this way).
     Runs under torch.no_grad(); returns a tensor of `dtype` on `device` (noise's device when
     given, else the generator's, else CPU).
     """

@@ -15,7 +15,7 @@ A **run folder** (written by ``mospa train`` / ``mospa run``) gives
   video, GIF or picture given with ``--media``.
 
 A **sweep folder** (``mospa sweep run``) gives the sweep's table and plots from
-:func:`mospa.sweeps.report.make_report` (which also refreshes ``report.md``), the missing and
+:func:`mospa.sweeps.summary.make_report` (which also refreshes ``report.md``), the missing and
 failed runs, and the validation loss of every run in one plot.
 
 An **eval folder** (``mospa eval --out``) gives its table (and config).
@@ -475,7 +475,7 @@ def _run_sections(page: Page, d: Path, evals: Sequence[Path]) -> None:
 
 
 def _sweep_sections(page: Page, d: Path, evals: Sequence[Path]) -> None:
-    from mospa.sweeps.report import make_report
+    from mospa.sweeps.summary import make_report
     from mospa.sweeps.spec import format_value
 
     rep = make_report(d)

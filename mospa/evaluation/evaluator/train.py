@@ -31,7 +31,7 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 from torch.utils.data import ConcatDataset, DataLoader, Dataset, Subset
 
-from mospa.evaluator.module import PROTOCOLS, RELEASE_WARNING, EvaluatorModule, data_meta, save_evaluator
+from mospa.evaluation.evaluator.model import PROTOCOLS, RELEASE_WARNING, EvaluatorModule, data_meta, save_evaluator
 from mospa.runs import (
     CheckpointStamp, TrainingError, build_loggers, claim_run_dir, finish_wandb, git_commit, is_child_process,
     lock_run_dir, open_run_dir, progress_callbacks, read_checkpoint, resolve_run_dir, resume_checkpoint,
@@ -105,7 +105,7 @@ def audio_stats(datasets: dict[str, Any], splits: tuple[str, ...], exclude: set[
 
 def evaluator_meta(cfg: DictConfig, dm, info: dict[str, Any]) -> dict[str, Any]:
     """What the saved evaluator records (plain values only)."""
-    from mospa.evaluator.encoders import encoder_config
+    from mospa.evaluation.evaluator.encoders import encoder_config
 
     ev = OmegaConf.to_container(cfg.evaluator, resolve=True)
     assert isinstance(ev, dict)

@@ -137,7 +137,7 @@ class ClosedLoop:
         return _padded(sw, start + self.window)[:, start:start + self.window]
 
     def _pass(self, audio: Tensor, s_win: Tensor, start: int, rot: Tensor, pos: Tensor) -> tuple[Tensor, Tensor]:
-        from mospa.diffusion.sampling import Inpaint
+        from mospa.diffusion.samplers import Inpaint
 
         module, b, window = self.module, self.b, self.window
         k = self.done - start
@@ -218,7 +218,7 @@ def world_sources(ssl_local: Tensor, motion: Tensor, static_tolerance: float = 0
     bool): a clip whose world path strays at most ``static_tolerance`` metres from its first
     frame's position gets that position at every frame (a static source); the others keep
     their world path (a moving source)."""
-    from mospa.metrics.spatial import ssl_to_world
+    from mospa.evaluation.metrics.spatial import ssl_to_world
 
     path = ssl_to_world(ssl_local.double(), motion.double())
     first = path[:, :1]

@@ -1,7 +1,7 @@
 """Does the character react? Turn-toward-source, yaw magnitude, swap mirroring, genre ordering.
 
 Pure functions on joint positions (N, T, 25, 3) in metres at 30 fps, the conventions of
-`mospa.metrics.spatial` (yaw positive toward +x, the body's left at rest; azimuth of a local
+`mospa.evaluation.metrics.spatial` (yaw positive toward +x, the body's left at rest; azimuth of a local
 source `atan2(x, z)`, positive to the left). These are the numbers the learning benchmark and
 the demo print; each is also meaningful on the ground truth, which is always printed beside.
 
@@ -32,7 +32,7 @@ import torch
 from torch import Tensor
 
 from mospa.data.motion import MOTION_FPS
-from mospa.metrics.spatial import net_yaw_change
+from mospa.evaluation.metrics.spatial import net_yaw_change
 
 TURN_DEG = 20.0
 REACT_SPEED = 0.25  # m/s, mean over the 25 joints

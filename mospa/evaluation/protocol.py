@@ -2,7 +2,7 @@
 
 The test split is generated ``eval.repeats`` times, each with its own seeded generator, in
 batches, at the configured step count and guidance. What is scored is ``eval.scoring``
-(`mospa.metrics.scoring`): by default (``fk``, the release's scoring) every motion, generated,
+(`mospa.evaluation.metrics.scoring`): by default (``fk``, the release's scoring) every motion, generated,
 ground truth or reference row, is rebuilt by FK of its 6D rotations and root position on the
 model's skeleton, and every metric and the evaluator's motion input use that vector; ``raw``
 scores the network's own position and velocity channels. Foot skating is GMD's number
@@ -150,7 +150,7 @@ def heard_generate_batched(module, inputs: dict, *, hops=None, steps: int | None
     """(N, T, 300) heard-mode samples in metres from ``inputs`` = ``{"mono", "source_world",
     "genre"}`` and nothing else (the ground truth's audio features, SSL and motion are not
     arguments), in batches, one generator over them in order (as world mode)."""
-    from mospa.heard import generate_heard
+    from mospa.generation.heard import generate_heard
 
     n = inputs["mono"].shape[0]
     frames = int(inputs["source_world"].shape[1])
@@ -167,17 +167,17 @@ def heard_generate_batched(module, inputs: dict, *, hops=None, steps: int | None
 def heard_reaction_eval(module, dm, *, steps: int | None = None, seed: int = 0, batch_size: int = 16,
                         limit: int | None = None, swap: bool = True, test: dict | None = None, hops=None,
                         static_tolerance: float = 0.05) -> dict[str, Any]:
-    """:func:`mospa.behaviour.reaction_eval` with ``ssl="heard"``: the test clips (first window of
+    """:func:`mospa.evaluation.behaviour.reaction_eval` with ``ssl="heard"``: the test clips (first window of
     each sequence) generated from their mono source placed on its world path, heard through the
     generated head (:func:`heard_generate_batched`; the model is given nothing of the ground
     truth), and with ``swap`` their mirrors (the world path's x negated, the mono unchanged) from
     the same seed; scored as reaction_eval scores (FK joints against the ground truth's). The
     result also has ``ssl`` ("heard"), ``hands`` and ``heard_source`` (the side folder or the
     SAM approximation, :data:`HEARD_APPROXIMATION`)."""
-    from mospa.behaviour import active_frames, fk_joints, stack_test
-    from mospa.metrics.reaction import reaction_summary
-    from mospa.metrics.spatial import mirror_ssl
-    from mospa.world import Hops
+    from mospa.evaluation.behaviour import active_frames, fk_joints, stack_test
+    from mospa.evaluation.metrics.reaction import reaction_summary
+    from mospa.evaluation.metrics.spatial import mirror_ssl
+    from mospa.generation.world import Hops
 
     parts = list(module.cfg.data.feature_parts)
     test = test if test is not None else stack_test(dm, limit)
@@ -230,7 +230,7 @@ class MetricSuite:
     """All metrics of one set of motions against the test set (one repeat).
 
     ``test["motion"]`` and the motions it is called with are the scored vectors (see
-    `mospa.metrics.scoring`). ``floor``: the ground height for skating, penetration and
+    `mospa.evaluation.metrics.scoring`). ``floor``: the ground height for skating, penetration and
     floating; None = ``eval.floor``, or when that is null estimated from ``test["motion"]``.
     """
 
@@ -254,7 +254,7 @@ class MetricSuite:
     def seeded(self, motion_emb: Tensor | None, seed: int) -> dict[str, float]:
         """The metrics that draw with ``seed``: R-precision's pools and Diversity's pairs (none
         without an evaluator)."""
-        from mospa.metrics import Diversity, RPrecision
+        from mospa.evaluation.metrics import Diversity, RPrecision
 
         if self.evaluator is None:
             return {}
@@ -276,7 +276,7 @@ class MetricSuite:
         """Every metric that is a function of the motion alone (FID from its embedding, when
         there is an evaluator): the same for every draw of a row whose motion does not change."""
         from mospa.data.motion import positions_from_vector
-        from mospa.metrics import (
+        from mospa.evaluation.metrics import (
             APD, MPJPE, PFC, ApproachAgreement, FacingError, FootSkating, FrechetDistance, PenetrationFloating,
         )
 
@@ -318,9 +318,9 @@ class MetricSuite:
         aa.update(joints, gt_joints, self.source_world)
         for k, v in _scalar_dict(aa.compute()).items():
             out[k] = v
-        # Does it turn toward the sound (mospa.metrics.reaction): rates over the clips whose
+        # Does it turn toward the sound (mospa.evaluation.metrics.reaction): rates over the clips whose
         # ground truth turns by more than 20 degrees, and |turn| against the ground truth's.
-        from mospa.metrics.reaction import reaction_summary
+        from mospa.evaluation.metrics.reaction import reaction_summary
 
         if "ssl" in self.test:
             react = reaction_summary(joints, gt_joints, self.test["ssl"])
@@ -337,7 +337,7 @@ class MetricSuite:
 def floor_of(cfg, gt_joints: Tensor, floor: float | None = None) -> tuple[float, str]:
     """(floor height, how it was found): ``floor`` if given, else ``eval.floor``, else the
     ``eval.floor_percentile``-th percentile of the ground truth's per-frame lowest foot joint."""
-    from mospa.metrics import estimate_floor
+    from mospa.evaluation.metrics import estimate_floor
 
     e = cfg.eval
     if floor is None and e.get("floor") is not None:
@@ -383,7 +383,7 @@ def _checkpoint_text(info: dict | None) -> str:
 
 
 def summarize_repeats(per_repeat: list[dict[str, float]], level: float = 0.95) -> dict[str, dict[str, float]]:
-    from mospa.metrics.stats import mean_ci
+    from mospa.evaluation.metrics.stats import mean_ci
 
     keys = sorted({k for r in per_repeat for k in r})
     out = {}
@@ -500,9 +500,9 @@ def evaluate(module, dm, evaluator, cfg, out: Path, progress: bool = True, evalu
     ``evaluator_dm`` (default ``dm``) supplies the audio features the evaluator embeds.
     ``checkpoint``: the scored checkpoint, a path or ``{"path", "reason", ...}``, recorded in the
     table."""
-    from mospa.metrics import SwapConsistency
-    from mospa.metrics.scoring import DESCRIPTIONS, check_scoring, scored_motion
-    from mospa.metrics.spatial import mirror_audio_features, mirror_ssl, ssl_to_world
+    from mospa.evaluation.metrics import SwapConsistency
+    from mospa.evaluation.metrics.scoring import DESCRIPTIONS, check_scoring, scored_motion
+    from mospa.evaluation.metrics.spatial import mirror_audio_features, mirror_ssl, ssl_to_world
 
     e = cfg.eval
     scoring = check_scoring(e.get("scoring", "fk"))
@@ -529,11 +529,11 @@ def evaluate(module, dm, evaluator, cfg, out: Path, progress: bool = True, evalu
                               f"heard: the mono source heard through the generated head)")
     hops = moving = heard = None
     if ssl_mode in ("world", "heard"):
-        from mospa.world import Hops
+        from mospa.generation.world import Hops
 
         hops = Hops.from_cfg(cfg)
     if ssl_mode == "world":
-        from mospa.world import world_sources
+        from mospa.generation.world import world_sources
 
         test["source_world"], moving = world_sources(test["ssl"], test["motion"], float(e.get("static_tolerance", 0.05)))
     if ssl_mode == "heard":
@@ -569,7 +569,7 @@ def evaluate(module, dm, evaluator, cfg, out: Path, progress: bool = True, evalu
                                                 sampler=sampler, generator=gen, renderer=heard["renderer"],
                                                 batch_size=e.batch_size))
         if ssl_mode == "world":
-            from mospa.world import generate_world
+            from mospa.generation.world import generate_world
 
             m, _ = generate_world(module, batch["audio"], batch["source_world"], batch["genre"], hops=hops, steps=steps,
                                   guidance=guidance, sampler=sampler, generator=gen)
@@ -620,7 +620,7 @@ def evaluate(module, dm, evaluator, cfg, out: Path, progress: bool = True, evalu
             sc = SwapConsistency()
             sc.update(positions_from_vector(motion.double()), positions_from_vector(flipped.double()))
             swap = _scalar_dict(sc.compute())
-            from mospa.metrics.reaction import reaction_summary
+            from mospa.evaluation.metrics.reaction import reaction_summary
 
             swap["swap_mirror"] = reaction_summary(
                 positions_from_vector(motion.double()), positions_from_vector(test["motion"].double()), test["ssl"],
@@ -643,7 +643,7 @@ def evaluate(module, dm, evaluator, cfg, out: Path, progress: bool = True, evalu
         idx = torch.randint(0, n, (n,), generator=g)
         row = {**real_fixed, **suite.seeded(real_emb, seed)}
         if evaluator is not None:  # FID of a bootstrap resample against the test set
-            from mospa.metrics import FrechetDistance
+            from mospa.evaluation.metrics import FrechetDistance
 
             fid = FrechetDistance(real_emb.shape[1])
             fid.update(real_emb, real=True)
@@ -665,7 +665,7 @@ def evaluate(module, dm, evaluator, cfg, out: Path, progress: bool = True, evalu
         metrics = summarize_repeats(rows[name])
         if name == "model":
             if pooled_emb and evaluator is not None:
-                from mospa.metrics import FrechetDistance
+                from mospa.evaluation.metrics import FrechetDistance
 
                 fid = FrechetDistance(real_emb.shape[1])
                 fid.update(real_emb, real=True)
@@ -738,7 +738,7 @@ def eval_command(ckpt: str, evaluator_path: str | None, repeats: int | None, out
 
     from mospa.config import compose, save_config
     from mospa.data.datamodule import SAMDataModule
-    from mospa.sampling import load_checkpoint
+    from mospa.generation.sample import load_checkpoint
 
     # The checkpoint's config, with this command's overrides (data.root, eval.*) on top; the body
     # model file only ever from this command's own config (never one a checkpoint names).
@@ -759,7 +759,7 @@ def eval_command(ckpt: str, evaluator_path: str | None, repeats: int | None, out
     evaluator = edm = None
     path = evaluator_path or cfg.evaluator.path
     if path:
-        from mospa.evaluator import check_compatible, load_evaluator
+        from mospa.evaluation.evaluator import check_compatible, load_evaluator
 
         evaluator = load_evaluator(path)
         edm = evaluator_datamodule(cfg, dm, evaluator)
@@ -798,7 +798,7 @@ def ensure_evaluator(cfg, dm):
     sweep workers from training it twice)."""
     import fcntl
 
-    from mospa.evaluator import check_compatible, load_evaluator, train_evaluator
+    from mospa.evaluation.evaluator import check_compatible, load_evaluator, train_evaluator
 
     if cfg.evaluator.path:
         ev = load_evaluator(cfg.evaluator.path)
@@ -851,7 +851,7 @@ def run_command(overrides: list[str]) -> int:
     """``mospa run``: train, then evaluate the checkpoint ``run.score_checkpoint`` names into run.dir."""
     from mospa.config import compose
     from mospa.data.datamodule import SAMDataModule
-    from mospa.sampling import load_checkpoint
+    from mospa.generation.sample import load_checkpoint
     from mospa.training.run import train
 
     cfg = compose(overrides)

@@ -15,13 +15,13 @@ The source, in one of two frames of reference:
   held for the whole clip however the body turns, i.e. a source that turns with the body;
 - ``--source-world x,y,z`` / ``--source-path P.npy``: the source placed in the world (the output
   motion's coordinates, the space of ``trans``; a path is resampled to the clip). Generation
-  runs hop by hop with the local track computed from the generated root pose (`mospa.world`;
+  runs hop by hop with the local track computed from the generated root pose (`mospa.generation.world`;
   ``--hop``, ``--context``, ``--refresh`` or the checkpoint's ``sample.*``). The npz's
   ``sound_source`` is the world source seen from the output's OWN body, R_root(t)^T (s(t) -
   p_root(t)) of its ``poses``/``trans`` (as SAM's npz), ``ssl_fed`` the local track each frame
   was fed (one hop behind), ``source_world`` the world source per frame and ``hop`` the hop.
   These are WORLD mode with --left/--right/--stereo: the ears are fed as given.
-- ``--mono S.wav`` with ``--source-world`` / ``--source-path``: HEARD mode (:mod:`mospa.heard`):
+- ``--mono S.wav`` with ``--source-world`` / ``--source-path``: HEARD mode (:mod:`mospa.generation.heard`):
   the ears are rendered hop by hop from the mono at the generated head (``--renderer``). The
   npz adds ``ears`` (2, T * 1024) float32 at 30720 Hz (what the model heard), ``ear_pos`` /
   ``ear_rot`` (the head pose each frame's ears were rendered from), ``hop_starts``,
@@ -55,7 +55,7 @@ def load_checkpoint(path: str | Path, device: str | torch.device = "cpu", smplx_
     version), is one :class:`SamplingError` naming the file. The checkpoint's config never
     points mospa at a file: its ``body.smplx_model`` is replaced by ``smplx_model`` (the user's
     own flag or config; None: the built-in skeleton), said in one line when they differ."""
-    from mospa.registry import build_module
+    from mospa.training.registry import build_module
     from mospa.runs import CheckpointError, checkpoint_origin, read_checkpoint
 
     path = Path(path)
@@ -235,7 +235,7 @@ def clip_features(ears: np.ndarray, parts: Sequence[str], window: int, fps: int 
 def generate_long(module, audio: np.ndarray, ssl: np.ndarray, genre: int, frames: int, *, steps=None,
                   guidance=None, sampler=None, seed: int = 0) -> np.ndarray:
     """(frames, 300) motion for one clip of any length (see the module docstring)."""
-    from mospa.diffusion.sampling import Inpaint
+    from mospa.diffusion.samplers import Inpaint
 
     dev = module.device
     window = module.seq_len
@@ -280,8 +280,8 @@ def generate_long(module, audio: np.ndarray, ssl: np.ndarray, genre: int, frames
 def generate_world_clip(module, audio: np.ndarray, source_world: np.ndarray, genre: int, frames: int, *, hops=None,
                         steps=None, guidance=None, sampler=None, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """(motion (frames, 300), fed local track (frames, 3)) for one clip whose source is placed in
-    the world (``mospa.world.generate_world``)."""
-    from mospa.world import WorldSourceError, generate_world
+    the world (``mospa.generation.world.generate_world``)."""
+    from mospa.generation.world import WorldSourceError, generate_world
 
     gen = torch.Generator(device=module.device).manual_seed(int(seed))
     try:
@@ -394,7 +394,7 @@ def check_sample_args(args) -> None:
         if not mono and not args.input_dir:
             raise SamplingError("--renderer sets how heard mode renders the ears; give --mono S.wav "
                                 "(or an --input-dir of heard clips)")
-        from mospa.heard import renderer_fn
+        from mospa.generation.heard import renderer_fn
 
         renderer_fn(renderer)
     looped = world or bool(mono) or bool(args.input_dir and Path(args.input_dir).is_dir()
@@ -457,9 +457,9 @@ def heard_clips(folder: Path) -> list[Path]:
 def heard_inputs(args) -> list[tuple[str, np.ndarray, np.ndarray, Path]]:
     """(clip, mono (n,), world source (frames, 3), out) of every heard clip, read and checked
     before the checkpoint loads: an empty, truncated or unreadable mono file, a source file that
-    is no (N, 3) array, a source that starts inside the body (:func:`mospa.heard.check_heard_source`)
+    is no (N, 3) array, a source that starts inside the body (:func:`mospa.generation.heard.check_heard_source`)
     are refused naming the flag or file. A stereo --mono is mixed down with a notice."""
-    from mospa.heard import SAMPLES_PER_FRAME, check_heard_source, read_mono
+    from mospa.generation.heard import SAMPLES_PER_FRAME, check_heard_source, read_mono
 
     def world(points_or_none, flag: str, mono: np.ndarray) -> np.ndarray:
         frames = -(-len(mono) // SAMPLES_PER_FRAME)
@@ -516,7 +516,7 @@ def sample_command(args) -> int:
     world = is_world_source(args)
     hops = None
     if world or heard:
-        from mospa.world import Hops, WorldSourceError
+        from mospa.generation.world import Hops, WorldSourceError
 
         base = Hops.from_cfg(cfg)
         hops = Hops(hop=args.hop if args.hop is not None else base.hop,
@@ -570,8 +570,8 @@ def sample_command(args) -> int:
 
 def sample_heard_clip(module, mono: np.ndarray, source_world: np.ndarray, genre: int, *, hops=None, steps=None,
                       guidance=None, sampler=None, seed: int = 0, renderer: str = "spherical"):
-    """:func:`mospa.heard.generate_heard` for one clip (its own seeded generator)."""
-    from mospa.heard import generate_heard
+    """:func:`mospa.generation.heard.generate_heard` for one clip (its own seeded generator)."""
+    from mospa.generation.heard import generate_heard
 
     gen = torch.Generator(device=module.device).manual_seed(int(seed))
     return generate_heard(module, mono[None], source_world[None], torch.tensor([genre]), hops=hops, steps=steps,

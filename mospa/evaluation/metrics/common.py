@@ -1,6 +1,6 @@
 """Shared plumbing of the metrics: input checks and the order-free "rows" state.
 
-Conventions of every metric in `mospa.metrics`:
+Conventions of every metric in `mospa.evaluation.metrics`:
 
 - a `torchmetrics.Metric`; every state is declared with `add_state` and a reduction (sums are
   float64 or int64 and reduced by "sum"; per-sample data sit in one "cat" state); `update`
@@ -8,7 +8,7 @@ Conventions of every metric in `mospa.metrics`:
 - `compute()` returns a ``dict[str, Tensor]`` of float64 tensors with unique, documented
   keys: scalars are 0-d tensors; a metric computed over random repeats also returns the
   per-repeat values as a 1-d tensor under ``"<key>_all"`` (so a confidence interval can be
-  taken, see `mospa.metrics.stats.summarize`); a few return a small matrix (a confusion).
+  taken, see `mospa.evaluation.metrics.stats.summarize`); a few return a small matrix (a confusion).
   Dict outputs flatten into a `torchmetrics.MetricCollection`;
 - joint positions are world positions in metres, Y up, shaped (N, T, J, 3) (N clips of T
   frames at `fps`); metrics that take joints also accept 300-d motion vectors (N, T, 300),

@@ -2,7 +2,7 @@
 
 Inputs are world joint positions in metres, (N, T, J, 3) with Y up and the ground at
 ``y = ground`` (default 0; `mospa eval` passes the floor `estimate_floor` finds in the
-ground truth, or ``eval.floor``), or 300-d motion vectors (N, T, 300) (see `mospa.metrics.base`).
+ground truth, or ``eval.floor``), or 300-d motion vectors (N, T, 300) (see `mospa.evaluation.metrics.common`).
 Foot metrics index the joints by name from `mospa.body.joints` (ankles 7/8, feet 10/11).
 
 Returned keys:
@@ -28,7 +28,7 @@ from torchmetrics import Metric
 
 from mospa.body.joints import FOOT_JOINTS, JOINT_NAMES
 from mospa.data.motion import MOTION_FPS
-from mospa.metrics.base import check_joints, check_same_shape, make_rows, ordered_rows
+from mospa.evaluation.metrics.common import check_joints, check_same_shape, make_rows, ordered_rows
 
 LEFT_ANKLE = JOINT_NAMES.index("left_ankle")
 RIGHT_ANKLE = JOINT_NAMES.index("right_ankle")

@@ -6,7 +6,7 @@ Diversity pairs) come from a `torch.Generator` seeded with the metric's `seed` a
 `compute`, so a result is a pure function of the data and the seed; the draw functions are
 public so a test (or a reader) can reproduce them.
 
-Returned keys (see `mospa.metrics.base` for the conventions):
+Returned keys (see `mospa.evaluation.metrics.common` for the conventions):
 
 - `FrechetDistance`: ``fid``.
 - `RPrecision`: ``R@1`` .. ``R@k`` (mean over repeats), ``R@1_all`` .. ``R@k_all`` (one
@@ -22,7 +22,7 @@ import torch
 from torch import Tensor
 from torchmetrics import Metric
 
-from mospa.metrics.base import check_features, check_same_shape, make_rows, ordered_rows
+from mospa.evaluation.metrics.common import check_features, check_same_shape, make_rows, ordered_rows
 
 PROTOCOLS = ("mospa", "guo")
 
@@ -179,7 +179,7 @@ class RPrecision(Metric):
     ``update(audio_emb (B, D), motion_emb (B, D), index=None)``: row i of both is one clip
     (its conditions and the motion generated for them); both go into ONE cat state, so
     pairs stay aligned under DDP. `index` (B,) optional integer clip ids (see
-    `mospa.metrics.base`: makes the result independent of how DDP spread the clips).
+    `mospa.evaluation.metrics.common`: makes the result independent of how DDP spread the clips).
 
     protocol="mospa" (the release): for each motion, a pool of its own audio embedding and
     pool_size - 1 others drawn without replacement; Euclidean distance; the rank of the own

@@ -70,7 +70,7 @@ def metric_goal(name: str) -> str | None:
     """``min``, ``max`` or ``real`` (closest to real motion), or None when unknown.
 
     By name, so the report needs no torch; tests check it agrees with
-    ``mospa.evaluation.LOWER_IS_BETTER``."""
+    ``mospa.evaluation.protocol.LOWER_IS_BETTER``."""
     n = name.lower()
     if any(k in n for k in _REAL_LIKE):
         return "real"
@@ -262,7 +262,7 @@ def _cell(v: tuple[float, float | None] | None) -> str:
 
 
 # A run's eval.ssl setting, labelled with what that mode hands the model (and which input
-# carries the ground truth's answer): mospa.evaluation.SSL_HANDS, short, without torch.
+# carries the ground truth's answer): mospa.evaluation.protocol.SSL_HANDS, short, without torch.
 SSL_LABELS = {
     "gt": "gt (GT ears + GT SSL: both carry the answer)",
     "world": "world (GT ears + closed-loop SSL: the ears carry the answer)",

@@ -9,7 +9,7 @@ range), trained by the 0.01-weighted VLB term.
 
 Conditions: the spatial audio features are the "music"; the SSL (unit direction) and the
 genre enter as extra condition tokens (see mospa.models.edge / mospa.models.popdg).
-Long clips: EDGE's half-overlap inpainting works unchanged through mospa.sampling.generate_long
+Long clips: EDGE's half-overlap inpainting works unchanged through mospa.generation.sample.generate_long
 (to_model_space maps the known 300-d frames into the normalised layout).
 """
 
@@ -87,7 +87,7 @@ class EDGEModule(NormalizedLayoutMixin, BaselineModule):
     @torch.no_grad()
     def generate(self, cond_batch, generator=None, steps=None, guidance=None, sampler=None,
                  step_callback=None, noise=None, x0_callback=None) -> Tensor:
-        from mospa.diffusion.sampling import sample
+        from mospa.diffusion.samplers import sample
 
         audio = cond_batch["audio"]
         shape = (audio.shape[0], audio.shape[1], self.rep.dim)

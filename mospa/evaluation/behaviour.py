@@ -4,7 +4,7 @@
 each sequence, the paper's protocol: conditioned on the ground-truth local SSL track), once
 with the original conditions and once mirrored (ears swapped, SSL x -> -x) from the same
 start noise, scores the motion by FK of its rotations (the release's scoring) and returns
-`mospa.metrics.reaction.reaction_summary` of it, with the ground truth's own numbers beside
+`mospa.evaluation.metrics.reaction.reaction_summary` of it, with the ground truth's own numbers beside
 (``gt_*``). The demo prints it; `benchmarks/learning.py` runs it at several step counts.
 """
 
@@ -19,10 +19,10 @@ from torch import Tensor
 
 def fk_joints(vectors: Tensor, skeleton=None) -> Tensor:
     """(N, T, 300) -> (N, T, 25, 3): FK of the 6D rotations from the root channel (0:3), the
-    release's scoring (`mospa.metrics.scoring.scored_motion`)."""
+    release's scoring (`mospa.evaluation.metrics.scoring.scored_motion`)."""
     from mospa.body.skeleton import Skeleton
     from mospa.data.motion import positions_from_vector
-    from mospa.metrics.scoring import scored_motion
+    from mospa.evaluation.metrics.scoring import scored_motion
 
     return positions_from_vector(scored_motion(vectors.double(), skeleton or Skeleton.default(), "fk"))
 
@@ -68,24 +68,24 @@ def reaction_eval(module, dm, *, steps: int | None = None, seed: int = 0, batch_
     """Sample the test clips (and their mirrors) and score the reaction; see the module doc.
 
     ``ssl``: ``gt`` feeds each clip's ground-truth local track (the paper's protocol); ``world``
-    places the ground truth's source in the world and closes the loop (`mospa.world`, with
+    places the ground truth's source in the world and closes the loop (`mospa.generation.world`, with
     ``hops``; the mirror gets the mirrored world source). Heard mode (the clip's mono source
-    through the generated head) is :func:`mospa.evaluation.heard_reaction_eval`."""
-    from mospa.metrics.reaction import reaction_summary
-    from mospa.metrics.spatial import mirror_audio_features, mirror_ssl
+    through the generated head) is :func:`mospa.evaluation.protocol.heard_reaction_eval`."""
+    from mospa.evaluation.metrics.reaction import reaction_summary
+    from mospa.evaluation.metrics.spatial import mirror_audio_features, mirror_ssl
 
     if ssl == "heard":  # (evaluation builds the heard inputs and imports this module: no call back up)
-        raise ValueError("ssl='heard' is scored by mospa.evaluation.heard_reaction_eval (same arguments, same keys)")
+        raise ValueError("ssl='heard' is scored by mospa.evaluation.protocol.heard_reaction_eval (same arguments, same keys)")
     parts = list(module.cfg.data.feature_parts)
     test = test if test is not None else stack_test(dm, limit)
     t0 = time.perf_counter()
     if ssl not in ("gt", "world"):
-        raise ValueError(f"ssl must be 'gt' or 'world' (heard: mospa.evaluation.heard_reaction_eval), got {ssl!r}")
+        raise ValueError(f"ssl must be 'gt' or 'world' (heard: mospa.evaluation.protocol.heard_reaction_eval), got {ssl!r}")
 
     def gen(cond: dict) -> Tensor:
         if ssl == "gt":
             return generate_batched(module, cond, steps=steps, seed=seed, batch_size=batch_size)
-        from mospa.world import generate_world_batched, world_sources
+        from mospa.generation.world import generate_world_batched, world_sources
 
         src, _ = world_sources(cond["ssl"], cond["motion"])
         return generate_world_batched(module, cond, src, hops=hops, steps=steps, batch_size=batch_size,
@@ -114,7 +114,7 @@ def reaction_eval(module, dm, *, steps: int | None = None, seed: int = 0, batch_
 
 
 def reaction_lines_from_eval(result: dict[str, Any]) -> list[str]:
-    """The reaction numbers of a `mospa.evaluation.evaluate` result: the model row's mean over
+    """The reaction numbers of a `mospa.evaluation.protocol.evaluate` result: the model row's mean over
     repeats beside the Real motion row (the ground truth's own rate)."""
     rows = {r["method"]: r["metrics"] for r in result.get("rows", [])}
     model, real = rows.get("model", {}), rows.get("Real motion", {})

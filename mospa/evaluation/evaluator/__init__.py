@@ -1,21 +1,21 @@
 """The evaluator: audio and motion encoders into one embedding space (R-precision, FID, Diversity).
 
-- :mod:`mospa.evaluator.encoders` -- ``AudioEncoder``, ``MotionEncoder`` (plain modules, sized
+- :mod:`mospa.evaluation.evaluator.encoders` -- ``AudioEncoder``, ``MotionEncoder`` (plain modules, sized
   from ``evaluator.*``) and the release's ``contrastive_loss``.
-- :mod:`mospa.evaluator.module` -- ``EvaluatorModule`` (LightningModule), the evaluator file
+- :mod:`mospa.evaluation.evaluator.model` -- ``EvaluatorModule`` (LightningModule), the evaluator file
   (``save_evaluator``, ``load_evaluator`` -> ``Evaluator``) and ``check_compatible``.
-- :mod:`mospa.evaluator.train` -- ``train_evaluator(cfg)``, behind ``mospa train-evaluator``.
+- :mod:`mospa.evaluation.evaluator.train` -- ``train_evaluator(cfg)``, behind ``mospa train-evaluator``.
 """
 
-from mospa.evaluator.encoders import AudioEncoder, MotionEncoder, build_encoders, contrastive_loss, pairwise_distances
-from mospa.evaluator.module import (
+from mospa.evaluation.evaluator.encoders import AudioEncoder, MotionEncoder, build_encoders, contrastive_loss, pairwise_distances
+from mospa.evaluation.evaluator.model import (
     Evaluator, EvaluatorError, EvaluatorModule, check_compatible, data_meta, load_evaluator, save_evaluator,
 )
 
 
 def train_evaluator(cfg, datamodule=None, callbacks=None):
-    """See :func:`mospa.evaluator.train.train_evaluator`."""
-    from mospa.evaluator.train import train_evaluator as _train
+    """See :func:`mospa.evaluation.evaluator.train.train_evaluator`."""
+    from mospa.evaluation.evaluator.train import train_evaluator as _train
 
     return _train(cfg, datamodule=datamodule, callbacks=callbacks)
 

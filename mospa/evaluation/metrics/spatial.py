@@ -36,7 +36,7 @@ from mospa.body.joints import MIRROR, NUM_JOINTS
 from mospa.data.mirror import mirror_audio_features, mirror_ssl  # noqa: F401 (re-exported)
 from mospa.data.motion import MOTION_FPS, facing_direction
 from mospa.data.motion import ssl_to_world  # noqa: F401  (re-exported: defined beside its inverse)
-from mospa.metrics.base import as_tensor, check_joints, check_same_shape
+from mospa.evaluation.metrics.common import as_tensor, check_joints, check_same_shape
 
 ROOT = 0
 APPROACH, NEITHER, AVOID = -1, 0, 1

@@ -1,26 +1,26 @@
 """Evaluation metrics, as torchmetrics `Metric`s (DDP-safe) around small pure functions.
 
-- `mospa.metrics.distribution`: evaluator-embedding metrics, `FrechetDistance`,
+- `mospa.evaluation.metrics.distribution`: evaluator-embedding metrics, `FrechetDistance`,
   `RPrecision` (MOSPA and Guo protocols, + matching score), `Diversity`;
-- `mospa.metrics.scoring`: which vector the metrics judge, `scored_motion` (``fk``: FK of the
+- `mospa.evaluation.metrics.scoring`: which vector the metrics judge, `scored_motion` (``fk``: FK of the
   6D rotations and root, the release's scoring and the default; ``raw``: the network's own
   position channels);
-- `mospa.metrics.motion`: joint-position metrics, `APD`, `MPJPE` (global, root-relative,
+- `mospa.evaluation.metrics.joint_metrics`: joint-position metrics, `APD`, `MPJPE` (global, root-relative,
   Procrustes, the release's M-MPJPE, time-mean pose), `FootSkating` (GMD), `PFC` (EDGE),
   `PenetrationFloating`, and `estimate_floor` (the ground height of ground-truth motion);
-- `mospa.metrics.spatial`: spatial correctness, `FacingError`, `ApproachAgreement`,
+- `mospa.evaluation.metrics.spatial`: spatial correctness, `FacingError`, `ApproachAgreement`,
   `SwapConsistency`, and the helpers `ssl_to_world`, `mirror_audio_features`,
   `mirror_ssl`, `mirror_joints`;
-- `mospa.metrics.stats`: `mean_ci` (t or Guo intervals) and `summarize`.
+- `mospa.evaluation.metrics.stats`: `mean_ci` (t or Guo intervals) and `summarize`.
 
 Every `compute()` returns a dict of float64 tensors with unique keys (per-repeat values under
-``"<key>_all"``); conventions in `mospa.metrics.base`.
+``"<key>_all"``); conventions in `mospa.evaluation.metrics.common`.
 """
 
-from mospa.metrics.distribution import Diversity, FrechetDistance, RPrecision
-from mospa.metrics.motion import APD, MPJPE, PFC, FootSkating, PenetrationFloating, estimate_floor
-from mospa.metrics.scoring import SCORINGS, scored_motion
-from mospa.metrics.spatial import (
+from mospa.evaluation.metrics.distribution import Diversity, FrechetDistance, RPrecision
+from mospa.evaluation.metrics.joint_metrics import APD, MPJPE, PFC, FootSkating, PenetrationFloating, estimate_floor
+from mospa.evaluation.metrics.scoring import SCORINGS, scored_motion
+from mospa.evaluation.metrics.spatial import (
     ApproachAgreement,
     FacingError,
     SwapConsistency,
@@ -29,7 +29,7 @@ from mospa.metrics.spatial import (
     mirror_ssl,
     ssl_to_world,
 )
-from mospa.metrics.stats import mean_ci, summarize
+from mospa.evaluation.metrics.stats import mean_ci, summarize
 
 __all__ = [
     "FrechetDistance",

@@ -2,7 +2,7 @@
 
 Two conditioning inputs of a SAM clip carry its ground-truth reaction: the SSL track (the
 source in the ground-truth body's frame) and the binaural audio (rendered from the
-ground-truth moving head). World mode (:mod:`mospa.world`) closes the first loop; heard mode
+ground-truth moving head). World mode (:mod:`mospa.generation.world`) closes the first loop; heard mode
 closes both. The sound is a MONO signal placed in the world (a static point or a path), and
 for every hop the two ears are rendered from it at the GENERATED head, with the renderer
 that made the training audio (:func:`mospa.synth.binaural.render_binaural`, or the KEMAR HRTF
@@ -13,7 +13,7 @@ The head pose (:func:`head_pose`): FK of the motion vector's 6D rotations and ro
 (``vector_to_sam``'s convention: the pose the output npz's ``poses``/``trans`` describe), joint
 15 (``head``): its world position and its GLOBAL rotation (root @ spine1 @ spine2 @ spine3 @
 neck @ head, local to world), exactly the ``head_pos``/``head_rot`` of
-:func:`mospa.synth.reactions.generate_motion` (there: ``joints[:, 15]`` and
+:func:`mospa.synth.choreography.generate_motion` (there: ``joints[:, 15]`` and
 ``fk_matrices(..., return_global=True)[1][:, 15]``).
 
 One hop, new frames ``done .. e - 1`` (``e = done + h``), for every clip:
@@ -31,7 +31,7 @@ One hop, new frames ``done .. e - 1`` (``e = done + h``), for every clip:
    linearly interpolated per sample by the renderer; silence past the clip's end);
 3. the features of that buffer (``extract_features`` with the checkpoint's recipe); the new
    frames' rows go to the per-clip history (earlier frames keep the rows first computed);
-4. one :class:`mospa.world.ClosedLoop` step over the B clips at once with that history and
+4. one :class:`mospa.generation.world.ClosedLoop` step over the B clips at once with that history and
    the world source (its SSL is the world source seen from the generated root, world mode).
 
 Recorded (:class:`HeardResult`): the ear samples of the new frames of every hop exactly as
@@ -56,7 +56,7 @@ import numpy as np
 import torch
 
 from mospa.utils.errors import SamplingError
-from mospa.synth.ears import (  # noqa: F401  (re-exported: mospa.heard's own names)
+from mospa.synth.ears import (  # noqa: F401  (re-exported: mospa.generation.heard's own names)
     FPS, HEAD_JOINT, INITIAL_HEAD_HEIGHT, MIN_SAMPLES, MIN_SOURCE_DISTANCE, RENDERERS, SAMPLE_RATE,
     SAMPLES_PER_FRAME, EarsError, _segment, head_pose, hop_span, hop_track, initial_pose, render_hop,
     start_distance,
@@ -121,7 +121,7 @@ class HeardLoop:
                  buffer_frames: int | None = None) -> None:
         from mospa.data.audio import recipe_options
         from mospa.data.streaming import default_buffer_frames, feature_lookahead
-        from mospa.world import ClosedLoop, Hops, WorldSourceError
+        from mospa.generation.world import ClosedLoop, Hops, WorldSourceError
 
         cfg = module.cfg
         if int(getattr(cfg.data, "fps", FPS)) != FPS:

@@ -31,7 +31,7 @@ import torch.nn.functional as F
 from omegaconf import DictConfig, OmegaConf
 from torch import Tensor
 
-from mospa.evaluator.encoders import (
+from mospa.evaluation.evaluator.encoders import (
     AudioEncoder, MotionEncoder, build_encoders, contrastive_loss, encoder_config, pairwise_distances,
 )
 from mospa.runs import TrainingError, restore_rng_state, save_rng_state
@@ -60,7 +60,7 @@ class EvaluatorModule(L.LightningModule):
     """Trains :class:`AudioEncoder` and :class:`MotionEncoder` with the release's losses.
 
     ``evaluator_cfg`` is the ``evaluator`` config section; ``meta`` is what the saved evaluator
-    will record (see :func:`mospa.evaluator.train.evaluator_meta`).
+    will record (see :func:`mospa.evaluation.evaluator.train.evaluator_meta`).
     """
 
     def __init__(self, evaluator_cfg: Mapping[str, Any] | DictConfig, audio_dim: int,
