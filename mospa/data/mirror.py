@@ -9,6 +9,8 @@ from typing import Any, Iterable
 import numpy as np
 import torch
 
+from mospa.body import source_frame
+
 
 def mirror_audio_features(audio: Any, parts: str | Iterable[str] | None = None) -> Any:
     """Swap the ears: the feature vector (..., F) is [left | right] with equal halves.
@@ -39,8 +41,4 @@ def mirror_ssl(ssl: Any) -> Any:
     """Mirror sound-source locations left/right: x -> -x (..., 3). numpy or torch."""
     if ssl.shape[-1] != 3:
         raise ValueError(f"ssl: expected shape (..., 3), got {tuple(ssl.shape)}")
-    sign = [-1.0, 1.0, 1.0]
-    if torch.is_tensor(ssl):
-        return ssl * ssl.new_tensor(sign)
-    a = np.asarray(ssl)
-    return a * np.asarray(sign, dtype=a.dtype if np.issubdtype(a.dtype, np.floating) else None)
+    return source_frame.mirror_source(ssl)

@@ -49,6 +49,7 @@ from mospa.body.rotations import (
     sixd_to_matrix,
 )
 from mospa.body.skeleton import Skeleton
+from mospa.body import source_frame
 
 MOTION_FPS = 30
 MOTION_DIM = 300
@@ -424,8 +425,7 @@ def world_to_local_ssl(source_world: Any, root_rot_matrices: Any, root_pos: Any)
     _check_frames("root_pos", pos, tuple(rot.shape[:-2]))
     if s.shape != (3,):
         _check_frames("source_world", s, tuple(rot.shape[:-2]))
-    rel = (s - pos).unsqueeze(-2)
-    return io.out((rel @ rot).squeeze(-2))
+    return io.out(source_frame.to_body(s, rot, pos))
 
 
 def ssl_to_world(ssl_local: Any, vectors: Any) -> Tensor:
@@ -448,8 +448,7 @@ def ssl_to_world(ssl_local: Any, vectors: Any) -> Tensor:
     if not dtype.is_floating_point:
         dtype = torch.float64
     s, v = s.to(dtype), v.to(device=s.device, dtype=dtype)
-    rot = sixd_to_matrix(v[..., ROOT_ROT])
-    return (rot @ s[..., None])[..., 0] + v[..., ROOT_POS]
+    return source_frame.to_world(s, sixd_to_matrix(v[..., ROOT_ROT]), v[..., ROOT_POS])
 
 
 # ---------------------------------------------------------------------- normalization

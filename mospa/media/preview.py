@@ -11,6 +11,7 @@ from typing import Sequence
 import numpy as np
 
 from mospa.body.joints import PARENTS
+from mospa.body import source_frame
 
 _LEFT = {1, 4, 7, 10, 13, 16, 18, 20, 23}
 _RIGHT = {2, 5, 8, 11, 14, 17, 19, 21, 24}
@@ -18,7 +19,7 @@ _RIGHT = {2, 5, 8, 11, 14, 17, 19, 21, 24}
 
 def source_to_world(ssl_local: np.ndarray, root_rot: np.ndarray, root_pos: np.ndarray) -> np.ndarray:
     """Inverse of the local-SSL convention: s_world = R_root s_local + p_root."""
-    return np.einsum("tij,tj->ti", root_rot, ssl_local) + root_pos
+    return source_frame.to_world(ssl_local, root_rot, root_pos)
 
 
 def _bone_colour(j: int) -> str:

@@ -52,6 +52,7 @@ from torch import Tensor, nn
 from mospa.body.joints import JOINT_NAMES, NUM_JOINTS
 from mospa.body.rotations import matrix_to_6d, skew
 from mospa.body.skeleton import Skeleton
+from mospa.body import source_frame
 
 # ---------------------------------------------------------------------- body halves
 _IDX = {name: i for i, name in enumerate(JOINT_NAMES)}
@@ -670,7 +671,7 @@ def facing_reward(joints: Tensor, source_dir: Tensor, active: Tensor,
 
 def source_direction_world(ssl_local: Tensor, root_rotmat: Tensor) -> Tensor:
     """Local SSL (B, T, 3) -> world direction R_root (B, T, 3, 3) @ s_local (see data.motion)."""
-    return (root_rotmat @ ssl_local.unsqueeze(-1)).squeeze(-1)
+    return source_frame.to_world(ssl_local, root_rotmat)
 
 
 def td_losses(ce: Tensor, values: Tensor, rewards: Tensor) -> tuple[Tensor, Tensor, Tensor]:

@@ -38,6 +38,8 @@ import math
 import numpy as np
 from scipy import signal as sps
 
+from mospa.body import source_frame
+
 HEAD_RADIUS = 0.0875  # m
 SPEED_OF_SOUND = 343.0  # m/s
 ALPHA_MIN = 0.1
@@ -62,7 +64,7 @@ def direction_angles(source_local) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """
     p = np.asarray(source_local, dtype=np.float64)
     x, y, z = p[..., 0], p[..., 1], p[..., 2]
-    return np.arctan2(x, z), np.arctan2(y, np.hypot(x, z)), np.sqrt(x * x + y * y + z * z)
+    return source_frame.azimuth(p), np.arctan2(y, np.hypot(x, z)), np.sqrt(x * x + y * y + z * z)
 
 
 def local_position(azimuth, elevation=0.0, distance=1.0) -> np.ndarray:
@@ -79,9 +81,7 @@ def to_local(source_world, head_position, head_rotation) -> np.ndarray:
     head's local axes in world coordinates); ``source_world`` and ``head_position`` are
     ``(3,)`` or ``(n, 3)``.
     """
-    d = np.asarray(source_world, float) - np.asarray(head_position, float)
-    rot = np.asarray(head_rotation, float)
-    return np.einsum("...ji,...j->...i", rot, d)
+    return source_frame.to_body(source_world, head_rotation, head_position)
 
 
 def itd_seconds(azimuth, elevation=0.0, head_radius: float = HEAD_RADIUS,

@@ -33,6 +33,7 @@ from torch import Tensor
 
 from mospa.data.motion import MOTION_FPS
 from mospa.evaluation.metrics.spatial import net_yaw_change
+from mospa.body import source_frame
 
 TURN_DEG = 20.0
 REACT_SPEED = 0.25  # m/s, mean over the 25 joints
@@ -53,7 +54,7 @@ def source_azimuth_deg(ssl_local: Tensor) -> Tensor:
     """(N, T, 3) or (N, 3) local SSL -> (N,) azimuth at frame 0, degrees, positive to the left."""
     s = ssl_local.detach().double()
     s = s[:, 0] if s.dim() == 3 else s
-    return torch.rad2deg(torch.atan2(s[:, 0], s[:, 2]))
+    return source_frame.azimuth_deg(s)
 
 
 def turns_toward(yaw_deg: Tensor, azimuth_deg: Tensor, turn_deg: float = TURN_DEG) -> Tensor:
