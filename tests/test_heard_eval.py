@@ -204,9 +204,10 @@ def test_ssl_always_dropped_makes_the_samples_ignore_the_ssl():
     assert torch.equal(a, zero)
 
 
-def test_heard_reaction_eval_is_deterministic_and_reaction_eval_points_to_it(synth):
+def test_heard_reaction_eval_is_deterministic_and_is_reaction_eval_in_heard_mode(synth):
     """heard_reaction_eval scores the same numbers from the same seed (its samples bit-identical),
-    and mospa.evaluation.behaviour.reaction_eval(ssl="heard") names it instead of scoring another way."""
+    and is mospa.evaluation.behaviour.reaction_eval(ssl="heard"): one reaction evaluation for
+    every mode, which refuses a mode it does not know."""
     from mospa.evaluation.behaviour import reaction_eval
     from mospa.data.datamodule import SAMDataModule
     from mospa.evaluation.protocol import heard_reaction_eval
@@ -223,5 +224,8 @@ def test_heard_reaction_eval_is_deterministic_and_reaction_eval_points_to_it(syn
     assert a["ssl"] == "heard" and torch.equal(a["motion"], b["motion"])
     numeric = [k for k, v in a.items() if isinstance(v, float) and "seconds" not in k]
     assert numeric and all(a[k] == b[k] or (math.isnan(a[k]) and math.isnan(b[k])) for k in numeric)
-    with pytest.raises(ValueError, match="heard_reaction_eval"):
-        reaction_eval(module, dm, steps=2, ssl="heard")
+    c = reaction_eval(module, dm, steps=2, seed=5, ssl="heard")
+    assert torch.equal(a["motion"], c["motion"]) and c["hands"] == a["hands"]
+    assert all(a[k] == c[k] or (math.isnan(a[k]) and math.isnan(c[k])) for k in numeric)
+    with pytest.raises(ValueError, match="ssl must be one of gt, world, heard"):
+        reaction_eval(module, dm, steps=2, ssl="local")

@@ -37,33 +37,33 @@ from __future__ import annotations
 import json
 import time
 from pathlib import Path
-from typing import Any, Callable
+from typing import Callable
 
 import numpy as np
 import torch
 from torch import Tensor
 
 from mospa.config.schema import SSL_MODES  # noqa: F401  (the one list of eval.ssl values)
+from mospa.evaluation.behaviour import (  # noqa: F401  (HEARD_*, SSL_HANDS, heard_reaction_eval: re-exported)
+    HEARD_APPROXIMATION,
+    HEARD_SIDE_FOLDER,
+    SSL_HANDS,
+    heard_generate_batched,
+    heard_inputs,
+    heard_reaction_eval,
+    heard_renderer,
+    stack_split,
+    window_starts,
+)
+from mospa.utils.errors import EvaluationError  # noqa: F401  (mospa.evaluation.protocol.EvaluationError)
 
 LOWER_IS_BETTER = {"FID", "FID_pooled", "MPJPE", "MPJPE_root", "PA_MPJPE", "M_MPJPE", "foot_skating",
                    "foot_skating_inst", "PFC", "penetration_mm", "floating_mm", "facing_error_deg",
                    "swap_yaw_diff_deg"}
 
 
-class EvaluationError(ValueError):
-    pass
-
-
 def _scalar_dict(d: dict[str, Tensor]) -> dict[str, float]:
     return {k: float(v) for k, v in d.items() if torch.is_tensor(v) and v.dim() == 0}
-
-
-def _stack_split(ds, limit: int | None = None) -> dict[str, Any]:
-    n = len(ds) if limit is None else min(limit, len(ds))
-    items = [ds[i] for i in range(n)]
-    out = {k: torch.stack([it[k] for it in items]) for k in ("audio", "ssl", "genre", "motion")}
-    out["id"] = [it["id"] for it in items]
-    return out
 
 
 SSL_DESCRIPTIONS = {
@@ -74,142 +74,6 @@ SSL_DESCRIPTIONS = {
              "SSL closed-loop; nothing of the ground truth's motion; {moving} of {n} clips moving; ears rendered "
              "with the {renderer} renderer; hops of {hop} frames, {context} of context, {refresh}; {source})",
 }
-#: What each eval.ssl mode hands the model, and which of its inputs carry the ground truth's answer.
-SSL_HANDS = {
-    "gt": "the ground truth's ears and local SSL track (both carry the ground-truth reaction)",
-    "world": "the ground truth's ears (they carry the turn) and the SSL closed-loop from the generated body",
-    "heard": "the clip's mono source rendered through the generated head and the SSL closed-loop (nothing of the "
-             "ground truth's motion)",
-}
-HEARD_SIDE_FOLDER = "mono and world path from the dataset's heard/ side folder (exact)"
-HEARD_APPROXIMATION = ("mono = mean of the recorded ears (approximation: SAM has no dry sources, and the mean still "
-                       "carries the recorded head's interaural cues); world path = the npz sound_source taken to the "
-                       "world by the ground truth's root pose")
-
-
-def _window_starts(ds, n: int) -> list[int]:
-    """The start frame of each of the first ``n`` windows of a split (WindowDataset.windows, or
-    the items' ``start``)."""
-    if hasattr(ds, "windows"):
-        return [int(ds.windows[i][1]) for i in range(n)]
-    starts = []
-    for i in range(n):
-        it = ds[i]
-        if "start" not in it:
-            raise EvaluationError("eval.ssl=heard needs each test window's start frame; this data module's test "
-                                  "split gives none")
-        starts.append(int(it["start"]))
-    return starts
-
-
-def heard_renderer(root) -> str:
-    """The renderer that made a dataset's ears (its heard/heard.json; ``spherical`` without one)."""
-    path = Path(root) / "heard" / "heard.json"
-    if path.is_file():
-        try:
-            meta = json.loads(path.read_text())
-        except ValueError:
-            meta = {}
-        if isinstance(meta, dict) and meta.get("renderer"):
-            return str(meta["renderer"])
-    return "spherical"
-
-
-def heard_inputs(data_cfg, body_cfg, ids: list[str], starts: list[int], length: int,
-                 static_tolerance: float = 0.05) -> dict[str, Any]:
-    """What heard mode hands the model for the test windows ``(ids[i], starts[i])`` of
-    ``length`` frames: ``mono`` (N, length * 1024) float32 at 30720 Hz, ``source_world`` (N,
-    length, 3) in the served windows' coordinates (:func:`mospa.data.heard_sources.heard_window_for`),
-    ``moving`` (N,) bool (a path straying more than ``static_tolerance`` m from its first frame),
-    ``approximate`` (the SAM fallback), ``source`` (the label of where they came from) and
-    ``renderer`` (the one that made the dataset's ears)."""
-    from mospa.data.datamodule import dataset_root
-    from mospa.data.heard_sources import has_side_folder, heard_window_for
-
-    root = dataset_root(data_cfg)
-    monos, paths, approx = [], [], []
-    for seq_id, start in zip(ids, starts):
-        w = heard_window_for(data_cfg, body_cfg, seq_id, int(start), int(length))
-        monos.append(w.mono)
-        paths.append(w.source_world)
-        approx.append(bool(w.approximate))
-    mono = torch.from_numpy(np.stack(monos)).float()
-    path = torch.from_numpy(np.stack(paths)).double()
-    moving = (path - path[:, :1]).norm(dim=-1).amax(dim=1) > float(static_tolerance)
-    approximate = any(approx)
-    side = has_side_folder(root)
-    return {"mono": mono, "source_world": path, "moving": moving, "approximate": approximate,
-            "source": HEARD_APPROXIMATION if approximate else HEARD_SIDE_FOLDER,
-            "renderer": heard_renderer(root) if side else "spherical"}
-
-
-def heard_generate_batched(module, inputs: dict, *, hops=None, steps: int | None = None,
-                           guidance: float | None = None, sampler: str | None = None,
-                           generator: torch.Generator | None = None, renderer: str = "spherical",
-                           batch_size: int = 16) -> Tensor:
-    """(N, T, 300) heard-mode samples in metres from ``inputs`` = ``{"mono", "source_world",
-    "genre"}`` and nothing else (the ground truth's audio features, SSL and motion are not
-    arguments), in batches, one generator over them in order (as world mode)."""
-    from mospa.generation.heard import generate_heard
-
-    n = inputs["mono"].shape[0]
-    frames = int(inputs["source_world"].shape[1])
-    outs = []
-    for a in range(0, n, batch_size):
-        res = generate_heard(module, inputs["mono"][a:a + batch_size].numpy(),
-                             inputs["source_world"][a:a + batch_size].double().numpy(),
-                             inputs["genre"][a:a + batch_size], frames, hops=hops, steps=steps, guidance=guidance,
-                             sampler=sampler, generator=generator, renderer=renderer)
-        outs.append(torch.from_numpy(res.motion).float())
-    return torch.cat(outs)
-
-
-def heard_reaction_eval(module, dm, *, steps: int | None = None, seed: int = 0, batch_size: int = 16,
-                        limit: int | None = None, swap: bool = True, test: dict | None = None, hops=None,
-                        static_tolerance: float = 0.05) -> dict[str, Any]:
-    """:func:`mospa.evaluation.behaviour.reaction_eval` with ``ssl="heard"``: the test clips (first window of
-    each sequence) generated from their mono source placed on its world path, heard through the
-    generated head (:func:`heard_generate_batched`; the model is given nothing of the ground
-    truth), and with ``swap`` their mirrors (the world path's x negated, the mono unchanged) from
-    the same seed; scored as reaction_eval scores (FK joints against the ground truth's). The
-    result also has ``ssl`` ("heard"), ``hands`` and ``heard_source`` (the side folder or the
-    SAM approximation, :data:`HEARD_APPROXIMATION`)."""
-    from mospa.evaluation.behaviour import active_frames, fk_joints, stack_test
-    from mospa.evaluation.metrics.reaction import reaction_summary
-    from mospa.evaluation.metrics.spatial import mirror_ssl
-    from mospa.generation.world import Hops
-
-    parts = list(module.cfg.data.feature_parts)
-    test = test if test is not None else stack_test(dm, limit)
-    n = len(test["id"])
-    hops = hops or Hops.from_cfg(module.cfg)
-    heard = heard_inputs(getattr(dm, "data_cfg", None) or module.cfg.data, module.cfg.body, test["id"],
-                         _window_starts(dm.datasets["test"], n), test["motion"].shape[1], static_tolerance)
-    t0 = time.perf_counter()
-    inputs = {"mono": heard["mono"], "source_world": heard["source_world"], "genre": test["genre"]}
-
-    def gen(model_in: dict) -> Tensor:
-        with torch.no_grad():
-            return heard_generate_batched(module, model_in, hops=hops, steps=steps, renderer=heard["renderer"],
-                                          generator=torch.Generator().manual_seed(int(seed)), batch_size=batch_size)
-
-    motion = gen(inputs)
-    mirrored = fk_joints(gen({**inputs, "source_world": mirror_ssl(inputs["source_world"])})) if swap else None
-    seconds = time.perf_counter() - t0
-    joints, gt = fk_joints(motion), fk_joints(test["motion"])
-    out = reaction_summary(joints, gt, test["ssl"], mirrored_joints=mirrored, genre=test["genre"],
-                           active=active_frames(test["audio"], parts))
-    root = joints[:, :, 0]
-    out["max_root_speed_mps"] = float((root[:, 1:] - root[:, :-1]).norm(dim=-1).max() * 30.0)
-    out["gt_max_root_speed_mps"] = float((gt[:, 1:, 0] - gt[:, :-1, 0]).norm(dim=-1).max() * 30.0)
-    out["steps"] = int(steps or module.cfg.diffusion.sample_steps)
-    out["sampling_seconds"] = round(seconds, 2)
-    out["ssl"], out["hands"] = "heard", SSL_HANDS["heard"]
-    out["heard_source"], out["heard_moving"] = heard["source"], int(heard["moving"].sum())
-    out["motion"] = motion
-    return out
-
-
 def _model_inputs(test: dict, ssl_mode: str) -> dict:
     """What the model's generate() is given of the stacked test split: in heard mode only the
     mono, the world path and the genre (never the ground truth's audio features, SSL or motion)."""
@@ -513,7 +377,7 @@ def evaluate(module, dm, evaluator, cfg, out: Path, progress: bool = True, evalu
 
     t_start = time.perf_counter()
     timings = {"sampling": 0.0, "encoding": 0.0, "metrics": 0.0}
-    test = _stack_split(dm.datasets["test"], e.max_clips)
+    test = stack_split(dm.datasets["test"], e.max_clips)
     # Metrics judge motion in metres; a data module with data.normalize_motion serves
     # standardised windows, so undo that for the ground truth and the reference rows.
     metres = (lambda m: dm.stats.denormalize(m).float()) if dm.stats is not None else (lambda m: m)
@@ -539,7 +403,7 @@ def evaluate(module, dm, evaluator, cfg, out: Path, progress: bool = True, evalu
     if ssl_mode == "heard":
         t0 = time.perf_counter()
         heard = heard_inputs(getattr(dm, "data_cfg", None) or cfg.data, cfg.body, test["id"],
-                             _window_starts(dm.datasets["test"], n), test["motion"].shape[1],
+                             window_starts(dm.datasets["test"], n), test["motion"].shape[1],
                              float(e.get("static_tolerance", 0.05)))
         test["mono"], test["source_world"], moving = heard["mono"], heard["source_world"], heard["moving"]
         timings["heard_inputs"] = time.perf_counter() - t0
@@ -548,7 +412,7 @@ def evaluate(module, dm, evaluator, cfg, out: Path, progress: bool = True, evalu
     audio_emb = real_emb = None
     if evaluator is not None:
         t0 = time.perf_counter()
-        ev_test = test if evaluator_dm is None or evaluator_dm is dm else _stack_split(evaluator_dm.datasets["test"], e.max_clips)
+        ev_test = test if evaluator_dm is None or evaluator_dm is dm else stack_split(evaluator_dm.datasets["test"], e.max_clips)
         ev_test = {**ev_test, "motion": test["motion"]}
         if ev_test["id"] != test["id"]:
             raise EvaluationError("the evaluator's features and the model's test clips differ in order or ids")

@@ -1,4 +1,4 @@
-"""The user-facing error of the generation commands, in one low place.
+"""The user-facing errors of the generation and evaluation commands, in one low place.
 
 ``mospa sample``, ``mospa live`` and heard mode (:mod:`mospa.generation.heard`) all refuse bad input with a
 :class:`SamplingError` (one ``mospa: error:`` line from the CLI). It lives here, below every
@@ -13,4 +13,9 @@ class SamplingError(ValueError):
     """A problem with sampling inputs, phrased for the user."""
 
 
-__all__ = ["SamplingError"]
+class EvaluationError(ValueError):
+    """A problem with what ``mospa eval`` / ``mospa run`` was asked to score (re-exported by
+    :mod:`mospa.evaluation.protocol`, where it was first defined)."""
+
+
+__all__ = ["EvaluationError", "SamplingError"]
