@@ -27,7 +27,7 @@ def _at_least(flag: str, value: int | float | None, low: int | float, what: str 
 
 def _out(flag: str, path: str | None, folder: bool = False) -> None:
     """Refuse an output path that is a folder (a file where ``folder``), or cannot be written."""
-    from mospa.utils.io import output_problem
+    from mospa.utils.io import output_problem  # lazy: each command's imports wait for it, so mospa --help stays instant
 
     problem = output_problem(path, folder=folder) if path else None
     if problem:
@@ -35,27 +35,27 @@ def _out(flag: str, path: str | None, folder: bool = False) -> None:
 
 
 def _config(args: argparse.Namespace, extra: Sequence[str] = ()):
-    from mospa.config import compose
+    from mospa.config import compose  # lazy: each command's imports wait for it, so mospa --help stays instant
 
     return compose(list(extra) + list(args.overrides))
 
 
 def _check_config(args: argparse.Namespace) -> None:
     """Refuse config values out of range (mospa.config.validate) before the command does any work."""
-    from mospa.config.validate import check_config
+    from mospa.config.validate import check_config  # lazy: each command's imports wait for it, so mospa --help stays instant
 
     check_config(_config(args))
 
 
 # ---------------------------------------------------------------- config
 def cmd_config_show(args):
-    from mospa.config import to_yaml
+    from mospa.config import to_yaml  # lazy: each command's imports wait for it, so mospa --help stays instant
 
     print(to_yaml(_config(args)), end="")
 
 
 def cmd_config_groups(args):
-    from mospa.config import groups
+    from mospa.config import groups  # lazy: each command's imports wait for it, so mospa --help stays instant
 
     for g, names in groups().items():
         print(f"{g}: {', '.join(names)}")
@@ -63,8 +63,8 @@ def cmd_config_groups(args):
 
 # ---------------------------------------------------------------- data
 def cmd_data_features(args):
-    from mospa.config import config_beside, save_config
-    from mospa.data.audio import features_command, recipe_options
+    from mospa.config import config_beside, save_config  # lazy: each command's imports wait for it, so mospa --help stays instant
+    from mospa.data.audio import features_command, recipe_options  # lazy: each command's imports wait for it, so mospa --help stays instant
 
     _out("--out", args.out)
     cfg = _config(args)
@@ -80,14 +80,14 @@ def cmd_data_features(args):
 
 
 def cmd_data_check(args):
-    from mospa.data.layout import check_command
+    from mospa.data.layout import check_command  # lazy: each command's imports wait for it, so mospa --help stays instant
 
     cfg = _config(args, [f"data.root={args.root}"])
     return check_command(cfg)
 
 
 def cmd_data_synth(args):
-    from mospa.synth.generate import synth_command
+    from mospa.synth.generate import synth_command  # lazy: each command's imports wait for it, so mospa --help stays instant
 
     _at_least("--sequences", args.sequences, 1)
     _at_least("--workers", args.workers, 1)
@@ -105,26 +105,26 @@ def cmd_data_synth(args):
 
 
 def cmd_train(args):
-    from mospa.training.run import train
+    from mospa.training.run import train  # lazy: each command's imports wait for it, so mospa --help stays instant
 
     run_dir = train(_config(args))
     print(f"run folder: {run_dir}")
 
 
 def cmd_train_evaluator(args):
-    from mospa.evaluation.evaluator.train import train_evaluator
+    from mospa.evaluation.evaluator.train import train_evaluator  # lazy: each command's imports wait for it, so mospa --help stays instant
 
     train_evaluator(_config(args))  # prints the evaluator's path
 
 
 def cmd_sample(args):
-    from mospa.generation.sample import sample_command
+    from mospa.generation.sample import sample_command  # lazy: each command's imports wait for it, so mospa --help stays instant
 
     return sample_command(args)
 
 
 def cmd_live(args):
-    from mospa.generation.live import live_command
+    from mospa.generation.live import live_command  # lazy: each command's imports wait for it, so mospa --help stays instant
 
     if args.overrides:
         raise CLIError(f"mospa live takes no config overrides (got {' '.join(args.overrides)}); "
@@ -133,7 +133,7 @@ def cmd_live(args):
 
 
 def cmd_eval(args):
-    from mospa.evaluation.protocol import eval_command
+    from mospa.evaluation.protocol import eval_command  # lazy: each command's imports wait for it, so mospa --help stays instant
 
     _at_least("--repeats", args.repeats, 1)
     _out("--out", args.out, folder=True)
@@ -142,14 +142,14 @@ def cmd_eval(args):
 
 
 def cmd_run(args):
-    from mospa.evaluation.protocol import run_command
+    from mospa.evaluation.protocol import run_command  # lazy: each command's imports wait for it, so mospa --help stays instant
 
     _check_config(args)
     return run_command(list(args.overrides))
 
 
 def cmd_sweep_run(args):
-    from mospa.sweeps import sweep_run_command
+    from mospa.sweeps import sweep_run_command  # lazy: each command's imports wait for it, so mospa --help stays instant
 
     _at_least("--workers", args.workers, 1)
     _at_least("--retries", args.retries, 0)
@@ -160,16 +160,16 @@ def cmd_sweep_run(args):
 
 
 def cmd_sweep_report(args):
-    from mospa.sweeps import sweep_report_command
+    from mospa.sweeps import sweep_report_command  # lazy: each command's imports wait for it, so mospa --help stays instant
 
     return sweep_report_command(args.dir)
 
 
 def _media_command(name: str, args):
     """render / export: no config overrides; a MediaError becomes the CLI's error line."""
-    import importlib
+    import importlib  # lazy: each command's imports wait for it, so mospa --help stays instant
 
-    from mospa.media import MediaError
+    from mospa.media import MediaError  # lazy: each command's imports wait for it, so mospa --help stays instant
 
     if args.overrides:
         raise CLIError(f"mospa {name} takes no config overrides (got {' '.join(args.overrides)})")
@@ -189,7 +189,7 @@ def cmd_export(args):
 
 
 def cmd_ckpt_upgrade(args):
-    from mospa.runs import upgrade_checkpoint
+    from mospa.runs import upgrade_checkpoint  # lazy: each command's imports wait for it, so mospa --help stays instant
 
     out = upgrade_checkpoint(args.old, args.new)
     print(f"{args.old} -> {out}: plain data now (loads with weights_only=True)")
@@ -197,14 +197,14 @@ def cmd_ckpt_upgrade(args):
 
 
 def cmd_demo(args):
-    from mospa.demo import demo_command
+    from mospa.demo import demo_command  # lazy: each command's imports wait for it, so mospa --help stays instant
 
     _out("--out", args.out, folder=True)
     return demo_command(args.out, overrides=list(args.overrides))
 
 
 def cmd_report(args):
-    from mospa.media.report import ReportError, report_command
+    from mospa.media.report import ReportError, report_command  # lazy: each command's imports wait for it, so mospa --help stays instant
 
     if args.overrides:
         raise CLIError(f"mospa report takes no config overrides (got {' '.join(args.overrides)})")
@@ -430,7 +430,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
-    from mospa.config import ConfigError
+    from mospa.config import ConfigError  # lazy: each command's imports wait for it, so mospa --help stays instant
 
     try:
         rc = args.func(args)
@@ -447,25 +447,25 @@ def _user_errors() -> tuple[type[BaseException], ...]:
     """Exceptions whose message is written for the user (file named, fix said)."""
     errs: list[type[BaseException]] = [FileNotFoundError]
     try:
-        from mospa.runs import CheckpointError, TrainingError
+        from mospa.runs import CheckpointError, TrainingError  # lazy: each command's imports wait for it, so mospa --help stays instant
 
         errs += [TrainingError, CheckpointError]
-        from mospa.generation.sample import SamplingError
+        from mospa.generation.sample import SamplingError  # lazy: each command's imports wait for it, so mospa --help stays instant
 
         errs.append(SamplingError)
-        from mospa.evaluation.protocol import EvaluationError
+        from mospa.evaluation.protocol import EvaluationError  # lazy: each command's imports wait for it, so mospa --help stays instant
 
         errs.append(EvaluationError)
     except ImportError:  # pragma: no cover
         pass
     try:
-        from mospa.data.audio import AudioError
+        from mospa.data.audio import AudioError  # lazy: each command's imports wait for it, so mospa --help stays instant
 
         errs.append(AudioError)
     except ImportError:  # pragma: no cover
         pass
     try:
-        from mospa.data.layout import DatasetError
+        from mospa.data.layout import DatasetError  # lazy: each command's imports wait for it, so mospa --help stays instant
 
         errs.append(DatasetError)
     except ImportError:  # pragma: no cover

@@ -15,16 +15,33 @@ Everything goes under one folder, printed at the end; the report's path is the l
 
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
 
 import numpy as np
 
+from mospa.body.rotations import axis_angle_to_matrix
+from mospa.config import compose, save_config
+from mospa.config.schema import GENRES
+from mospa.data.datamodule import SAMDataModule, build_skeleton, ensure_synthetic
+from mospa.data.layout import check_command, index_dataset, load_motion, read_audio_labels
+from mospa.data.motion import vector_to_sam
+from mospa.evaluation.behaviour import reaction_eval, reaction_lines_from_eval
+from mospa.evaluation.protocol import _table_markdown, ensure_evaluator, evaluate
+from mospa.generation.sample import load_checkpoint, write_motion_npz
+from mospa.generation.world import Hops
+from mospa.media.callback import CAPTIONS_FILE, clip_arrays, window_audio
+from mospa.media.preview import save_preview, source_to_world
+from mospa.media.render import render_clip
+from mospa.media.report import build_report
+from mospa.training.run import train
+from mospa.utils.io import write_text_atomic
+
 DEMO_OVERRIDES = ["experiment=demo"]
 
 
 def demo_config(out: Path, overrides: list[str]):
-    from mospa.config import compose
 
     # The demo owns out/train: running it again replaces that run (run.overwrite) instead of being refused.
     return compose([*DEMO_OVERRIDES, f"data.synth.dir={out / 'data'}", f"run.dir={out / 'train'}", "run.overwrite=true",
@@ -38,13 +55,8 @@ def _step(n: int, text: str) -> float:
 
 def genre_previews(root: Path, out: Path, cfg) -> list[Path]:
     """One picture per genre of the same clip and source position."""
-    import torch
+    import torch  # lazy: torch stays out of the light paths
 
-    from mospa.body.rotations import axis_angle_to_matrix
-    from mospa.config.schema import GENRES
-    from mospa.data.datamodule import build_skeleton
-    from mospa.data.layout import index_dataset, load_motion, read_audio_labels
-    from mospa.media.preview import save_preview, source_to_world
 
     index = index_dataset(root, cfg.data.genre_map, cfg.data.ignore_list)
     seqs = [s for split in index.values() for s in split]
@@ -75,11 +87,8 @@ def genre_previews(root: Path, out: Path, cfg) -> list[Path]:
 def sample_test_clips(run_dir: Path, dm, out: Path, k: int = 3, keep: dict | None = None) -> list[Path]:
     """Generate ``k`` test clips; ``keep`` (a dict) receives the items, the generated motion and
     the module, for the videos of step 7."""
-    import torch
+    import torch  # lazy: torch stays out of the light paths
 
-    from mospa.config.schema import GENRES
-    from mospa.generation.sample import load_checkpoint, write_motion_npz
-    from mospa.media.preview import save_preview, source_to_world
 
     module = load_checkpoint(run_dir / "checkpoints" / "last.ckpt")
     ds = dm.datasets["test"]
@@ -90,15 +99,13 @@ def sample_test_clips(run_dir: Path, dm, out: Path, k: int = 3, keep: dict | Non
     if keep is not None:
         keep.update(items=items, batch=batch, motion=motion, module=module)
     paths = []
-    from mospa.data.motion import vector_to_sam
 
     for it, mo in zip(items, motion):
         g = int(it["genre"])
         p = write_motion_npz(out / f"{it['id']}.npz", mo, it["ssl"].numpy(), g, module.skeleton)
         sam = vector_to_sam(mo, module.skeleton)
-        import torch as _t
+        import torch as _t  # lazy: torch stays out of the light paths
 
-        from mospa.body.rotations import axis_angle_to_matrix
 
         root_rot = axis_angle_to_matrix(_t.as_tensor(np.asarray(sam["poses"])[:, 0])).numpy()
         joints = np.asarray(sam["joints"])
@@ -111,14 +118,9 @@ def sample_test_clips(run_dir: Path, dm, out: Path, k: int = 3, keep: dict | Non
 def render_sample_videos(kept: dict, dm, out: Path, k: int = 2, size: tuple[int, int] = (400, 300)) -> list[Path]:
     """Videos of the first ``k`` sampled test clips next to their ground truth, with the sound
     source (placed by the ground-truth root, as in training's media) and the clip's audio."""
-    import json
 
-    import torch
+    import torch  # lazy: torch stays out of the light paths
 
-    from mospa.config.schema import GENRES
-    from mospa.media.callback import CAPTIONS_FILE, clip_arrays, window_audio
-    from mospa.media.render import render_clip
-    from mospa.utils.io import write_text_atomic
 
     items, batch, module = kept["items"][:k], kept["batch"], kept["module"]
     pred = torch.as_tensor(kept["motion"][:k])
@@ -138,10 +140,6 @@ def render_sample_videos(kept: dict, dm, out: Path, k: int = 2, size: tuple[int,
 
 
 def demo_command(out: str | Path, overrides: list[str] | None = None) -> int:
-    from mospa.config import save_config
-    from mospa.data.datamodule import SAMDataModule, ensure_synthetic
-    from mospa.data.layout import check_command
-    from mospa.training.run import train
 
     out = Path(out).resolve()
     out.mkdir(parents=True, exist_ok=True)
@@ -180,8 +178,6 @@ def demo_command(out: str | Path, overrides: list[str] | None = None) -> int:
     print(f"   {time.perf_counter() - t:.1f} s")
 
     t = _step(6, "evaluator (experiment=demo: evaluator=demo) and evaluation table")
-    from mospa.evaluation.protocol import _table_markdown, ensure_evaluator, evaluate
-    from mospa.generation.sample import load_checkpoint
 
     evaluator, edm = ensure_evaluator(cfg, dm)
     ckpt = run_dir / "checkpoints" / "last.ckpt"
@@ -189,7 +185,6 @@ def demo_command(out: str | Path, overrides: list[str] | None = None) -> int:
     result = evaluate(module, dm, evaluator, cfg, out / "eval", evaluator_dm=edm,
                       checkpoint={"path": str(ckpt), "reason": "last (the demo scores its last checkpoint)"})
     print(_table_markdown(result))
-    from mospa.evaluation.behaviour import reaction_lines_from_eval
 
     reaction = reaction_lines_from_eval(result)
     for line in reaction:
@@ -200,7 +195,6 @@ def demo_command(out: str | Path, overrides: list[str] | None = None) -> int:
     print(f"   {time.perf_counter() - t:.1f} s")
 
     t = _step(7, "videos of two sample clips, and the report")
-    from mospa.media.report import build_report
 
     videos = render_sample_videos(kept, dm, out / "videos")
     for p in videos:
@@ -226,8 +220,6 @@ def demo_command(out: str | Path, overrides: list[str] | None = None) -> int:
 def world_reaction_lines(module, dm) -> list[str]:
     """The reaction with each test clip's source placed in the world and the loop closed by the
     model (`mospa.generation.world`: no ground-truth track given; the mirror gets the mirrored source)."""
-    from mospa.evaluation.behaviour import reaction_eval
-    from mospa.generation.world import Hops
 
     hops = Hops.from_cfg(module.cfg)
     r = reaction_eval(module, dm, ssl="world", hops=hops, seed=int(module.cfg.eval.seed))

@@ -20,17 +20,29 @@ Nothing here imports the rest of mospa beyond :mod:`mospa.utils`.
 
 from __future__ import annotations
 
+import csv
 import datetime as _dt
+import importlib
+import json
 import os
+import pickle
 import random
+import re
+import secrets
 import shutil
+import socket
 import subprocess
 import sys
+import tempfile
+import time
+import types
 import zipfile
+from importlib.metadata import version
 from pathlib import Path
 from typing import Any
 
-from omegaconf import DictConfig, OmegaConf
+import numpy as np
+from omegaconf import Container, DictConfig, OmegaConf
 
 RUN_DIR_ENV = "MOSPA_RUN_DIR"
 # What a run writes into its folder: any of these means the folder holds a run.
@@ -77,7 +89,6 @@ def git_commit() -> str:
 
 def mospa_version() -> str:
     try:
-        from importlib.metadata import version
 
         return version("mospa")
     except Exception:  # pragma: no cover - not installed as a package
@@ -191,7 +202,6 @@ class RunLock:
 
 
 def _read_lock(path: Path) -> dict:
-    import json
 
     try:
         data = json.loads(path.read_text())
@@ -215,8 +225,6 @@ def _pid_running(pid: int) -> bool:
 def lock_run_dir(run_dir: Path, command: str = "train") -> RunLock:
     """Take the run folder's lock for this process (a no-op lock in a DDP child, which shares its
     launcher's). Refuses a folder another running process holds. Use as ``with lock_run_dir(...):``."""
-    import json
-    import socket
 
     if is_child_process():
         return RunLock(None, False)
@@ -239,7 +247,6 @@ def lock_run_dir(run_dir: Path, command: str = "train") -> RunLock:
                 path.unlink(missing_ok=True)
                 continue
             if not owner:  # being written by its owner this instant, or damaged: look again
-                import time
 
                 time.sleep(0.2)
                 owner = _read_lock(path)
@@ -268,9 +275,8 @@ def read_checkpoint(path: str | Path, *, hint: str | None = None) -> dict:
     truncated, not a checkpoint, holding objects other than tensors and plain data (the refusal
     says how to convert a file you trust: ``mospa ckpt upgrade``), or from a newer mospa.
     ``hint`` replaces the default advice for a damaged file (e.g. a resume's own)."""
-    import pickle
 
-    import torch
+    import torch  # lazy: torch stays out of the light paths
 
     path = Path(path)
     hint = hint or "use another checkpoint or train again"
@@ -324,7 +330,6 @@ def _first_line(e: BaseException) -> str:
 
 def _unsafe_global(e: BaseException) -> str | None:
     """The class or function a refused pickle asked for, from torch's weights-only message."""
-    import re
 
     m = (re.search(r"but got <class '([\w.]+)'>", str(e)) or re.search(r"GLOBAL ([\w.]+)", str(e))
          or re.search(r"Unsupported global: ([\w.]+)", str(e)))
@@ -354,9 +359,8 @@ def upgrade_checkpoint(src: str | Path, dst: str | Path) -> Path:
     function, another class) is refused unopened. The result is written atomically and read back
     with :func:`read_checkpoint` before this returns; a checkpoint that already loads as data is
     copied as it is."""
-    import pickle
 
-    import torch
+    import torch  # lazy: torch stays out of the light paths
 
     src, dst = Path(src), Path(dst)
     if dst.exists() and src.resolve() == dst.resolve():
@@ -384,14 +388,12 @@ def upgrade_checkpoint(src: str | Path, dst: str | Path) -> Path:
 def _upgrade_pickle_module():
     """A ``pickle_module`` for ``torch.load`` whose unpickler resolves only torch's weights-only
     globals and :func:`_old_checkpoint_class` (every other global is an UnpicklingError)."""
-    import _compat_pickle
-    import pickle
-    import types
+    import _compat_pickle  # lazy: the restricted unpickler only
 
-    import torch
+    import torch  # lazy: torch stays out of the light paths
 
     try:
-        from torch._weights_only_unpickler import _get_allowed_globals
+        from torch._weights_only_unpickler import _get_allowed_globals  # lazy: torch stays out of the light paths
 
         allowed = dict(_get_allowed_globals())
     except ImportError:  # pragma: no cover - a torch without it: tensors still rebuild via torch._utils
@@ -427,7 +429,6 @@ def _old_checkpoint_class(name: str):
     Classes only (a function could be called with the file's arguments): OmegaConf's containers,
     nodes and metadata, Lightning's AttributeDict, numpy's array / scalar rebuilders and dtypes,
     OrderedDict, pathlib paths and typing.Any."""
-    import importlib
 
     module, _, attr = name.rpartition(".")
     module = module or "builtins"  # torch names builtins bare ("dict")
@@ -462,9 +463,7 @@ def _copy_atomic(src: Path, dst: Path) -> None:
 def _to_plain(obj: Any, where: str) -> Any:
     """Tensors, numbers, strings and containers as they are; OmegaConf containers and numpy
     values as plain Python; anything else refused (naming where it sits)."""
-    import numpy as np
-    import torch
-    from omegaconf import Container
+    import torch  # lazy: torch stays out of the light paths
 
     if obj is None or isinstance(obj, (bool, int, float, str, bytes, torch.Tensor, torch.Size, torch.dtype)):
         return obj
@@ -489,7 +488,7 @@ def _to_plain(obj: Any, where: str) -> Any:
 
 
 def _save_atomic(obj: Any, dst: Path) -> None:
-    import torch
+    import torch  # lazy: torch stays out of the light paths
 
     dst.parent.mkdir(parents=True, exist_ok=True)
     tmp = dst.with_name(dst.name + ".tmp")
@@ -508,7 +507,7 @@ def checkpoint_origin(ck: dict) -> str:
 
 
 def _checkpoint_stamp_class():
-    import lightning as L
+    import lightning as L  # lazy: lightning (about 1 s to import) only when a trainer is built
 
     class CheckpointStamp(L.Callback):
         """Records in every checkpoint which mospa wrote it (``checkpoint['mospa']``)."""
@@ -559,8 +558,7 @@ def resume_checkpoint(cfg: DictConfig, run_dir: Path) -> tuple[str | None, dict 
 def save_rng_state(checkpoint: dict) -> None:
     """Random states into a Lightning checkpoint, so a resumed run draws the same shuffles, noise
     and dropout (plain types and tensors only, so the checkpoint loads with weights_only=True)."""
-    import numpy as np
-    import torch
+    import torch  # lazy: torch stays out of the light paths
 
     kind, keys, pos, has_gauss, gauss = np.random.get_state()
     checkpoint["mospa_rng"] = {
@@ -573,8 +571,7 @@ def save_rng_state(checkpoint: dict) -> None:
 
 def restore_rng_state(checkpoint: dict) -> None:
     """The random states :func:`save_rng_state` put into ``checkpoint``, if any."""
-    import numpy as np
-    import torch
+    import torch  # lazy: torch stays out of the light paths
 
     rng = checkpoint.get("mospa_rng")
     if rng:
@@ -599,9 +596,10 @@ def trainer_kwargs(cfg: DictConfig) -> dict[str, Any]:
 def _resumable_csv_logger(run_dir: Path, keep_until_step: int | None):
     """A CSVLogger writing ``run_dir/metrics.csv`` that, on resume, keeps the rows logged up to
     the checkpoint (Lightning's own deletes the file) and appends after them."""
-    import csv
 
-    from lightning.pytorch.loggers import CSVLogger
+    from lightning.pytorch.loggers import (  # lazy: lightning (about 1 s to import) only when a trainer is built
+        CSVLogger,
+    )
 
     class ResumableCSVLogger(CSVLogger):
         @property
@@ -629,7 +627,9 @@ def _resumable_csv_logger(run_dir: Path, keep_until_step: int | None):
 
 def build_loggers(cfg: DictConfig, run_dir: Path, run_name: str, resume_step: int | None = None):
     """CSV (``run_dir/metrics.csv``) and wandb (offline by default, one id per run folder)."""
-    from lightning.pytorch.loggers import WandbLogger
+    from lightning.pytorch.loggers import (  # lazy: lightning (about 1 s to import) only when a trainer is built
+        WandbLogger,
+    )
 
     loggers = []
     if cfg.logger.csv.enabled:
@@ -642,7 +642,6 @@ def build_loggers(cfg: DictConfig, run_dir: Path, run_name: str, resume_step: in
         if id_file.is_file():
             run_id = id_file.read_text().strip()
         else:
-            import secrets
 
             run_id = secrets.token_hex(4)
             if not is_child_process():
@@ -666,8 +665,6 @@ def _import_wandb_with_temp_in(run_dir: Path) -> None:
     first time with Python's temp folder pointed at ``run_dir/.tmp``, they stay in the run
     folder, and the next run there (a resume) clears what a killed one left
     (:func:`_clear_stale_temp`)."""
-    import sys
-    import tempfile
 
     if "wandb" in sys.modules or is_child_process():
         return
@@ -676,8 +673,8 @@ def _import_wandb_with_temp_in(run_dir: Path) -> None:
     before = tempfile.tempdir
     tempfile.tempdir = str(tmp)
     try:
-        import wandb  # noqa: F401
-        import wandb.sdk.artifacts.artifact  # noqa: F401  (its folder is made at import too)
+        import wandb  # noqa: F401  # lazy: wandb (a slow import) only when a run logs to it
+        import wandb.sdk.artifacts.artifact  # noqa: F401  (its folder is made at import too)  # lazy: wandb (a slow import) only when a run logs to it
     except Exception:  # pragma: no cover - wandb's own import error surfaces in WandbLogger
         pass
     finally:
@@ -687,7 +684,6 @@ def _import_wandb_with_temp_in(run_dir: Path) -> None:
 def _clear_stale_temp(run_dir: Path) -> None:
     """Remove ``run_dir/.tmp`` left by a killed run (the lock is ours, so no other process uses
     it), unless this process's own wandb keeps its folders there."""
-    import sys
 
     tmp = run_dir / RUN_TEMP
     if not tmp.is_dir():
@@ -701,7 +697,7 @@ def _clear_stale_temp(run_dir: Path) -> None:
 def finish_wandb() -> None:
     """Close the wandb run, if one is open (in a ``finally``: never masks the real error)."""
     try:
-        import wandb
+        import wandb  # lazy: wandb (a slow import) only when a run logs to it
 
         if wandb.run is not None:
             wandb.finish()
@@ -710,7 +706,7 @@ def finish_wandb() -> None:
 
 
 def _epoch_summary_class():
-    import lightning as L
+    import lightning as L  # lazy: lightning (about 1 s to import) only when a trainer is built
 
     class EpochSummary(L.Callback):
         """Prints one line per epoch (train and val loss) when no terminal shows a bar."""
@@ -736,7 +732,9 @@ def progress_callbacks(cfg: DictConfig) -> list:
     """A live bar on a terminal; one line per epoch in logs and CI, where a bar is noise."""
     if not cfg.trainer.enable_progress_bar:
         return []
-    from lightning.pytorch.callbacks import RichProgressBar
+    from lightning.pytorch.callbacks import (  # lazy: lightning (about 1 s to import) only when a trainer is built
+        RichProgressBar,
+    )
 
     return [RichProgressBar(leave=True) if sys.stdout.isatty() else EpochSummary()]
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 import functools
 import os
 import pickle
+import sys
 import zipfile
 from typing import Any, Sequence
 
@@ -107,7 +108,7 @@ def _read_npz(path: str) -> dict[str, Any]:
 
 def _npz_member_has_objects(archive: zipfile.ZipFile, key: str) -> bool:
     """Whether an .npz member's header declares an object dtype (read without loading it)."""
-    from numpy.lib import format as npy_format
+    from numpy.lib import format as npy_format  # lazy: numpy's header reader, only to check an .npz member
 
     member = key + ".npy" if key + ".npy" in archive.namelist() else key
     with archive.open(member) as fh:
@@ -141,9 +142,9 @@ def _allowed_globals() -> dict[tuple[str, str], Any]:
     """What official SMPL/SMPL-X .pkl files refer to: numpy arrays, dtypes and scalars, scipy
     sparse matrices (under the module paths old and new scipy pickle them as)."""
     try:
-        from numpy._core import multiarray, numeric
+        from numpy._core import multiarray, numeric  # lazy: numpy's own pickled names, only for the SMPL .pkl allowlist
     except ImportError:  # numpy < 2
-        from numpy.core import multiarray, numeric  # type: ignore[no-redef]
+        from numpy.core import multiarray, numeric  # type: ignore[no-redef]  # lazy: the same on numpy < 2
     allowed: dict[tuple[str, str], Any] = {
         ("numpy", "ndarray"): np.ndarray,
         ("numpy", "dtype"): np.dtype,
@@ -176,7 +177,7 @@ class _ModelUnpickler(pickle.Unpickler):
         if key in self._allowed:
             return self._allowed[key]
         if key in _SPARSE_CLASSES:
-            import scipy.sparse
+            import scipy.sparse  # lazy: scipy only for the sparse matrices of SMPL .pkl files
 
             cls = getattr(scipy.sparse, name)
             self._allowed[key] = cls
@@ -200,7 +201,7 @@ class _ModelUnpickler(pickle.Unpickler):
     def _reconstructor(self, cls: Any, base: Any, state: Any) -> Any:
         """``copyreg._reconstructor`` (how protocol 0/1 pickles store an instance), for the
         admitted sparse matrix classes only, built empty as pickle's BUILD then fills them."""
-        import scipy.sparse
+        import scipy.sparse  # lazy: scipy only for the sparse matrices of SMPL .pkl files
 
         sparse_classes = {getattr(scipy.sparse, n) for _, n in _SPARSE_CLASSES}
         if cls not in sparse_classes or base is not object or state is not None:
@@ -215,8 +216,6 @@ class _ModelUnpickler(pickle.Unpickler):
 def _checked_sparse(path: str, key: str, value: Any) -> Any:
     """A sparse matrix from a pickle is only its parts set as attributes: rebuild it from them
     and check every index, so densifying it cannot read or write out of bounds."""
-    import sys
-
     sparse = sys.modules.get("scipy.sparse")
     if sparse is None or not sparse.issparse(value):
         return value

@@ -18,6 +18,7 @@ from typing import Any, Iterable
 
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
+from mospa.config import schema
 from mospa.config.compose import ConfigError
 
 _MISSING = object()
@@ -132,7 +133,6 @@ def _ears_hold_frames(cfg) -> None:
 
 
 def _eval_ssl_modes() -> tuple[str, ...]:
-    from mospa.config import schema  # the one list of accepted eval.ssl values, read at call time
 
     return tuple(schema.SSL_MODES)
 

@@ -18,8 +18,8 @@ from __future__ import annotations
 def __getattr__(name: str):
     if name.startswith("__"):
         raise AttributeError(name)
-    import importlib
-    import warnings
+    import importlib  # lazy: the old module's names are looked up only when asked for
+    import warnings  # lazy: warned only when an old name is used
 
     protocol = importlib.import_module("mospa.evaluation.protocol")
     if not hasattr(protocol, name):

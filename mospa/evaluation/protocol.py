@@ -34,16 +34,27 @@ dataset's ``ignore_list.txt`` was applied (the release applies none).
 
 from __future__ import annotations
 
+import csv
+import fcntl
+import hashlib
+import io
 import json
+import os
 import time
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 import torch
+from omegaconf import OmegaConf
 from torch import Tensor
 
+from mospa.config import compose, save_config
 from mospa.config.schema import SSL_MODES  # noqa: F401  (the one list of eval.ssl values)
+from mospa.data.audio import normalize_parts, recipe_options
+from mospa.data.datamodule import SAMDataModule, cache_dir
+from mospa.data.layout import SPLITS, read_id_list, split_file
+from mospa.data.motion import positions_from_vector
 from mospa.evaluation.behaviour import (  # noqa: F401  (HEARD_*, SSL_HANDS, heard_reaction_eval: re-exported)
     HEARD_APPROXIMATION,
     HEARD_SIDE_FOLDER,
@@ -55,7 +66,32 @@ from mospa.evaluation.behaviour import (  # noqa: F401  (HEARD_*, SSL_HANDS, hea
     stack_split,
     window_starts,
 )
+from mospa.evaluation.evaluator import check_compatible, load_evaluator, train_evaluator
+from mospa.evaluation.metrics import (
+    APD,
+    MPJPE,
+    PFC,
+    ApproachAgreement,
+    Diversity,
+    FacingError,
+    FootSkating,
+    FrechetDistance,
+    PenetrationFloating,
+    RPrecision,
+    SwapConsistency,
+    estimate_floor,
+)
+from mospa.evaluation.metrics.reaction import reaction_summary
+from mospa.evaluation.metrics.scoring import DESCRIPTIONS, check_scoring, scored_motion
+from mospa.evaluation.metrics.spatial import mirror_audio_features, mirror_ssl, ssl_to_world
+from mospa.evaluation.metrics.stats import mean_ci
+from mospa.generation.sample import load_checkpoint
+from mospa.generation.world import Hops, generate_world, world_sources
+from mospa.training.module import build_skeleton_for_losses
+from mospa.training.run import train
 from mospa.utils.errors import EvaluationError  # noqa: F401  (mospa.evaluation.protocol.EvaluationError)
+from mospa.utils.io import write_text_atomic
+from mospa.utils.progress import track
 
 LOWER_IS_BETTER = {"FID", "FID_pooled", "MPJPE", "MPJPE_root", "PA_MPJPE", "M_MPJPE", "foot_skating",
                    "foot_skating_inst", "PFC", "penetration_mm", "floating_mm", "facing_error_deg",
@@ -100,7 +136,6 @@ class MetricSuite:
 
     def __init__(self, cfg, evaluator, test: dict, source_world: Tensor, audio_emb: Tensor | None,
                  real_emb: Tensor | None, floor: float | None = None):
-        from mospa.data.motion import positions_from_vector
 
         self.cfg = cfg
         self.evaluator = evaluator
@@ -118,7 +153,6 @@ class MetricSuite:
     def seeded(self, motion_emb: Tensor | None, seed: int) -> dict[str, float]:
         """The metrics that draw with ``seed``: R-precision's pools and Diversity's pairs (none
         without an evaluator)."""
-        from mospa.evaluation.metrics import Diversity, RPrecision
 
         if self.evaluator is None:
             return {}
@@ -139,10 +173,6 @@ class MetricSuite:
     def fixed(self, motion: Tensor, motion_emb: Tensor | None = None) -> dict[str, float]:
         """Every metric that is a function of the motion alone (FID from its embedding, when
         there is an evaluator): the same for every draw of a row whose motion does not change."""
-        from mospa.data.motion import positions_from_vector
-        from mospa.evaluation.metrics import (
-            APD, MPJPE, PFC, ApproachAgreement, FacingError, FootSkating, FrechetDistance, PenetrationFloating,
-        )
 
         out: dict[str, float] = {}
         joints = positions_from_vector(motion.double())
@@ -184,7 +214,6 @@ class MetricSuite:
             out[k] = v
         # Does it turn toward the sound (mospa.evaluation.metrics.reaction): rates over the clips whose
         # ground truth turns by more than 20 degrees, and |turn| against the ground truth's.
-        from mospa.evaluation.metrics.reaction import reaction_summary
 
         if "ssl" in self.test:
             react = reaction_summary(joints, gt_joints, self.test["ssl"])
@@ -201,7 +230,6 @@ class MetricSuite:
 def floor_of(cfg, gt_joints: Tensor, floor: float | None = None) -> tuple[float, str]:
     """(floor height, how it was found): ``floor`` if given, else ``eval.floor``, else the
     ``eval.floor_percentile``-th percentile of the ground truth's per-frame lowest foot joint."""
-    from mospa.evaluation.metrics import estimate_floor
 
     e = cfg.eval
     if floor is None and e.get("floor") is not None:
@@ -214,7 +242,6 @@ def floor_of(cfg, gt_joints: Tensor, floor: float | None = None) -> tuple[float,
 
 def ignore_list_note(dm, data_cfg) -> str:
     """Whether the dataset's ignore list left sequences out (the release applies none)."""
-    from mospa.data.layout import SPLITS, read_id_list, split_file
 
     name = data_cfg.get("ignore_list")
     if not name:
@@ -247,7 +274,6 @@ def _checkpoint_text(info: dict | None) -> str:
 
 
 def summarize_repeats(per_repeat: list[dict[str, float]], level: float = 0.95) -> dict[str, dict[str, float]]:
-    from mospa.evaluation.metrics.stats import mean_ci
 
     keys = sorted({k for r in per_repeat for k in r})
     out = {}
@@ -295,10 +321,7 @@ def _table_markdown(result: dict) -> str:
 
 
 def _write_outputs(result: dict, out: Path) -> None:
-    import csv
-    import io
 
-    from mospa.utils.io import write_text_atomic
 
     out.mkdir(parents=True, exist_ok=True)
     write_text_atomic(out / "eval.json", json.dumps(result, indent=2))
@@ -319,8 +342,6 @@ def evaluator_datamodule(cfg, dm, evaluator):
     An ablation row that drops feature parts (no MFCC, no tempogram) is still scored by the
     one evaluator every row shares: its audio embedding is computed from the features that
     evaluator was trained on, the model sees its own."""
-    from mospa.data.audio import normalize_parts
-    from mospa.data.datamodule import SAMDataModule
 
     want = evaluator.meta.get("feature_parts")
     if not want or list(normalize_parts(want)) == list(normalize_parts(list(cfg.data.feature_parts))):
@@ -337,7 +358,6 @@ def _scoring_skeleton(module, cfg):
     sk = getattr(module, "skeleton", None)
     if sk is not None:
         return sk
-    from mospa.training.module import build_skeleton_for_losses
 
     return build_skeleton_for_losses(cfg.body)
 
@@ -364,9 +384,6 @@ def evaluate(module, dm, evaluator, cfg, out: Path, progress: bool = True, evalu
     ``evaluator_dm`` (default ``dm``) supplies the audio features the evaluator embeds.
     ``checkpoint``: the scored checkpoint, a path or ``{"path", "reason", ...}``, recorded in the
     table."""
-    from mospa.evaluation.metrics import SwapConsistency
-    from mospa.evaluation.metrics.scoring import DESCRIPTIONS, check_scoring, scored_motion
-    from mospa.evaluation.metrics.spatial import mirror_audio_features, mirror_ssl, ssl_to_world
 
     e = cfg.eval
     scoring = check_scoring(e.get("scoring", "fk"))
@@ -393,11 +410,9 @@ def evaluate(module, dm, evaluator, cfg, out: Path, progress: bool = True, evalu
                               f"heard: the mono source heard through the generated head)")
     hops = moving = heard = None
     if ssl_mode in ("world", "heard"):
-        from mospa.generation.world import Hops
 
         hops = Hops.from_cfg(cfg)
     if ssl_mode == "world":
-        from mospa.generation.world import world_sources
 
         test["source_world"], moving = world_sources(test["ssl"], test["motion"], float(e.get("static_tolerance", 0.05)))
     if ssl_mode == "heard":
@@ -433,7 +448,6 @@ def evaluate(module, dm, evaluator, cfg, out: Path, progress: bool = True, evalu
                                                 sampler=sampler, generator=gen, renderer=heard["renderer"],
                                                 batch_size=e.batch_size))
         if ssl_mode == "world":
-            from mospa.generation.world import generate_world
 
             m, _ = generate_world(module, batch["audio"], batch["source_world"], batch["genre"], hops=hops, steps=steps,
                                   guidance=guidance, sampler=sampler, generator=gen)
@@ -447,7 +461,6 @@ def evaluate(module, dm, evaluator, cfg, out: Path, progress: bool = True, evalu
     mean_pose = score(mean_frame.expand(1, test["motion"].shape[1], -1)).expand(n, -1, -1).clone()
     iterator = range(int(e.repeats))
     if progress:
-        from mospa.utils.progress import track
 
         iterator = track(iterator, description=f"evaluating ({e.repeats} repeats)")
     swap = None
@@ -479,12 +492,10 @@ def evaluate(module, dm, evaluator, cfg, out: Path, progress: bool = True, evalu
             g2 = torch.Generator().manual_seed(seed)
             flipped = _batched(lambda b: generate(b, g2), mirrored, e.batch_size)
             timings["sampling"] += time.perf_counter() - t0
-            from mospa.data.motion import positions_from_vector
 
             sc = SwapConsistency()
             sc.update(positions_from_vector(motion.double()), positions_from_vector(flipped.double()))
             swap = _scalar_dict(sc.compute())
-            from mospa.evaluation.metrics.reaction import reaction_summary
 
             swap["swap_mirror"] = reaction_summary(
                 positions_from_vector(motion.double()), positions_from_vector(test["motion"].double()), test["ssl"],
@@ -507,7 +518,6 @@ def evaluate(module, dm, evaluator, cfg, out: Path, progress: bool = True, evalu
         idx = torch.randint(0, n, (n,), generator=g)
         row = {**real_fixed, **suite.seeded(real_emb, seed)}
         if evaluator is not None:  # FID of a bootstrap resample against the test set
-            from mospa.evaluation.metrics import FrechetDistance
 
             fid = FrechetDistance(real_emb.shape[1])
             fid.update(real_emb, real=True)
@@ -529,7 +539,6 @@ def evaluate(module, dm, evaluator, cfg, out: Path, progress: bool = True, evalu
         metrics = summarize_repeats(rows[name])
         if name == "model":
             if pooled_emb and evaluator is not None:
-                from mospa.evaluation.metrics import FrechetDistance
 
                 fid = FrechetDistance(real_emb.shape[1])
                 fid.update(real_emb, real=True)
@@ -580,7 +589,7 @@ def evaluate(module, dm, evaluator, cfg, out: Path, progress: bool = True, evalu
 
 def _log_wandb_table(result: dict) -> None:
     try:
-        import wandb
+        import wandb  # lazy: wandb (a slow import) only when a run logs to it
     except ImportError:  # pragma: no cover
         return
     if wandb.run is None:
@@ -598,11 +607,7 @@ def _log_wandb_table(result: dict) -> None:
 
 def eval_command(ckpt: str, evaluator_path: str | None, repeats: int | None, out: str, overrides: list[str]) -> int:
     """``mospa eval --ckpt C [--evaluator E] [--repeats R] --out DIR [key=value ...]``."""
-    from omegaconf import OmegaConf
 
-    from mospa.config import compose, save_config
-    from mospa.data.datamodule import SAMDataModule
-    from mospa.generation.sample import load_checkpoint
 
     # The checkpoint's config, with this command's overrides (data.root, eval.*) on top; the body
     # model file only ever from this command's own config (never one a checkpoint names).
@@ -623,7 +628,6 @@ def eval_command(ckpt: str, evaluator_path: str | None, repeats: int | None, out
     evaluator = edm = None
     path = evaluator_path or cfg.evaluator.path
     if path:
-        from mospa.evaluation.evaluator import check_compatible, load_evaluator
 
         evaluator = load_evaluator(path)
         edm = evaluator_datamodule(cfg, dm, evaluator)
@@ -643,11 +647,8 @@ def eval_command(ckpt: str, evaluator_path: str | None, repeats: int | None, out
 def evaluator_cache_key(cfg) -> str:
     """The cached evaluator's key beside the dataset fingerprint: its config, the feature parts
     and, when not the default, the feature recipe (the causal recipe is other features)."""
-    import hashlib
 
-    from omegaconf import OmegaConf
 
-    from mospa.data.audio import recipe_options
 
     spec = {"ev": OmegaConf.to_container(cfg.evaluator), "parts": list(cfg.data.feature_parts)}
     options = recipe_options(cfg.data)
@@ -660,16 +661,13 @@ def ensure_evaluator(cfg, dm):
     """``evaluator.path`` if set; otherwise an evaluator for this data and evaluator config,
     trained once and cached under ``<feature cache>/evaluators/`` (a lock file keeps parallel
     sweep workers from training it twice)."""
-    import fcntl
 
-    from mospa.evaluation.evaluator import check_compatible, load_evaluator, train_evaluator
 
     if cfg.evaluator.path:
         ev = load_evaluator(cfg.evaluator.path)
         edm = evaluator_datamodule(cfg, dm, ev)
         check_compatible(ev, edm)
         return ev, edm
-    from mospa.data.datamodule import cache_dir
 
     key = evaluator_cache_key(cfg)
     folder = cache_dir(cfg.data) / "evaluators" / f"{dm.fingerprint}-{key}"
@@ -682,7 +680,6 @@ def ensure_evaluator(cfg, dm):
             ev_cfg.run.dir = str(folder)
             ev_cfg.train.resume = "last"
             ev_cfg.logger.wandb.enabled = False
-            import os
 
             saved = os.environ.pop("MOSPA_RUN_DIR", None)
             try:
@@ -713,10 +710,6 @@ def scored_checkpoint(run_dir: Path, rule: str, monitor: str) -> tuple[Path, str
 
 def run_command(overrides: list[str]) -> int:
     """``mospa run``: train, then evaluate the checkpoint ``run.score_checkpoint`` names into run.dir."""
-    from mospa.config import compose
-    from mospa.data.datamodule import SAMDataModule
-    from mospa.generation.sample import load_checkpoint
-    from mospa.training.run import train
 
     cfg = compose(overrides)
     if cfg.run.score_checkpoint not in SCORE_CHECKPOINTS:
@@ -755,7 +748,7 @@ def _reopen_wandb(cfg, run_dir: Path):
     id_file = run_dir / "wandb_id.txt"
     if not w.enabled or w.mode == "disabled" or not id_file.is_file():
         return None
-    import wandb
+    import wandb  # lazy: wandb (a slow import) only when a run logs to it
 
     return wandb.init(id=id_file.read_text().strip(), resume="allow", dir=str(run_dir), mode=w.mode,
                       project=w.project, entity=w.entity, group=w.group)

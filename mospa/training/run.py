@@ -8,15 +8,34 @@ the next run of a sweep.
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 from omegaconf import DictConfig
 
+from mospa.config import save_config
+from mospa.config.validate import check_config
+from mospa.data.audio import feature_dims
+from mospa.data.datamodule import SAMDataModule, ensure_synthetic, train_motion_windows
+from mospa.media.callback import MediaCallback
 from mospa.runs import (
-    CheckpointStamp, TrainingError, build_loggers, claim_run_dir, finish_wandb, git_commit, is_child_process,
-    lock_run_dir, open_run_dir, progress_callbacks, read_checkpoint, resolve_run_dir, resume_checkpoint,
+    CheckpointStamp,
+    TrainingError,
+    build_loggers,
+    claim_run_dir,
+    finish_wandb,
+    git_commit,
+    is_child_process,
+    lock_run_dir,
+    open_run_dir,
+    progress_callbacks,
+    read_checkpoint,
+    resolve_run_dir,
+    resume_checkpoint,
     trainer_kwargs,
 )
+from mospa.training.registry import build_module
+from mospa.utils.io import write_text_atomic
 
 __all__ = ["TrainingError", "build_callbacks", "check_checkpoint_compatible", "train"]
 
@@ -48,7 +67,10 @@ def check_checkpoint_compatible(ckpt_path: str, cfg: DictConfig, audio_dim: int,
 
 
 def build_callbacks(cfg: DictConfig, run_dir: Path) -> list:
-    from lightning.pytorch.callbacks import LearningRateMonitor, ModelCheckpoint
+    from lightning.pytorch.callbacks import (  # lazy: lightning (about 1 s to import) only when a trainer is built
+        LearningRateMonitor,
+        ModelCheckpoint,
+    )
 
     cbs: list = [
         ModelCheckpoint(
@@ -67,7 +89,6 @@ def build_callbacks(cfg: DictConfig, run_dir: Path) -> list:
     ]
     if int(cfg.train.get("media_every_n_epochs") or 0) > 0:
         # Videos of a few fixed validation clips, in run_dir/media/ and in wandb (off by default).
-        from mospa.media.callback import MediaCallback
 
         cbs.append(MediaCallback.from_config(cfg, run_dir))
     return cbs
@@ -79,7 +100,6 @@ def train(cfg: DictConfig, datamodule=None, callbacks: list | None = None) -> Pa
     Everything that can refuse the run (a used run folder, bad data, a checkpoint that does not
     fit) is checked before the run folder is made or changed; the folder is locked for this
     process for the whole run (:func:`mospa.runs.lock_run_dir`)."""
-    from mospa.config.validate import check_config
 
     check_config(cfg)  # value ranges, before anything is read or written
     run_dir = resolve_run_dir(cfg)
@@ -88,15 +108,10 @@ def train(cfg: DictConfig, datamodule=None, callbacks: list | None = None) -> Pa
 
 
 def _train(cfg: DictConfig, run_dir: Path, datamodule, callbacks) -> Path:
-    import json
 
-    import lightning as L
-    import torch
+    import lightning as L  # lazy: lightning (about 1 s to import) only when a trainer is built
+    import torch  # lazy: torch stays out of the light paths
 
-    from mospa.config import save_config
-    from mospa.data.audio import feature_dims
-    from mospa.data.datamodule import SAMDataModule, ensure_synthetic, train_motion_windows
-    from mospa.training.registry import build_module
 
     overwrite = claim_run_dir(cfg, run_dir)
     # The checkpoint to resume is read (as data) and checked before the data is touched.
@@ -169,7 +184,6 @@ def _train(cfg: DictConfig, run_dir: Path, datamodule, callbacks) -> Path:
                 "resumed_from": ckpt,
                 "world_size": trainer.world_size,
             }
-            from mospa.utils.io import write_text_atomic
 
             write_text_atomic(run_dir / "run.json", json.dumps(info, indent=2))
         # weights_only: Lightning's own load of the resumed file is a safe one too.

@@ -12,7 +12,14 @@ def track(items: Iterable[T], description: str = "working", total: int | None = 
     if os.environ.get("MOSPA_QUIET"):
         yield from items
         return
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+    from rich.progress import (  # lazy: rich only for the tables printed
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
 
     if total is None:
         try:

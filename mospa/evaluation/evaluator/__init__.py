@@ -15,7 +15,7 @@ from mospa.evaluation.evaluator.model import (
 
 def train_evaluator(cfg, datamodule=None, callbacks=None):
     """See :func:`mospa.evaluation.evaluator.train.train_evaluator`."""
-    from mospa.evaluation.evaluator.train import train_evaluator as _train
+    from mospa.evaluation.evaluator.train import train_evaluator as _train  # lazy: the trainer imports lightning; the package itself stays light for loading an evaluator
 
     return _train(cfg, datamodule=datamodule, callbacks=callbacks)
 

@@ -31,10 +31,17 @@ import torch.nn.functional as F
 from omegaconf import DictConfig, OmegaConf
 from torch import Tensor
 
+from mospa.data.audio import RECIPE_VERSION, normalize_parts, recipe_options
 from mospa.evaluation.evaluator.encoders import (
-    AudioEncoder, MotionEncoder, build_encoders, contrastive_loss, encoder_config, pairwise_distances,
+    AudioEncoder,
+    MotionEncoder,
+    build_encoders,
+    contrastive_loss,
+    encoder_config,
+    pairwise_distances,
 )
 from mospa.runs import TrainingError, restore_rng_state, save_rng_state
+from mospa.utils.io import atomic_path
 
 FORMAT = "mospa-evaluator"
 FORMAT_VERSION = 1
@@ -219,7 +226,6 @@ class Evaluator:
 # ---------------------------------------------------------------- the evaluator file
 def save_evaluator(path: str | Path, audio: AudioEncoder, motion: MotionEncoder, meta: Mapping[str, Any]) -> Path:
     """Write the evaluator file atomically (plain types and tensors: loads with weights_only)."""
-    from mospa.utils.io import atomic_path
 
     path = Path(path)
     payload = {
@@ -290,7 +296,6 @@ _WHAT = {
 
 def data_meta(datamodule) -> dict[str, Any]:
     """The :data:`COMPAT_KEYS` of a :class:`~mospa.data.datamodule.SAMDataModule` as it is now."""
-    from mospa.data.audio import RECIPE_VERSION, normalize_parts, recipe_options
 
     c = datamodule.data_cfg
     options = recipe_options(c)
@@ -312,7 +317,6 @@ def _normalised(key: str, value: Any) -> Any:
     if key == "causal_features":  # evaluators from before the option: the default recipe
         return bool(value)
     if key == "feature_parts" and value is not None:
-        from mospa.data.audio import normalize_parts
 
         try:
             return list(normalize_parts(list(value)))

@@ -28,15 +28,32 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 from omegaconf import DictConfig, OmegaConf
 from torch.utils.data import ConcatDataset, DataLoader, Dataset, Subset
 
+from mospa.config import save_config
+from mospa.config.validate import check_config
+from mospa.data.datamodule import SAMDataModule
+from mospa.evaluation.evaluator.encoders import encoder_config
 from mospa.evaluation.evaluator.model import PROTOCOLS, RELEASE_WARNING, EvaluatorModule, data_meta, save_evaluator
 from mospa.runs import (
-    CheckpointStamp, TrainingError, build_loggers, claim_run_dir, finish_wandb, git_commit, is_child_process,
-    lock_run_dir, open_run_dir, progress_callbacks, read_checkpoint, resolve_run_dir, resume_checkpoint,
+    CheckpointStamp,
+    TrainingError,
+    build_loggers,
+    claim_run_dir,
+    finish_wandb,
+    git_commit,
+    is_child_process,
+    lock_run_dir,
+    open_run_dir,
+    progress_callbacks,
+    read_checkpoint,
+    resolve_run_dir,
+    resume_checkpoint,
     trainer_kwargs,
 )
+from mospa.utils.io import write_text_atomic
 
 EVALUATOR_FILE = "evaluator.ckpt"
 # evaluator.* settings of how it was trained, recorded in meta["training"].
@@ -105,7 +122,6 @@ def audio_stats(datasets: dict[str, Any], splits: tuple[str, ...], exclude: set[
 
 def evaluator_meta(cfg: DictConfig, dm, info: dict[str, Any]) -> dict[str, Any]:
     """What the saved evaluator records (plain values only)."""
-    from mospa.evaluation.evaluator.encoders import encoder_config
 
     ev = OmegaConf.to_container(cfg.evaluator, resolve=True)
     assert isinstance(ev, dict)
@@ -174,7 +190,9 @@ def _loader(ds: Dataset, batch: int, shuffle: bool, workers: int) -> DataLoader:
 
 
 def _callbacks(cfg: DictConfig, run_dir: Path) -> list:
-    from lightning.pytorch.callbacks import ModelCheckpoint
+    from lightning.pytorch.callbacks import (  # lazy: lightning (about 1 s to import) only when a trainer is built
+        ModelCheckpoint,
+    )
 
     return [ModelCheckpoint(
         dirpath=str(run_dir / "checkpoints"), filename="epoch-{epoch:04d}", save_top_k=0, save_last=True,
@@ -184,7 +202,6 @@ def _callbacks(cfg: DictConfig, run_dir: Path) -> list:
 
 def train_evaluator(cfg: DictConfig, datamodule=None, callbacks: list | None = None) -> Path:
     """Train the evaluator as configured; returns (and prints) the path of ``evaluator.ckpt``."""
-    from mospa.config.validate import check_config
 
     check_config(cfg)  # value ranges, before anything is read or written
     _check_settings(cfg)
@@ -197,11 +214,8 @@ def train_evaluator(cfg: DictConfig, datamodule=None, callbacks: list | None = N
 
 
 def _train_evaluator(cfg: DictConfig, run_dir: Path, datamodule, callbacks) -> Path:
-    import lightning as L
-    import torch
+    import lightning as L  # lazy: lightning (about 1 s to import) only when a trainer is built
 
-    from mospa.config import save_config
-    from mospa.data.datamodule import SAMDataModule
 
     ev = cfg.evaluator
     splits = protocol_splits(ev.protocol)
@@ -267,7 +281,6 @@ def _train_evaluator(cfg: DictConfig, run_dir: Path, datamodule, callbacks) -> P
     out = run_dir / EVALUATOR_FILE
     try:
         if trainer.is_global_zero:
-            from mospa.utils.io import write_text_atomic
 
             run_info = {
                 "command": "train-evaluator", "git_commit": meta["git_commit"], "protocol": meta["protocol"],
