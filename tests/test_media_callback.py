@@ -221,9 +221,9 @@ def fake_render(monkeypatch):
         Path(out).write_bytes(b"fake mp4")
         return Path(out)
 
-    import mospa.media.render
+    import mospa.media.callback
 
-    monkeypatch.setattr(mospa.media.render, "render_clip", render_clip)
+    monkeypatch.setattr(mospa.media.callback, "render_clip", render_clip)  # where the callback uses it
     return calls
 
 
@@ -289,13 +289,13 @@ def test_schedule_every_n_epochs_and_the_last():
 
 
 def test_a_failed_render_warns_and_training_goes_on(tmp_path, monkeypatch):
-    import mospa.media.render
+    import mospa.media.callback
     from mospa.media import MediaError
 
     def broken(*a, **k):
         raise MediaError("ffmpeg is on holiday")
 
-    monkeypatch.setattr(mospa.media.render, "render_clip", broken)
+    monkeypatch.setattr(mospa.media.callback, "render_clip", broken)
     cb = MediaCallback(tmp_path, every_n_epochs=1, clips=1, verbose=False)
     with warnings.catch_warnings(record=True) as w:
         warnings.simplefilter("always")

@@ -31,6 +31,14 @@ import lightning as L
 import numpy as np
 import torch
 
+from mospa.config.schema import GENRES
+from mospa.data.audio import SAMPLE_RATE, load_ears
+from mospa.data.layout import index_dataset
+from mospa.data.motion import positions_from_vector
+from mospa.evaluation.metrics.spatial import ssl_to_world
+from mospa.media.render import render_clip
+from mospa.utils.io import write_text_atomic
+
 MEDIA_KEY = "media/val_clip"
 CAPTIONS_FILE = "captions.json"
 
@@ -85,9 +93,6 @@ def clip_arrays(pred: torch.Tensor, gt: torch.Tensor, ssl: torch.Tensor) -> list
     """Generated (B, T, 300) and ground-truth (B, T, 300) motion in metres plus local SSL
     (B, T, 3) -> per clip ``joints`` (T, 25, 3), ``gt_joints`` (T, 25, 3) and ``source_world``
     (T, 3) placed by the ground-truth root."""
-    from mospa.data.motion import positions_from_vector
-    from mospa.evaluation.metrics.spatial import ssl_to_world
-
     pred = pred.detach().float().cpu()
     gt = gt.detach().float().cpu()
     src = ssl_to_world(ssl.detach().double().cpu(), gt.double())
@@ -109,9 +114,6 @@ def window_audio(dm, clip_id: str | None, start: int, frames: int) -> tuple[np.n
     if dm is None or data_cfg is None or clip_id is None:
         return None
     try:
-        from mospa.data.audio import SAMPLE_RATE, load_ears
-        from mospa.data.layout import index_dataset
-
         index = index_dataset(dm.root, data_cfg.genre_map, data_cfg.ignore_list)
         seq = next((s for split in index.values() for s in split if s.id == clip_id), None)
         if seq is None:
@@ -194,8 +196,6 @@ class MediaCallback(L.Callback):
         return self._sound[i]
 
     def _caption(self, batch: Mapping[str, Any], i: int, epoch: int) -> str:
-        from mospa.config.schema import GENRES
-
         cid = str(batch["id"][i]) if "id" in batch else str(i)
         g = int(batch["genre"][i]) if "genre" in batch else -1
         genre = GENRES[g] if 0 <= g < len(GENRES) else "?"
@@ -222,9 +222,6 @@ class MediaCallback(L.Callback):
         return pred, gt
 
     def render_epoch(self, trainer, pl_module) -> list[Path]:
-        from mospa.media.render import render_clip
-        from mospa.utils.io import write_text_atomic
-
         batch = self._clips(trainer)
         if batch is None:
             return []
@@ -260,13 +257,13 @@ class MediaCallback(L.Callback):
     def log_wandb(self, trainer, paths: Sequence[Path], captions: Sequence[str]) -> bool:
         """Log the videos through the trainer's WandbLogger, if it has one; True when logged."""
         try:
-            from lightning.pytorch.loggers import WandbLogger
+            from lightning.pytorch.loggers import WandbLogger  # lazy: guarded, a lightning without it still renders
         except ImportError:  # pragma: no cover
             return False
         loggers = [lg for lg in (getattr(trainer, "loggers", None) or []) if isinstance(lg, WandbLogger)]
         if not loggers or not paths:
             return False
-        import wandb
+        import wandb  # lazy: wandb is slow to import and only needed when a WandbLogger is in use
 
         exp = loggers[0].experiment
         row: dict[str, Any] = {f"{self.key}_{i}": wandb.Video(str(p), caption=c)

@@ -47,11 +47,15 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
 from mospa.body.joints import JOINT_NAMES, NUM_JOINTS, NUM_SMPLX_JOINTS, PARENTS
-from mospa.media import MediaError
+from mospa.body.rotations import matrix_to_axis_angle
+from mospa.body.skeleton import Skeleton
+from mospa.media import FPS, MediaError
+from mospa.media.encoding import atomic_output
+from mospa.media.motion_file import load_motion_file
 
-FPS = 30
 # Euler order per joint (intrinsic, as the CHANNELS line lists it). The middle angle is the one
 # confined to [-90, 90] deg, so it is the axis each joint turns least about: the root turns
 # freely about Y (heading) and the arms bend about Y and Z, so they keep X (twist along the
@@ -159,10 +163,6 @@ def _fmt(values: np.ndarray) -> str:
 # ---------------------------------------------------------------------- BVH
 def bvh_text(rotmats: np.ndarray, trans: np.ndarray, skeleton=None, fps: int = FPS, units: str = "m") -> str:
     """The BVH file (see the module doc) of local rotations (T, 25, 3, 3) and trans (T, 3)."""
-    import torch
-
-    from mospa.body.skeleton import Skeleton
-
     if units not in UNITS:
         raise MediaError(f"BVH units must be one of {', '.join(UNITS)}, got {units!r}")
     scale = UNITS[units]
@@ -208,8 +208,6 @@ def bvh_text(rotmats: np.ndarray, trans: np.ndarray, skeleton=None, fps: int = F
 def export_bvh(rotmats: np.ndarray, trans: np.ndarray, out: str | os.PathLike, *, skeleton=None,
                fps: int = FPS, units: str = "m") -> Path:
     """Write local rotations (T, 25, 3, 3) + trans (T, 3) as a BVH file; returns ``out``."""
-    from mospa.media.render import atomic_output
-
     out = Path(out)
     r, t = _check_rotations(rotmats, trans, out)
     text = bvh_text(r, t, skeleton, fps=fps, units=units)
@@ -227,11 +225,6 @@ def export_smplx(rotmats: np.ndarray, trans: np.ndarray, out: str | os.PathLike,
     rotmats (T, 25, 3, 3) local rotations, trans (T, 3); hand_poses (T, 30, 3) axis-angle of
     SMPL-X joints 25..54 (zero when None).
     """
-    import torch
-
-    from mospa.body.rotations import matrix_to_axis_angle
-    from mospa.media.render import atomic_output
-
     out = Path(out)
     r, t = _check_rotations(rotmats, trans, out)
     frames = len(r)
@@ -296,8 +289,6 @@ def json_document(joints: np.ndarray, fps: int = FPS, source_world: np.ndarray |
 def export_json(joints: np.ndarray, out: str | os.PathLike, *, fps: int = FPS,
                 source_world: np.ndarray | None = None, decimals: int = JSON_DECIMALS) -> Path:
     """Write joint positions (T, 25, 3) (and the source) as JSON for web viewers."""
-    from mospa.media.render import atomic_output
-
     out = Path(out)
     try:
         doc = json_document(joints, fps=fps, source_world=source_world, decimals=decimals)
@@ -313,8 +304,6 @@ def export_motion(input: str | os.PathLike, out: str | os.PathLike, fmt: str, *,
                   smplx_model: str | os.PathLike | None = None, src_fps: float | None = None,
                   units: str = "m", decimals: int = JSON_DECIMALS) -> Path:
     """Read any motion file (:func:`mospa.media.load_motion_file`) and export it as ``fmt``."""
-    from mospa.media.render import load_motion_file
-
     if fmt not in FORMATS:
         raise MediaError(f"unknown export format {fmt!r}; choose one of {', '.join(FORMATS)}")
     if fmt == "bvh" and units not in UNITS:

@@ -1,6 +1,10 @@
-"""Pictures of motion: skeleton frames with the sound source marked.
+"""Still previews of motion: a row of skeleton frames with the sound source marked.
 
-Drawn with matplotlib (Agg), no display needed. Bones come from :data:`mospa.body.joints.PARENTS`.
+Owns the still figure (:func:`preview_figure`, :func:`save_preview`: a few frames on 3-D axes,
+each with the source as a star and the root path) and :func:`source_to_world`, the local-SSL
+convention in reverse. The skeleton itself is drawn as in the videos, by
+:func:`mospa.media.drawing.draw_skeleton` (re-exported here). Drawn with matplotlib (Agg), no
+display needed; matplotlib is imported only when a figure is made.
 """
 
 from __future__ import annotations
@@ -10,11 +14,9 @@ from typing import Sequence
 
 import numpy as np
 
-from mospa.body.joints import PARENTS
 from mospa.body import source_frame
-
-_LEFT = {1, 4, 7, 10, 13, 16, 18, 20, 23}
-_RIGHT = {2, 5, 8, 11, 14, 17, 19, 21, 24}
+from mospa.media.drawing import draw_skeleton
+from mospa.utils.io import atomic_path
 
 
 def source_to_world(ssl_local: np.ndarray, root_rot: np.ndarray, root_pos: np.ndarray) -> np.ndarray:
@@ -22,25 +24,12 @@ def source_to_world(ssl_local: np.ndarray, root_rot: np.ndarray, root_pos: np.nd
     return source_frame.to_world(ssl_local, root_rot, root_pos)
 
 
-def _bone_colour(j: int) -> str:
-    return "tab:blue" if j in _LEFT else "tab:red" if j in _RIGHT else "0.25"
-
-
-def draw_skeleton(ax, joints: np.ndarray, alpha: float = 1.0, lw: float = 2.0) -> None:
-    """One pose (25, 3) on a 3-D axis, plotted as (x, z, y) so that Y is up on screen."""
-    for j, p in enumerate(PARENTS):
-        if p < 0:
-            continue
-        a, b = joints[p], joints[j]
-        ax.plot([a[0], b[0]], [a[2], b[2]], [a[1], b[1]], color=_bone_colour(j), alpha=alpha, lw=lw)
-
-
 def preview_figure(joints: np.ndarray, source_world: np.ndarray, title: str, frames: Sequence[int] | None = None):
     """A row of 3-D views of a few frames, each with the source as a star and the root path."""
-    import matplotlib
+    import matplotlib  # lazy: matplotlib only when a figure is made
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # lazy: matplotlib, after choosing the Agg backend
 
     T = len(joints)
     frames = list(frames) if frames is not None else [int(i) for i in np.linspace(0, T - 1, 5)]
@@ -67,12 +56,14 @@ def preview_figure(joints: np.ndarray, source_world: np.ndarray, title: str, fra
 
 def save_preview(path: str | Path, joints: np.ndarray, source_world: np.ndarray, title: str,
                  frames: Sequence[int] | None = None) -> Path:
-    import matplotlib.pyplot as plt
-
-    from mospa.utils.io import atomic_path
+    """:func:`preview_figure` saved as a PNG at ``path`` (atomically); returns ``path``."""
+    import matplotlib.pyplot as plt  # lazy: matplotlib only when a figure is made
 
     fig = preview_figure(joints, source_world, title, frames)
     with atomic_path(path, suffix=".png") as tmp:
         fig.savefig(tmp, dpi=80)
     plt.close(fig)
     return Path(path)
+
+
+__all__ = ["draw_skeleton", "preview_figure", "save_preview", "source_to_world"]

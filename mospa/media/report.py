@@ -36,11 +36,17 @@ import html
 import io
 import json
 import math
+import os
 import re
 import sys
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable, Sequence
+
+from mospa.sweeps.spec import format_value
+from mospa.sweeps.summary import make_report
+from mospa.utils.io import write_text_atomic
 
 VIDEO_TYPES = {".mp4": "video/mp4", ".m4v": "video/mp4", ".webm": "video/webm", ".ogv": "video/ogg"}
 IMAGE_TYPES = {".gif": "image/gif", ".png": "image/png", ".jpg": "image/jpeg", ".jpeg": "image/jpeg",
@@ -214,10 +220,10 @@ def _png(fig) -> bytes:
 
 
 def _pyplot():
-    import matplotlib
+    import matplotlib  # lazy: matplotlib only when the page has plots
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # lazy: matplotlib, after choosing the Agg backend
 
     return plt
 
@@ -475,9 +481,6 @@ def _run_sections(page: Page, d: Path, evals: Sequence[Path]) -> None:
 
 
 def _sweep_sections(page: Page, d: Path, evals: Sequence[Path]) -> None:
-    from mospa.sweeps.summary import make_report
-    from mospa.sweeps.spec import format_value
-
     rep = make_report(d)
     n_ok = sum(e.ok for e in rep.entries)
     body = [f"<p>{n_ok} of {len(rep.entries)} runs have results. Each cell is mean ± 95% CI of the model's "
@@ -592,8 +595,6 @@ def build_report(path: str | Path, out: str | Path | None = None, *, media: Sequ
                  evals: Sequence[str | Path] = (), title: str | None = None, max_media: int = 24) -> Path:
     """Write the report of a run, sweep or eval folder to ``out`` (default ``DIR/report.html``),
     atomically; returns its path."""
-    from mospa.utils.io import write_text_atomic
-
     d = Path(path).resolve()
     kind = folder_kind(d)
     extra_media = [Path(m) for m in media]
@@ -633,8 +634,6 @@ def build_report(path: str | Path, out: str | Path | None = None, *, media: Sequ
 
 def _readable(path: Path) -> None:
     """The temporary file behind an atomic write is private (0600); a report is for sharing."""
-    import os
-
     mask = os.umask(0)
     os.umask(mask)
     try:
@@ -646,8 +645,6 @@ def _readable(path: Path) -> None:
 def report_command(path: str | Path, out: str | Path | None = None, media: Sequence[str] = (),
                    evals: Sequence[str] = (), title: str | None = None, max_media: int = 24) -> int:
     """``mospa report``: 0 when written; :class:`ReportError` (the CLI prints it) otherwise."""
-    import time
-
     t = time.perf_counter()
     p = build_report(path, out, media=media, evals=evals, title=title, max_media=max_media)
     size = p.stat().st_size / 1e6

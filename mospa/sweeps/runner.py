@@ -22,8 +22,10 @@ not part of the run ids, so the same sweep keeps its ids on every machine.
 
 from __future__ import annotations
 
+import csv
 import datetime as _dt
 import json
+import math
 import os
 import re
 import signal
@@ -37,8 +39,11 @@ from pathlib import Path
 from queue import Empty, Queue
 from typing import Any, Sequence
 
+import yaml
+
 from mospa.sweeps.spec import (Run, Sweep, SweepError, expand, format_value, load, metric_name, parse_shard,
                                shard as take_shard)
+from mospa.utils.io import write_text_atomic
 
 DEFAULT_OUT = "runs/sweeps"
 DEFAULT_RETRIES = 1
@@ -63,8 +68,6 @@ def _now() -> str:
 
 
 def _write_json(path: Path, data: Any) -> None:
-    from mospa.utils.io import write_text_atomic
-
     write_text_atomic(path, json.dumps(data, indent=2, default=str) + "\n")
 
 
@@ -83,9 +86,6 @@ def valid_eval(run_dir: Path) -> bool:
 def validation_value(run_dir: Path, metric: str | None) -> tuple[float, int | None] | None:
     """The last value of ``metric`` (a ``val/`` key) in the run's ``metrics.csv`` (the value
     wandb keeps in a run's summary), with its epoch; None when it was never logged."""
-    import csv
-    import math
-
     path = Path(run_dir) / METRICS_FILE
     if not metric or not path.is_file():
         return None
@@ -161,8 +161,6 @@ def run_args(sweep: Sweep, run: Run, run_dir: Path, extra: Sequence[str] = (), r
 
 def _macro_values(pairs: Sequence[tuple[str, str]], run_dir: Path) -> dict[str, list[str]]:
     def typed(v: str) -> Any:
-        import yaml
-
         try:
             return yaml.safe_load(v)
         except yaml.YAMLError:
@@ -254,7 +252,7 @@ class _RunLock:
         self.fh = None
 
     def acquire(self) -> bool:
-        import fcntl
+        import fcntl  # lazy: POSIX only; the rest of the module imports anywhere
 
         self.fh = open(self.path, "a+")
         try:
@@ -271,7 +269,7 @@ class _RunLock:
 
     def release(self) -> None:
         if self.fh is not None:
-            import fcntl
+            import fcntl  # lazy: POSIX only, as in acquire
 
             fcntl.flock(self.fh.fileno(), fcntl.LOCK_UN)
             self.fh.close()
@@ -486,15 +484,15 @@ def _signal_group(proc: subprocess.Popen, sig: int) -> None:
 
 
 def _console():
-    from rich.console import Console
+    from rich.console import Console  # lazy: rich is slow to import; only a sweep run prints tables
 
     return Console(highlight=False, width=None if sys.stdout.isatty() else 160)
 
 
 # ------------------------------------------------------------------ summary
 def print_summary(console, sweep: Sweep, outcomes: Sequence[Outcome], sweep_dir: Path) -> None:
-    from rich.table import Table
-    from rich.text import Text
+    from rich.table import Table  # lazy: rich, as in _console
+    from rich.text import Text  # lazy: rich, as in _console
 
     order = {"done": 0, "failed": 1, "interrupted": 2, "busy": 3, "skipped": 4}
     rows = sorted(outcomes, key=lambda o: (order.get(o.state, 9), o.run.index))

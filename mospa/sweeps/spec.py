@@ -50,6 +50,7 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 import numpy as np
+import yaml
 
 
 class SweepError(ValueError):
@@ -388,8 +389,6 @@ def load(path: str | Path, any_program: bool = False) -> Sweep:
 
     A sweep file is data someone may have shared: unless ``any_program`` (for Python callers
     that wrote the file themselves), its command must run mospa (see `check_runs_mospa`)."""
-    import yaml
-
     path = Path(path)
     if not path.is_file():
         raise SweepError(f"sweep file not found: {path}")

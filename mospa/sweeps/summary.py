@@ -42,6 +42,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
+import yaml
+
 from mospa.sweeps.runner import validation_value
 from mospa.sweeps.spec import SEARCH_METHODS, VALIDATION_PREFIX, format_value
 
@@ -367,8 +369,6 @@ def _selection_note(report: Report) -> str:
 
 def _test_command(report: Report, run_dir: Path) -> str:
     """``mospa eval`` of the chosen run's scored checkpoint (its run.score_checkpoint) into <run>/test."""
-    import yaml
-
     try:
         cfg = yaml.safe_load((run_dir / "config.yaml").read_text()) or {}
     except (OSError, yaml.YAMLError):
@@ -465,10 +465,10 @@ def write_plots(report: Report) -> list[Path]:
     ok = [e for e in report.entries if e.ok]
     if not ok or not report.metrics or not report.settings:
         return []
-    import matplotlib
+    import matplotlib  # lazy: matplotlib only when there are plots to write
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # lazy: matplotlib, after choosing the Agg backend
 
     out_dir = report.dir / "plots"
     out_dir.mkdir(parents=True, exist_ok=True)
