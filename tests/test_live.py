@@ -238,6 +238,7 @@ def test_causal_features_streamed_are_the_clips():
     assert np.abs(short.history - full[:short.frames]).max() > 0.1
 
 
+@pytest.mark.slow
 def test_stdin_pcm(ckpt, module, tmp_path):
     y = ears(2.0)
     pcm = (np.clip(y.T, -1, 1) * 32767).astype("<i2").tobytes()
@@ -339,6 +340,7 @@ def test_dragging_the_source_moves_it_from_the_next_hop(module):
 
 
 @pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (make test installs it where apt is)")
+@pytest.mark.slow
 def test_view_page_in_headless_chromium(module, tmp_path):
     """The page as Chromium sees it: viser's client served and connected over its websocket,
     the scene drawn (the source's loud colour on screen), not a blank page."""

@@ -137,6 +137,7 @@ def test_live_heard_source_path_follows_the_path(tiny_ckpt, tmp_path):  # noqa: 
     np.testing.assert_allclose(z["sound_source"], _own_view(z), atol=1e-3)
 
 
+@pytest.mark.slow
 def test_live_stdin_mono_raw_pcm(tiny_ckpt, tmp_path):  # noqa: F811
     y = _tone(2.0, 2)
     pcm = (np.clip(y, -1, 1) * 32767).astype("<i2")

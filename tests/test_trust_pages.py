@@ -244,7 +244,7 @@ def gui_calls(monkeypatch):
     """Every element any viser GUI adds, as (kind, handle), and every LiveView made."""
     viser = pytest.importorskip("viser")  # the optional extra mospa[live]: no view to test without it
 
-    import mospa.generation.live as live
+    import mospa.generation.live.command as live  # where live_command finds LiveView
 
     calls: list[tuple[str, object]] = []
 

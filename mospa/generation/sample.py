@@ -37,14 +37,29 @@ Outputs a SAM-style npz at 30 fps: ``poses`` (T, 55, 3), ``trans`` (T, 3), ``bet
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 import torch
 
+from mospa.body.rotations import axis_angle_to_matrix
+from mospa.body.skeleton import Skeleton
+from mospa.config import config_beside, save_config
 from mospa.config.schema import GENRES
+from mospa.data import audio as data_audio  # load_ears / load_stereo looked up on the module: tests replace them there
+from mospa.data.audio import SAMPLE_RATE, extract_features, recipe_options
+from mospa.data.motion import vector_to_sam, world_to_local_ssl
+from mospa.data.streaming import SAMPLES_PER_FRAME
+from mospa.diffusion.samplers import Inpaint
+from mospa.generation.heard import check_heard_source, generate_heard, read_mono, renderer_fn
+from mospa.generation.world import Hops, WorldSourceError, generate_world
+from mospa.runs import CheckpointError, checkpoint_origin, read_checkpoint
+from mospa.training.registry import build_module
 from mospa.utils.errors import SamplingError  # noqa: F401  (re-exported: its old home)
+from mospa.utils.io import atomic_path, output_problem
+from mospa.utils.progress import track
 
 
 def load_checkpoint(path: str | Path, device: str | torch.device = "cpu", smplx_model: str | None = None):
@@ -55,9 +70,6 @@ def load_checkpoint(path: str | Path, device: str | torch.device = "cpu", smplx_
     version), is one :class:`SamplingError` naming the file. The checkpoint's config never
     points mospa at a file: its ``body.smplx_model`` is replaced by ``smplx_model`` (the user's
     own flag or config; None: the built-in skeleton), said in one line when they differ."""
-    from mospa.training.registry import build_module
-    from mospa.runs import CheckpointError, checkpoint_origin, read_checkpoint
-
     path = Path(path)
     try:
         ck = read_checkpoint(path)
@@ -220,8 +232,6 @@ def clip_features(ears: np.ndarray, parts: Sequence[str], window: int, fps: int 
                   recipe: dict | None = None) -> tuple[np.ndarray, int]:
     """Features of a (2, n) clip at 30720 Hz, padded with silence to at least one window.
     ``recipe``: the feature recipe options (``recipe_options(cfg.data)``); None = defaults."""
-    from mospa.data.audio import SAMPLE_RATE, extract_features
-
     n = ears.shape[1]
     frames = int(np.ceil(n * fps / SAMPLE_RATE))
     need = int(np.ceil(window * SAMPLE_RATE / fps)) + 1
@@ -235,8 +245,6 @@ def clip_features(ears: np.ndarray, parts: Sequence[str], window: int, fps: int 
 def generate_long(module, audio: np.ndarray, ssl: np.ndarray, genre: int, frames: int, *, steps=None,
                   guidance=None, sampler=None, seed: int = 0) -> np.ndarray:
     """(frames, 300) motion for one clip of any length (see the module docstring)."""
-    from mospa.diffusion.samplers import Inpaint
-
     dev = module.device
     window = module.seq_len
     if frames > window and not getattr(module, "SUPPORTS_LONG", True):
@@ -281,8 +289,6 @@ def generate_world_clip(module, audio: np.ndarray, source_world: np.ndarray, gen
                         steps=None, guidance=None, sampler=None, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """(motion (frames, 300), fed local track (frames, 3)) for one clip whose source is placed in
     the world (``mospa.generation.world.generate_world``)."""
-    from mospa.generation.world import WorldSourceError, generate_world
-
     gen = torch.Generator(device=module.device).manual_seed(int(seed))
     try:
         motion, fed = generate_world(
@@ -297,9 +303,6 @@ def generate_world_clip(module, audio: np.ndarray, source_world: np.ndarray, gen
 def own_view(source_world: np.ndarray, poses: np.ndarray, trans: np.ndarray, skeleton) -> np.ndarray:
     """(T, 3) the world source seen from a SAM motion's own body, R_root(t)^T (s(t) - p_root(t)):
     R_root from ``poses[:, 0]`` (axis-angle), p_root = trans + the rest pelvis (float64)."""
-    from mospa.body.rotations import axis_angle_to_matrix
-    from mospa.data.motion import world_to_local_ssl
-
     rot = axis_angle_to_matrix(torch.from_numpy(np.asarray(poses, np.float64)[:, 0]))
     pos = np.asarray(trans, np.float64) + skeleton.rest_joints.double().numpy()[0]
     sw = np.broadcast_to(np.asarray(source_world, np.float64), pos.shape)
@@ -312,10 +315,6 @@ def write_motion_npz(path: str | Path, motion: np.ndarray, ssl: np.ndarray, genr
     is that source seen from the written motion's own body (:func:`own_view` of its ``poses`` and
     ``trans``, as SAM's npz) and ``ssl`` (what each frame was fed) goes to ``ssl_fed``; without
     it ``sound_source`` is ``ssl`` (a local source, fed as given)."""
-    from mospa.body.skeleton import Skeleton
-    from mospa.data.motion import vector_to_sam
-    from mospa.utils.io import atomic_path
-
     skeleton = skeleton or Skeleton.default()
     sam = vector_to_sam(motion.astype(np.float32), skeleton)
     extra = dict(extra or {})
@@ -355,10 +354,6 @@ def check_device(device: str) -> None:
 def check_sample_args(args) -> None:
     """Every flag of ``mospa sample`` that can be judged without the checkpoint or the audio
     (the step count's upper bound is the checkpoint's; see :func:`check_steps`)."""
-    import math
-
-    from mospa.utils.io import output_problem
-
     if not args.ckpt:
         raise SamplingError("--ckpt is required")
     if args.guidance is not None and not (math.isfinite(args.guidance) and args.guidance >= 0):
@@ -394,8 +389,6 @@ def check_sample_args(args) -> None:
         if not mono and not args.input_dir:
             raise SamplingError("--renderer sets how heard mode renders the ears; give --mono S.wav "
                                 "(or an --input-dir of heard clips)")
-        from mospa.generation.heard import renderer_fn
-
         renderer_fn(renderer)
     looped = world or bool(mono) or bool(args.input_dir and Path(args.input_dir).is_dir()
                                          and heard_clips(Path(args.input_dir)))
@@ -459,8 +452,6 @@ def heard_inputs(args) -> list[tuple[str, np.ndarray, np.ndarray, Path]]:
     before the checkpoint loads: an empty, truncated or unreadable mono file, a source file that
     is no (N, 3) array, a source that starts inside the body (:func:`mospa.generation.heard.check_heard_source`)
     are refused naming the flag or file. A stereo --mono is mixed down with a notice."""
-    from mospa.generation.heard import SAMPLES_PER_FRAME, check_heard_source, read_mono
-
     def world(points_or_none, flag: str, mono: np.ndarray) -> np.ndarray:
         frames = -(-len(mono) // SAMPLES_PER_FRAME)
         if points_or_none is not None:
@@ -504,9 +495,6 @@ def check_steps(steps: int | None, module) -> None:
 
 
 def sample_command(args) -> int:
-    from mospa.config import config_beside, save_config
-    from mospa.data.audio import load_ears, load_stereo, recipe_options
-
     check_sample_args(args)
     heard = heard_inputs(args)  # read and checked before the checkpoint loads
     module = load_checkpoint(args.ckpt, device=args.device, smplx_model=getattr(args, "smplx_model", None))
@@ -516,8 +504,6 @@ def sample_command(args) -> int:
     world = is_world_source(args)
     hops = None
     if world or heard:
-        from mospa.generation.world import Hops, WorldSourceError
-
         base = Hops.from_cfg(cfg)
         hops = Hops(hop=args.hop if args.hop is not None else base.hop,
                     context=args.context if args.context is not None else base.context,
@@ -536,12 +522,11 @@ def sample_command(args) -> int:
             clip = left.name[: -len("_l.wav")]
             right = left.with_name(f"{clip}_r.wav")
             ssl_file = folder / f"{clip}_ssl.npy"
-            jobs.append((clip, load_ears(left, right), out_dir / f"{clip}.npz",
+            jobs.append((clip, data_audio.load_ears(left, right), out_dir / f"{clip}.npz",
                          str(ssl_file) if ssl_file.is_file() and not (args.source or world) else None))
     else:
-        ears = load_stereo(args.stereo) if args.stereo else load_ears(args.left, args.right)
+        ears = data_audio.load_stereo(args.stereo) if args.stereo else data_audio.load_ears(args.left, args.right)
         jobs.append(("clip", ears, Path(args.out), args.source_file))
-    from mospa.utils.progress import track
 
     for clip, ears, out, ssl_file in track(jobs, description="sampling clips"):
         feats, frames = clip_features(ears, list(cfg.data.feature_parts), module.seq_len,
@@ -571,8 +556,6 @@ def sample_command(args) -> int:
 def sample_heard_clip(module, mono: np.ndarray, source_world: np.ndarray, genre: int, *, hops=None, steps=None,
                       guidance=None, sampler=None, seed: int = 0, renderer: str = "spherical"):
     """:func:`mospa.generation.heard.generate_heard` for one clip (its own seeded generator)."""
-    from mospa.generation.heard import generate_heard
-
     gen = torch.Generator(device=module.device).manual_seed(int(seed))
     return generate_heard(module, mono[None], source_world[None], torch.tensor([genre]), hops=hops, steps=steps,
                           guidance=guidance, sampler=sampler, generator=gen, renderer=renderer, progress=True)

@@ -32,7 +32,9 @@ import torch
 from torch import Tensor
 
 from mospa.body.rotations import sixd_to_matrix
-from mospa.data.motion import ROOT_POS, ROOT_ROT, world_to_local_ssl
+from mospa.data.motion import ROOT_POS, ROOT_ROT, ssl_to_world, world_to_local_ssl
+from mospa.diffusion.samplers import Inpaint
+from mospa.utils.progress import track
 
 
 class WorldSourceError(ValueError):
@@ -137,8 +139,6 @@ class ClosedLoop:
         return _padded(sw, start + self.window)[:, start:start + self.window]
 
     def _pass(self, audio: Tensor, s_win: Tensor, start: int, rot: Tensor, pos: Tensor) -> tuple[Tensor, Tensor]:
-        from mospa.diffusion.samplers import Inpaint
-
         module, b, window = self.module, self.b, self.window
         k = self.done - start
         ssl = torch.empty(b, window, 3, dtype=torch.float32, device=self.dev)
@@ -203,8 +203,6 @@ def generate_world(module, audio: Tensor, source_world: Tensor, genre: Tensor, f
         source_world = _padded(torch.as_tensor(source_world), frames)
     starts = range(0, frames, loop.hop)
     if progress:
-        from mospa.utils.progress import track
-
         starts = track(starts, description=f"closed-loop hops of {loop.hop} frames")
     for done in starts:
         loop.step(audio, source_world, frames=frames - done)
@@ -218,8 +216,6 @@ def world_sources(ssl_local: Tensor, motion: Tensor, static_tolerance: float = 0
     bool): a clip whose world path strays at most ``static_tolerance`` metres from its first
     frame's position gets that position at every frame (a static source); the others keep
     their world path (a moving source)."""
-    from mospa.evaluation.metrics.spatial import ssl_to_world
-
     path = ssl_to_world(ssl_local.double(), motion.double())
     first = path[:, :1]
     moving = (path - first).norm(dim=-1).amax(dim=1) > float(static_tolerance)

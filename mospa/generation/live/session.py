@@ -1,10 +1,11 @@
-"""``mospa live``: a character that reacts to binaural audio as it arrives.
+"""The loop of ``mospa live``: audio arrives, a hop's audio completes, its frames are generated.
 
-Audio comes in at real time: a file played at its own pace (read in chunks, sleeping to the
-wall clock; ``--fast`` feeds it as fast as it can, for tests and benchmarks) or raw PCM from
-stdin as it arrives. Every time the audio of the next ``hop`` frames has arrived, one step of
-the closed SSL loop (:class:`mospa.generation.world.ClosedLoop`) generates those frames, with the world
-source as it is now, and the frames go to the browser view.
+:class:`LiveSession` owns everything between the samples coming in and the frames going out:
+the kept audio and its arrival times, the trailing feature buffer, one step of the closed SSL
+loop (:class:`mospa.generation.world.ClosedLoop`) per hop with the world source as it is when
+the hop starts, heard mode's ears, the per-hop timing (:class:`HopRecord`) and the npz written
+at the end. Where the samples come from is :mod:`mospa.generation.live.chunks`; where the
+frames go, :mod:`mospa.generation.live.view`.
 
 Frames and samples. The motion runs at ``data.fps`` = 30 fps on audio at 30720 Hz: frame f
 covers samples ``f * 1024 .. (f + 1) * 1024`` (:data:`SAMPLES_PER_FRAME`). Feature frame f is
@@ -35,12 +36,6 @@ time its frames were emitted, and the compute time (features, sampling). The lat
 is emitted - arrived (the compute plus any backlog); a sound's onset waits in addition for the
 rest of its hop (up to ``hop`` frames) before any frame that hears it is generated.
 
-The view (:class:`LiveView`, viser; ``pip install 'mospa[live]'``): the character's joints and
-bones played at 30 fps as frames are emitted, the source as a sphere under a transform gizmo
-(dragging it moves the world source from the next hop on), the sphere's size and colour
-pulsing with the RMS level of the audio arriving now, and a readout of the time, the last
-hop's compute time, the real-time factor and the source position.
-
 Speed (``benchmarks/live.py``): the features are recomputed on the whole trailing buffer every
 hop, so the buffer sets most of a hop's cost: with the release's recipe and its 10-s buffer
 about 0.8 s of a 0.95-s hop at demo size on 2 CPU cores; the causal recipe's 1.5-s reach keeps
@@ -70,33 +65,30 @@ both modes the npz's ``sound_source`` is the world source seen from the output's
 
 from __future__ import annotations
 
-import math
 import queue
-import sys
 import threading
 import time
 from bisect import bisect_right
-from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
-from typing import BinaryIO, Callable, Iterable, Iterator
+from typing import TYPE_CHECKING, Callable, Iterable
 
 import numpy as np
 import torch
 
-from mospa.generation.sample import SamplingError
-from mospa.data.streaming import (  # noqa: F401  (re-exported: mospa.generation.live's own names)
-    CAUSAL_REACH_S, CAUSAL_REACH_TEMPOGRAM_S, FPS, MIN_SAMPLES, SAMPLE_RATE, SAMPLES_PER_FRAME,
-    default_buffer_frames, feature_lookahead,
+from mospa.data.audio import extract_features, recipe_options
+from mospa.data.motion import positions_from_vector
+from mospa.data.streaming import (
+    FPS, MIN_SAMPLES, SAMPLE_RATE, SAMPLES_PER_FRAME, default_buffer_frames, feature_lookahead,
 )
+from mospa.generation.heard import head_pose, hop_track, initial_pose, render_hop, renderer_fn
+from mospa.generation.sample import write_motion_npz
+from mospa.generation.world import ClosedLoop, Hops, WorldSourceError
+from mospa.synth.binaural import to_local
+from mospa.utils.errors import SamplingError
 
-#: Samples of a file fed per read when it is played at real time (1/60 s).
-FILE_CHUNK = 512
-#: Bytes read from stdin per read (at most; whatever is there is taken).
-STDIN_READ = 8192
-VISER_MISSING = ("the live browser view needs viser, an optional extra: pip install 'mospa[live]' "
-                 "(or run with --no-view)")
-
+if TYPE_CHECKING:  # the view imports this module; the session only calls the view it is given
+    from mospa.generation.live.view import LiveView
 
 
 @dataclass
@@ -147,9 +139,6 @@ class LiveSession:
                  buffer_frames: int | None = None, view: "LiveView | None" = None,
                  clock: Callable[[], float] = time.perf_counter, log: Callable[[str], None] | None = None,
                  mono: bool = False, renderer: str = "spherical", source_path=None) -> None:
-        from mospa.data.audio import recipe_options
-        from mospa.generation.world import ClosedLoop, Hops, WorldSourceError
-
         cfg = module.cfg
         self.module = module
         self.fps = int(getattr(cfg.data, "fps", FPS))
@@ -185,8 +174,6 @@ class LiveSession:
         self.mono = bool(mono)
         self.channels = 1 if self.mono else 2
         if self.mono:
-            from mospa.generation.heard import initial_pose, renderer_fn
-
             self.render = renderer_fn(renderer)
             self.renderer = renderer
             self.skeleton = getattr(module, "skeleton", None)
@@ -215,15 +202,11 @@ class LiveSession:
         """Run the feature recipe and one model pass once on quiet noise (librosa's and torch's
         first calls cost seconds), so the first hop of a stream is not late; the seeded
         generator is not touched. Returns the seconds it took."""
-        from mospa.data.audio import extract_features
-
         t = self.clock()
         n = self.hop * SAMPLES_PER_FRAME + MIN_SAMPLES
         # quiet noise, not silence: on silence the recipe skips steps (tuning) that compile on first use
         quiet = (0.01 * np.random.default_rng(0).standard_normal((2, n))).astype(np.float32)
         if self.mono:  # the renderer's moving-source path once (its filters, the upsampler)
-            from mospa.synth.binaural import to_local
-
             m = -(-n // SAMPLES_PER_FRAME) + 1
             head = np.repeat(self.held[0][None], m, 0), np.repeat(self.held[1][None], m, 0)
             local = to_local(np.linspace(self._source, self._source + [0.1, 0, 0], m), *head)
@@ -390,8 +373,6 @@ class LiveSession:
         return self._arr_time[min(k, len(self._arr_time) - 1)]
 
     def _step(self, end_frame: int) -> HopRecord:
-        from mospa.data.audio import extract_features
-
         done = self.frames
         n_new = end_frame - done
         end = end_frame * SAMPLES_PER_FRAME + self.lookahead
@@ -430,8 +411,6 @@ class LiveSession:
                                      frames=n_new)
         t_sample = self.clock()
         if self.mono:  # the generated head: the next hop's render poses (its FK counts as rendering)
-            from mospa.generation.heard import head_pose
-
             hp, hr = head_pose(motion[0].detach().double().cpu(), self.skeleton)
             self.head_pos = np.concatenate([self.head_pos, hp.numpy()])
             self.head_rot = np.concatenate([self.head_rot, hr.numpy()])
@@ -443,8 +422,6 @@ class LiveSession:
                           arrived=arrived - self.t0, started=t_start - self.t0, features_s=t_feat - t_feat0,
                           sampling_s=t_sample - t_feat, source=tuple(float(v) for v in src), render_s=t_render)
         if self.view is not None:
-            from mospa.data.motion import positions_from_vector
-
             self.view.push(positions_from_vector(motion[0].float().cpu().numpy()))
         rec = HopRecord(emitted=self.clock() - self.t0, **rec_fields)
         self.records.append(rec)
@@ -462,8 +439,6 @@ class LiveSession:
         """Heard mode: the (2, hi - lo) ears of samples lo..hi-1 (the buffer from clip frame
         ``first``) rendered from the mono received so far with :func:`mospa.generation.heard.hop_track`'s
         pose track; its world source: the recorded one before ``done``, ``future`` from ``done``."""
-        from mospa.generation.heard import hop_track, render_hop
-
         pos, rot = hop_track(self.head_pos, self.head_rot, self.held[0], self.held[1], first, done, hi)
         m = len(pos)
         past = self.sources[first:done]
@@ -506,8 +481,6 @@ class LiveSession:
         (start, frames) and ``hop_times`` (arrived, emitted, features_s, sampling_s; seconds). Heard
         mode adds ``ears``, ``ear_pos``, ``ear_rot``, ``hop_starts``, ``buffer_frames``,
         ``lookahead``, ``renderer`` (as ``mospa sample --mono``) and ``hop_render_s``."""
-        from mospa.generation.sample import write_motion_npz
-
         recs = self.records
         extra = {
             "source_world": self.sources.astype(np.float32),
@@ -544,500 +517,3 @@ def _path(v) -> np.ndarray:
 
 def _fmt(v) -> str:
     return ",".join(f"{float(x):.2f}" for x in v)
-
-
-# ---------------------------------------------------------------------- audio sources
-def file_chunks(ears: np.ndarray, *, realtime: bool = True, chunk: int = FILE_CHUNK,
-                clock: Callable[[], float] = time.perf_counter,
-                sleep: Callable[[float], None] = time.sleep) -> Iterator[tuple[np.ndarray, float | None]]:
-    """(2, n) samples at 30720 Hz as ``(chunk, arrival)``: at the file's own pace (each chunk
-    when the wall clock reaches its last sample) or, ``realtime=False``, at once (arrival None:
-    when fed)."""
-    ears = np.asarray(ears, np.float32)
-    t0 = clock()
-    for a in range(0, ears.shape[1], chunk):
-        b = min(a + chunk, ears.shape[1])
-        if realtime:
-            wait = t0 + b / SAMPLE_RATE - clock()
-            if wait > 0:
-                sleep(wait)
-            yield ears[:, a:b], clock()
-        else:
-            yield ears[:, a:b], None
-
-
-def pcm_chunks(stream: BinaryIO, rate: int = SAMPLE_RATE, *, read: int = STDIN_READ,
-               clock: Callable[[], float] = time.perf_counter, channels: int = 2) -> Iterator[tuple[np.ndarray, float]]:
-    """Raw s16le interleaved PCM of ``channels`` channels (2: stereo, left first; 1: mono) from
-    ``stream`` at ``rate`` Hz as ``(chunk (channels, n), arrival)`` at 30720 Hz, each chunk as soon
-    as its bytes are there (resampled as a stream when ``rate`` is another)."""
-    ch = int(channels)
-    width = 2 * ch
-    read1 = getattr(stream, "read1", None) or stream.read
-    rs = None
-    if int(rate) != SAMPLE_RATE:
-        import soxr
-
-        rs = soxr.ResampleStream(int(rate), SAMPLE_RATE, ch, dtype="float32", quality="HQ")
-    rest = b""
-    while True:
-        data = read1(read)
-        t = clock()
-        if not data:
-            break
-        data = rest + data
-        n = len(data) // width * width
-        rest = data[n:]
-        if not n:
-            continue
-        x = np.frombuffer(data[:n], "<i2").reshape(-1, ch).astype(np.float32) / 32768.0
-        if rs is not None:
-            x = rs.resample_chunk(x)
-        if len(x):
-            yield np.ascontiguousarray(x.T), t
-    if rs is not None:
-        x = rs.resample_chunk(np.zeros((0, ch), np.float32), last=True)
-        if len(x):
-            yield np.ascontiguousarray(x.T), clock()
-
-
-# ---------------------------------------------------------------------- the browser view
-def import_viser():
-    try:
-        import viser
-    except ImportError:
-        raise SamplingError(VISER_MISSING) from None
-    return viser
-
-
-class LiveView:
-    """The browser view (viser): skeleton played at 30 fps, a draggable source, the level.
-
-    ``push(joints)`` queues (n, 25, 3) frames to play; ``set_level(rms)`` the level the source
-    pulses with; ``set_stats(...)`` the readout. Dragging the gizmo calls the attached
-    session's ``set_source``. ``url`` is the page to open."""
-
-    BONE = (40, 60, 90)
-    JOINT = (20, 110, 220)
-    QUIET = np.array([110, 110, 130], np.float64)  # the source's colour at silence ...
-    LOUD = np.array([255, 120, 0], np.float64)  # ... and at full level
-
-    def __init__(self, source_world, *, host: str = "127.0.0.1", port: int = 8080, fps: int = FPS,
-                 title: str = "mospa live") -> None:
-        from mospa.body.joints import PARENTS
-
-        viser = import_viser()
-        try:
-            self.server = viser.ViserServer(host=host, port=int(port), label=title, verbose=False)
-        except OSError as e:
-            raise SamplingError(f"--host {host} --port {port}: cannot serve the view there ({e})") from None
-        self.host = host
-        self.fps = int(fps)
-        self._parents = np.asarray(PARENTS)
-        self._children = np.arange(1, len(PARENTS))
-        self._lock = threading.Lock()
-        self._frames: deque[np.ndarray] = deque()
-        self.played = 0
-        self.pushed = 0
-        self.level = 0.0
-        self._shown_level = -1.0
-        self.on_source: Callable[[np.ndarray], None] | None = None
-        self.drags = 0
-        src = _xyz(source_world)
-        scene = self.server.scene
-        scene.set_up_direction("+y")
-        self.server.initial_camera.position = (src[0] * 0.3 + 2.5, 2.2, src[2] * 0.3 + 4.0)
-        self.server.initial_camera.look_at = (0.0, 0.9, 0.0)
-        scene.add_grid("/ground", width=10.0, height=10.0, plane="xz")
-        rest = np.zeros((len(PARENTS), 3), np.float32)
-        rest[:, 1] = np.linspace(0.1, 1.7, len(PARENTS))
-        self.joints = scene.add_point_cloud("/character/joints", points=rest, colors=self.JOINT, point_size=0.06,
-                                            point_shape="circle")
-        self.bones = scene.add_line_segments("/character/bones", points=self._segments(rest), colors=self.BONE,
-                                             thickness=0.025)
-        self.gizmo = scene.add_transform_controls("/source", scale=0.5, position=tuple(src), disable_rotations=True)
-        self.sphere = scene.add_icosphere("/source/sphere", radius=0.12, color=tuple(int(c) for c in self.QUIET))
-        self.gizmo.on_update(self._dragged)
-        gui = self.server.gui
-        gui.add_markdown("**mospa live**: drag the sphere to move the sound source")
-        self.t_text = gui.add_text("time", "0.0 s", disabled=True)
-        self.hop_text = gui.add_text("hop compute", "-", disabled=True)
-        self.rtf_text = gui.add_text("real-time factor", "-", disabled=True)
-        self.src_text = gui.add_text("source (world)", _fmt(src), disabled=True)
-        self._stop = threading.Event()
-        self._player = threading.Thread(target=self._play, name="mospa-live-view", daemon=True)
-        self._player.start()
-
-    @property
-    def port(self) -> int:
-        return int(self.server.get_port())
-
-    @property
-    def url(self) -> str:
-        host = "127.0.0.1" if self.host in ("0.0.0.0", "") else self.host
-        return f"http://{host}:{self.port}"
-
-    def attach(self, session: LiveSession) -> None:
-        self.on_source = session.set_source
-
-    # ------------------------------------------------------------------ updates
-    def push(self, joints: np.ndarray) -> None:
-        j = np.asarray(joints, np.float32).reshape(-1, len(self._parents), 3)
-        with self._lock:
-            self._frames.extend(j)
-            self.pushed += len(j)
-
-    def set_level(self, rms: float) -> None:
-        self.level = float(rms)
-
-    def set_stats(self, *, seconds: float, hop_ms: float, rtf: float, source) -> None:
-        self.t_text.value = f"{seconds:.1f} s"
-        self.hop_text.value = f"{hop_ms:.0f} ms"
-        self.rtf_text.value = "-" if not math.isfinite(rtf) else f"{rtf:.2f}x"
-        self.src_text.value = _fmt(source)
-
-    def _segments(self, joints: np.ndarray) -> np.ndarray:
-        return np.stack([joints[self._parents[self._children]], joints[self._children]], axis=1)
-
-    def _dragged(self, event) -> None:
-        pos = np.asarray(event.target.position, np.float64)
-        self.drags += 1
-        self.src_text.value = _fmt(pos)
-        if self.on_source is not None:
-            self.on_source(pos)
-
-    def drag_source(self, xyz, timeout: float = 5.0) -> None:
-        """Move the gizmo as a browser's drag does: the client's update message goes through
-        viser's own handler, which fires the ``on_update`` callbacks (for tests and scripts)."""
-        import asyncio
-
-        from viser import _messages
-
-        xyz = _xyz(xyz)
-        drags = self.drags
-        msg = _messages.TransformControlsUpdateMessage(name=self.gizmo.name, wxyz=tuple(map(float, self.gizmo.wxyz)),
-                                                       position=tuple(map(float, xyz)))
-        handler = self.server.scene._handle_transform_controls_updates
-        asyncio.run_coroutine_threadsafe(handler(-1, msg), self.server.get_event_loop()).result(timeout)
-        deadline = time.monotonic() + timeout
-        while self.drags == drags and time.monotonic() < deadline:  # the callback runs in viser's pool
-            time.sleep(0.005)
-        if self.drags == drags:
-            raise TimeoutError("the source gizmo's on_update callback did not run")
-
-    def _level_style(self) -> tuple[float, tuple[int, int, int]]:
-        db = 20 * math.log10(max(self.level, 1e-6))
-        x = min(1.0, max(0.0, (db + 60.0) / 60.0))  # -60 dBFS .. 0 dBFS
-        color = (1 - x) * self.QUIET + x * self.LOUD
-        return 0.6 + 1.6 * x, tuple(int(c) for c in color)
-
-    def _play(self) -> None:
-        period = 1.0 / self.fps
-        nxt = time.monotonic()
-        while not self._stop.is_set():
-            with self._lock:
-                frame = self._frames.popleft() if self._frames else None
-            try:
-                if frame is not None:
-                    with self.server.atomic():
-                        self.joints.points = frame
-                        self.bones.points = self._segments(frame)
-                    self.played += 1
-                if abs(self.level - self._shown_level) > 1e-4:
-                    self._shown_level = self.level
-                    scale, color = self._level_style()
-                    self.sphere.scale = scale
-                    self.sphere.color = color
-            except Exception:  # the server is going away
-                if self._stop.is_set():
-                    break
-                raise
-            nxt += period
-            wait = nxt - time.monotonic()
-            if wait < -0.5:  # fell behind (a busy machine): no burst to catch up
-                nxt = time.monotonic()
-            self._stop.wait(max(0.0, wait))
-
-    @property
-    def queued(self) -> int:
-        with self._lock:
-            return len(self._frames)
-
-    def drain(self, timeout: float | None = None) -> None:
-        """Wait until every pushed frame has been played (at most ``timeout`` s)."""
-        deadline = None if timeout is None else time.monotonic() + timeout
-        while self.played < self.pushed and (deadline is None or time.monotonic() < deadline):
-            time.sleep(0.02)
-
-    def close(self) -> None:
-        self._stop.set()
-        self._player.join(timeout=2)
-        self.server.stop()
-
-
-# ---------------------------------------------------------------------- the command
-def check_live_args(args) -> None:
-    """Every flag of ``mospa live`` that can be judged before loading the checkpoint."""
-    from mospa.generation.sample import check_device, check_positions_file, genre_index, parse_source
-    from mospa.utils.io import output_problem
-
-    if not args.ckpt:
-        raise SamplingError("--ckpt is required")
-    if not Path(args.ckpt).is_file():
-        raise SamplingError(f"--ckpt {args.ckpt}: checkpoint file not found")
-    mono = getattr(args, "mono", None)
-    ears = [f for f, v in (("--stereo", args.stereo), ("--left", args.left), ("--right", args.right)) if v]
-    if mono and ears:
-        raise SamplingError(f"--mono gives the sound for heard mode (the ears are rendered from the generated "
-                            f"head); leave out {' '.join(ears)} (or leave out --mono to feed the ears as given)")
-    files = ears + (["--mono"] if mono and mono != MONO_STDIN else [])
-    if args.stdin and files:
-        raise SamplingError(f"give either --stdin (raw PCM) or audio files, not both ({' '.join(files)})")
-    if mono == MONO_STDIN and not args.stdin:
-        raise SamplingError("--mono without a file reads raw s16le MONO PCM from stdin: add --stdin, or give "
-                            "--mono S.wav")
-    if args.stereo and (args.left or args.right):
-        raise SamplingError("give either --left L.wav --right R.wav or --stereo S.wav, not both")
-    if not args.stdin:
-        if mono:  # the file itself is read (and judged) by live_command, before the checkpoint loads
-            if not Path(mono).is_file():
-                raise SamplingError(f"--mono {mono}: audio file not found")
-        elif not args.stereo and not (args.left and args.right):
-            if args.left or args.right:
-                raise SamplingError("--left and --right are both needed (one mono file per ear)")
-            raise SamplingError("give the audio: --stereo S.wav, --left L.wav --right R.wav, or --stdin "
-                                "(raw s16le stereo PCM at --rate Hz); or heard mode: --mono S.wav (--stdin --mono: "
-                                "mono PCM)")
-        for flag, wav in (("--stereo", args.stereo), ("--left", args.left), ("--right", args.right)):
-            if wav and not Path(wav).is_file():
-                raise SamplingError(f"{flag} {wav}: audio file not found")
-        if args.rate is not None:
-            raise SamplingError("--rate sets the sample rate of --stdin's raw PCM; an audio file carries its own")
-    elif args.rate is not None and (not PCM_RATES[0] <= args.rate <= PCM_RATES[1] or args.rate != int(args.rate)):
-        shown = int(args.rate) if args.rate == int(args.rate) else args.rate
-        raise SamplingError(f"--rate {shown}: the PCM's sample rate must be a whole number {PCM_RATES[0]}..{PCM_RATES[1]} Hz "
-                            f"(e.g. 16000, 44100, 48000; default {SAMPLE_RATE})")
-    source_path = getattr(args, "source_path", None)
-    if args.source_world and source_path:
-        raise SamplingError("give either --source-world x,y,z or --source-path P.npy, not both")
-    if not args.source_world and not source_path:
-        raise SamplingError("give the source: --source-world x,y,z (metres, in the world: the output motion's "
-                            "coordinates; drag it in the view to move it) or --source-path P.npy")
-    if args.source_world:
-        first = parse_source(args.source_world, "--source-world")
-    else:
-        first = check_positions_file(source_path, "--source-path")[0]
-    renderer = getattr(args, "renderer", None)
-    if mono:
-        from mospa.generation.heard import check_heard_source, renderer_fn
-
-        check_heard_source(first, "--source-world" if args.source_world else f"--source-path {source_path}")
-        renderer_fn(renderer or "spherical")
-    elif renderer is not None:
-        raise SamplingError("--renderer sets how heard mode renders the ears; give --mono S.wav (or --stdin --mono)")
-    genre_index(args.genre)
-    if args.steps is not None and args.steps < 1:
-        raise SamplingError(f"--steps must be a whole number >= 1, got {args.steps}; leave it out for the "
-                            f"checkpoint's diffusion.sample_steps")
-    if args.hop is not None and args.hop < 1:
-        raise SamplingError(f"--hop must be a whole number of frames >= 1, got {args.hop}")
-    if args.buffer is not None and not (math.isfinite(args.buffer) and args.buffer > 0):
-        raise SamplingError(f"--buffer must be a number of seconds > 0, got {args.buffer}")
-    if args.threads is not None and args.threads < 1:
-        raise SamplingError(f"--threads must be a whole number >= 1, got {args.threads}")
-    if not 0 <= args.port <= 65535:
-        raise SamplingError(f"--port must be 0..65535 (0: any free port), got {args.port}")
-    if args.linger is not None and not (math.isfinite(args.linger) and args.linger >= 0):
-        raise SamplingError(f"--linger must be a number of seconds >= 0, got {args.linger}")
-    check_device(args.device)
-    if args.out:
-        problem = output_problem(args.out)
-        if problem:
-            raise SamplingError(f"--out {args.out} {problem}")
-    if not args.no_view:
-        import_viser()
-        check_host(args.host)
-
-
-#: ``--mono`` given without a file (``--stdin --mono``: the raw PCM on stdin is mono).
-MONO_STDIN = "-"
-
-#: The sample rates ``--stdin --rate`` accepts (Hz): telephone 8 kHz to 384 kHz studio PCM.
-PCM_RATES = (8000, 384000)
-
-#: Seconds a host name may take to resolve before ``--host`` is refused.
-HOST_RESOLVE_S = 1.0
-
-_HOST_HINT = "use 127.0.0.1 (default) or 0.0.0.0"
-
-
-def _resolve(host: str, timeout: float = HOST_RESOLVE_S) -> list[tuple]:
-    """``getaddrinfo`` of ``host`` for a passive TCP socket; a numeric address at once, a name
-    within ``timeout`` seconds (a daemon thread: a hung resolver does not hold the command)."""
-    import socket
-
-    flags = socket.AI_PASSIVE
-    try:
-        return socket.getaddrinfo(host, None, 0, socket.SOCK_STREAM, 0, flags | socket.AI_NUMERICHOST)
-    except (socket.gaierror, UnicodeError):
-        pass
-    if not host or all(c.isdigit() or c in ".:" for c in host):  # a number that is no address: 999.1.1.1
-        raise SamplingError(f"--host {host}: not a valid IP address; {_HOST_HINT}")
-    box: dict = {}
-
-    def run() -> None:
-        try:
-            box["infos"] = socket.getaddrinfo(host, None, 0, socket.SOCK_STREAM, 0, flags)
-        except (OSError, UnicodeError) as e:
-            box["error"] = e
-
-    worker = threading.Thread(target=run, daemon=True, name="mospa-live-resolve")
-    worker.start()
-    worker.join(timeout)
-    if worker.is_alive():
-        raise SamplingError(f"--host {host}: the name did not resolve within {timeout:g} s; {_HOST_HINT}")
-    if "error" in box or not box.get("infos"):
-        raise SamplingError(f"--host {host}: not an address or a known host name; {_HOST_HINT}")
-    return box["infos"]
-
-
-def check_host(host: str) -> None:
-    """``--host``: an address this machine can listen on, judged at once (a bind to port 0 on a
-    throwaway socket, closed again; nothing is sent), so a wrong address is refused before the
-    model loads rather than by the view, which would retry port after port."""
-    import errno
-    import socket
-
-    if host == "":  # every interface, as 0.0.0.0
-        return
-    problem = None
-    for family, kind, proto, _, addr in _resolve(host):
-        sock = None
-        try:
-            sock = socket.socket(family, kind, proto)
-            sock.bind((addr[0], 0) + tuple(addr[2:]))
-            return
-        except OSError as e:
-            if e.errno == errno.EADDRNOTAVAIL:
-                problem = problem or "not an address of this machine"
-            else:
-                problem = problem or (e.strerror or str(e))
-        finally:
-            if sock is not None:
-                sock.close()
-    raise SamplingError(f"--host {host}: cannot listen on that address ({problem or 'no address'}): {_HOST_HINT}")
-
-
-#: Frames per hop of ``mospa live`` unless ``--hop`` says otherwise (0.5 s): the view lags by up
-#: to one hop plus its compute, and at 15 frames the demo-size model meets the 1-s latency goal
-#: on 2 cores (benchmarks/live.py); ``mospa sample``'s clips keep the checkpoint's sample.hop.
-LIVE_HOP = 15
-
-
-def live_hops(module, hop: int | None):
-    """The checkpoint's ``sample.*`` closed loop with ``--hop`` (default :data:`LIVE_HOP`),
-    checked against its window."""
-    from mospa.generation.world import Hops, WorldSourceError
-
-    base = Hops.from_cfg(module.cfg)
-    hops = Hops(hop=hop if hop is not None else min(LIVE_HOP, module.seq_len), context=None,
-                refresh=base.refresh)
-    try:
-        hops.resolved(module.seq_len)
-    except WorldSourceError as e:
-        raise SamplingError(str(e).replace("sample.hop", "--hop")) from None
-    return hops
-
-
-def live_command(args) -> int:
-    from mospa.data.audio import load_ears, load_stereo
-    from mospa.generation.sample import (check_positions_file, check_steps, genre_index, load_checkpoint, parse_source,
-                                resample_frames)
-
-    check_live_args(args)
-    mono = getattr(args, "mono", None)
-    heard = bool(mono)
-    ears = None
-    if heard and mono != MONO_STDIN:  # read (and refused: empty, truncated, unreadable) before the model loads
-        from mospa.generation.heard import read_mono
-
-        ears = read_mono(mono, "--mono")[None]
-    if args.threads:
-        torch.set_num_threads(int(args.threads))
-    module = load_checkpoint(args.ckpt, device=args.device, smplx_model=getattr(args, "smplx_model", None))
-    check_steps(args.steps, module)
-    hops = live_hops(module, args.hop)
-    if ears is None and not args.stdin:
-        ears = load_stereo(args.stereo) if args.stereo else load_ears(args.left, args.right)
-    elif args.stdin and (sys.stdin is None or sys.stdin.isatty()):
-        kind, c = ("mono", 1) if heard else ("stereo", 2)
-        raise SamplingError(f"--stdin reads raw s16le {kind} PCM from a pipe, e.g. "
-                            f"arecord -f S16_LE -c {c} -r 30720 -t raw | mospa live --stdin ...")
-    path = None
-    if args.source_world:
-        source = parse_source(args.source_world, "--source-world")
-    else:  # a file's path is resampled to the clip (as mospa sample); --stdin's is per frame at 30 fps
-        path = check_positions_file(args.source_path, "--source-path")
-        if ears is not None:
-            path = resample_frames(path, -(-ears.shape[1] // SAMPLES_PER_FRAME))
-        source = path[0]
-    view = None
-    if not args.no_view:
-        view = LiveView(source, host=args.host, port=args.port)
-        print(f"mospa live: open {view.url} (drag the sphere to move the source)", flush=True)
-    err = sys.stderr
-    try:
-        session = LiveSession(module, source, genre=genre_index(args.genre), hops=hops, steps=args.steps,
-                              seed=args.seed, view=view,
-                              buffer_frames=None if args.buffer is None else math.ceil(args.buffer * FPS),
-                              log=lambda line: print(line, file=err, flush=True), mono=heard,
-                              renderer=getattr(args, "renderer", None) or "spherical", source_path=path)
-        session.warm_up()
-        session.t0 = session.clock()
-        if ears is not None:
-            chunks = file_chunks(ears, realtime=not args.fast)
-        else:
-            chunks = pcm_chunks(sys.stdin.buffer, int(args.rate or SAMPLE_RATE), channels=1 if heard else 2)
-        interrupted = False
-        try:
-            session.run(chunks, threaded=not args.fast or ears is None)
-        except KeyboardInterrupt:
-            interrupted = True
-            print("mospa live: interrupted; keeping what was generated", file=err)
-            if session.n and not session.finished:
-                session.finish()
-        s = session.summary()
-        rendered = (f" (rendering the ears {1000 * s['render_s'] / max(1, s['hops']):.0f})"
-                    if heard else "")
-        print(f"mospa live: {s['frames']} frames ({s['frames'] / FPS:.1f} s) in {s['hops']} hops of {s['hop']}; "
-              f"compute {1000 * s['compute_s'] / max(1, s['hops']):.0f} ms a hop{rendered} "
-              f"(max {s['hop_compute_ms_max']:.0f}), "
-              f"real-time factor {s['rtf']:.2f}, latency {s['latency_s_mean']:.2f} s (max {s['latency_s_max']:.2f})")
-        if args.out and session.frames:
-            from mospa.config import config_beside, save_config
-
-            session.write(args.out)
-            save_config(module.cfg, config_beside(args.out))
-            mode = f" (heard mode, {session.renderer} ears)" if heard else ""
-            print(f"wrote {args.out}: {session.frames} frames at 30 fps{mode}")
-        if view is not None and not interrupted:
-            view.drain(timeout=view.queued / view.fps + 5)
-            linger = 30.0 if args.linger is None else float(args.linger)
-            if linger > 0:
-                print(f"mospa live: the audio has ended; the view stays up {linger:.0f} s (--linger; Ctrl-C to quit)",
-                      flush=True)
-                try:
-                    time.sleep(linger)
-                except KeyboardInterrupt:
-                    pass
-    finally:
-        if view is not None:
-            view.close()
-    return 130 if interrupted else 0
-
-
-__all__ = [
-    "FPS", "HopRecord", "LiveSession", "LiveView", "SAMPLES_PER_FRAME", "SAMPLE_RATE", "check_host", "check_live_args",
-    "MONO_STDIN", "default_buffer_frames", "feature_lookahead", "file_chunks", "live_command", "live_hops",
-    "pcm_chunks",
-]
