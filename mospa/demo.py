@@ -35,6 +35,7 @@ from mospa.media.callback import CAPTIONS_FILE, clip_arrays, window_audio
 from mospa.media.preview import save_preview, source_to_world
 from mospa.media.render import render_clip
 from mospa.media.report import build_report
+from mospa.models.conditions import BATCH_KEYS
 from mospa.training.run import train
 from mospa.utils.io import write_text_atomic
 
@@ -93,7 +94,7 @@ def sample_test_clips(run_dir: Path, dm, out: Path, k: int = 3, keep: dict | Non
     module = load_checkpoint(run_dir / "checkpoints" / "last.ckpt")
     ds = dm.datasets["test"]
     items = [ds[i] for i in range(min(k, len(ds)))]
-    batch = {key: torch.stack([it[key] for it in items]) for key in ("audio", "ssl", "genre", "motion")}
+    batch = {key: torch.stack([it[key] for it in items]) for key in BATCH_KEYS}
     gen = torch.Generator().manual_seed(0)
     motion = module.generate(batch, generator=gen).numpy()
     if keep is not None:

@@ -378,7 +378,7 @@ def test_unneeded_parts_are_not_computed(monkeypatch):
     def fail(*args, **kwargs):
         raise AssertionError("HPSS computed for parts that do not need it")
 
-    monkeypatch.setattr(A, "_median_filter", fail)
+    monkeypatch.setattr("mospa.data.audio.fastpath._median_filter", fail)  # where extract_features calls it
     got = A.extract_features(*SIGNALS["noise"], parts=("mfcc", "mfcc_delta", "rms", "active"))
     assert got.shape[1] == 2 * 42
 

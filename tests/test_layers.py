@@ -56,12 +56,14 @@ def module_name(path: Path) -> str:
     return ".".join(parts)
 
 
-def imports_of(path: Path) -> set[str]:
-    """Every mospa module ``path`` imports (``from a import b`` counts as ``a.b`` when that is one)."""
+def imports_of(path: Path, source: str | None = None) -> set[str]:
+    """Every mospa module ``path`` imports (``from a import b`` counts as ``a.b`` when that is
+    one), read from ``source`` if given, else from the file."""
     mod = module_name(path)
     is_pkg = path.name == "__init__.py"
     out: set[str] = set()
-    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+    text = path.read_text() if source is None else source
+    for node in ast.walk(ast.parse(text, str(path))):
         if isinstance(node, ast.Import):
             out.update(a.name for a in node.names)
         elif isinstance(node, ast.ImportFrom):
@@ -71,16 +73,19 @@ def imports_of(path: Path) -> set[str]:
                 base = ".".join(anchor + ([base] if base else []))
             for a in node.names:
                 sub = f"{base}.{a.name}"
-                known = (PACKAGE.parent / Path(*sub.split("."))).with_suffix(".py").is_file()
+                where = PACKAGE.parent / Path(*sub.split("."))
+                known = where.with_suffix(".py").is_file() or (where / "__init__.py").is_file()
                 out.add(sub if known else base)
     return {m for m in out if m == "mospa" or m.startswith("mospa.")}
 
 
-def room_graph() -> dict[str, set[str]]:
+def room_graph(sources: dict[Path, str] | None = None) -> dict[str, set[str]]:
+    """Room -> the rooms it imports, over every file of mospa/ (``sources`` stands in for the
+    text of some of them)."""
     graph: dict[str, set[str]] = {}
     for path in sorted(PACKAGE.rglob("*.py")):
         src = room(module_name(path))
-        for dst in map(room, imports_of(path)):
+        for dst in map(room, imports_of(path, (sources or {}).get(path))):
             if dst != src:
                 graph.setdefault(src, set()).add(dst)
     return graph
@@ -142,3 +147,47 @@ def test_trainers_share_the_public_run_machinery():
         assert private == [], (rel, private)
         names = {a.name for n in froms if n.module == "mospa.runs" for a in n.names}
         assert {"claim_run_dir", "build_loggers", "trainer_kwargs", "finish_wandb", "resolve_run_dir"} <= names, rel
+
+
+def test_an_upward_import_added_inside_a_function_is_refused():
+    """The check on the real tree, with one file changed: the data wing's mirror module gets a
+    function that imports the sampling command (the generation wing, far above)."""
+    path = PACKAGE / "data" / "mirror.py"
+    bad = path.read_text() + (
+        "\n\ndef _peek(ckpt):\n"
+        "    from mospa.generation.sample import load_checkpoint  # lazy: (a deliberate upward import)\n"
+        "    return load_checkpoint(ckpt)\n")
+    found = violations(room_graph({path: bad}))
+    assert found and all("mospa.data -> mospa.generation" in v or v.startswith("circle: ") for v in found), found
+    assert any(v.startswith("mospa.data -> mospa.generation (tier 1 imports tier 7)") for v in found)
+    assert violations(room_graph({path: path.read_text()})) == []
+
+
+def lazy_imports_without_reason(text: str, name: str = "<file>") -> list[int]:
+    """Line numbers of imports inside a function (or method) whose first line does not say why
+    with a ``# lazy: <reason>`` comment."""
+    lines = text.splitlines()
+    out = []
+    for fn in ast.walk(ast.parse(text, name)):
+        if not isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            continue
+        for node in ast.walk(fn):
+            if isinstance(node, (ast.Import, ast.ImportFrom)) and "# lazy:" not in lines[node.lineno - 1]:
+                out.append(node.lineno)
+    return sorted(set(out))
+
+
+def test_imports_inside_functions_say_why():
+    """An import inside a function is there for a reason a reader can see: an optional or slow
+    dependency (torch kept out of ``mospa --help``, matplotlib, wandb, viser, the KEMAR slab), a
+    worker process, or a module that would otherwise import its importer. Each says which in a
+    ``# lazy:`` comment; everything else is imported at the top of its module."""
+    missing = {str(p.relative_to(PACKAGE)): lines for p in sorted(PACKAGE.rglob("*.py"))
+               if (lines := lazy_imports_without_reason(p.read_text(), str(p)))}
+    assert missing == {}
+
+
+def test_the_lazy_import_check_sees_a_silent_one():
+    text = ("import os\n\n\ndef f():\n    import json\n    from math import pi  # lazy: why\n"
+            "    return json, pi, os\n")
+    assert lazy_imports_without_reason(text) == [5]

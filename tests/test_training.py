@@ -259,10 +259,7 @@ def test_mospa_run_scores_the_checkpoint_the_config_names(tmp_path, monkeypatch)
     by train.monitor; run.json says which and why."""
     import json
 
-    import mospa.data.datamodule as D
     import mospa.evaluation.protocol as E
-    import mospa.generation.sample as S
-    import mospa.training.run as R
 
     run = tmp_path / "run"
     (run / "checkpoints").mkdir(parents=True)
@@ -281,9 +278,10 @@ def test_mospa_run_scores_the_checkpoint_the_config_names(tmp_path, monkeypatch)
         def setup(self, stage):
             pass
 
-    monkeypatch.setattr(D, "SAMDataModule", DM)
-    monkeypatch.setattr(R, "train", lambda cfg, datamodule=None: run)
-    monkeypatch.setattr(S, "load_checkpoint", lambda p, **kw: loaded.append(Path(p).name) or object())
+    # the eval protocol imports these at its top: patched where it looks them up
+    monkeypatch.setattr(E, "SAMDataModule", DM)
+    monkeypatch.setattr(E, "train", lambda cfg, datamodule=None: run)
+    monkeypatch.setattr(E, "load_checkpoint", lambda p, **kw: loaded.append(Path(p).name) or object())
     monkeypatch.setattr(E, "ensure_evaluator", lambda cfg, dm: (None, None))
     monkeypatch.setattr(E, "evaluate", lambda *a, **k: {"rows": []})
     monkeypatch.setattr(E, "_table_markdown", lambda result: "")

@@ -60,6 +60,7 @@ from torch import Tensor, nn
 
 from mospa.baselines.base import BaselineModule
 from mospa.body.rotations import sixd_to_matrix
+from mospa.data.audio import feature_dims, part_slices
 from mospa.data.motion import ROOT_ROT, positions_from_vector
 from mospa.models.bailando import (
     BailandoGPT,
@@ -115,8 +116,6 @@ class BailandoModule(BaselineModule):
 
     def _audio_columns(self, audio: Tensor, part: str) -> Tensor | None:
         """(B, T, ears) columns of a one-dim feature part, or None when not configured."""
-        from mospa.data.audio import feature_dims, part_slices
-
         if part not in self._parts or audio.shape[-1] != feature_dims(self._parts):
             return None
         return torch.cat([audio[..., sl] for sl in part_slices(self._parts)[part]], dim=-1)

@@ -34,8 +34,11 @@ from typing import Any, Iterable, Mapping
 import torch
 from torch import Tensor, nn
 
+from mospa.diffusion.schedule import draw_t_noise
+from mospa.models.conditions import CONDITIONS
 from mospa.training.losses import total_loss
-from mospa.training.module import CONDITIONS, EMA, MotionDiffusionModule
+from mospa.training.module import EMA, MotionDiffusionModule
+from mospa.training.optim import build_optimizer, cosine_factor
 
 
 class BaselineModule(MotionDiffusionModule):
@@ -92,20 +95,8 @@ class BaselineModule(MotionDiffusionModule):
                      device=None) -> tuple[Tensor, Tensor]:
         """Timesteps (B,) and noise of ``shape``: random in training, fixed per clip id (and
         start frame) in validation, so val/loss does not depend on batching."""
-        import zlib
-
-        b = shape[0]
-        device = device or batch["audio"].device
-        if train:
-            t = torch.randint(0, int(num_steps), (b,), device=device)
-            return t, torch.randn(shape, device=device)
-        ts, noises = [], []
-        for i in range(b):
-            key = f"{batch['id'][i]}/{int(batch['start'][i])}" if "id" in batch else str(i)
-            g = torch.Generator().manual_seed(zlib.crc32(key.encode()))
-            ts.append(torch.randint(0, int(num_steps), (1,), generator=g))
-            noises.append(torch.randn(tuple(shape[1:]), generator=g))
-        return torch.cat(ts).to(device), torch.stack(noises).to(device)
+        return draw_t_noise(tuple(shape), int(num_steps), device or batch["audio"].device,
+                            fixed_for=None if train else batch)
 
     def sample_kwargs(self, steps=None, guidance=None, sampler=None) -> dict[str, Any]:
         """Keyword arguments for mospa.diffusion.samplers.sample from cfg.diffusion."""
@@ -206,7 +197,6 @@ class BaselineModule(MotionDiffusionModule):
 
     # ------------------------------------------------------------ optimisation
     def configure_optimizers(self):
-        from mospa.training.optim import build_optimizer
 
         o = self.cfg.optim
         floor = float(o.lr_min) / float(o.lr) if float(o.lr) > 0 else 1.0
@@ -268,8 +258,6 @@ class _CosineLambda:
         self.steps, self.floor = int(steps), float(floor)
 
     def __call__(self, step: int) -> float:
-        from mospa.training.optim import cosine_factor
-
         return cosine_factor(step, self.steps, self.floor)
 
 

@@ -22,6 +22,9 @@ from torch import Tensor
 
 from mospa.baselines.base import BaselineModule
 from mospa.baselines.representation import EDGE_TERMS, MinMaxNormalizer, Representation, edge_losses
+from mospa.diffusion.samplers import sample
+from mospa.models.edge import EDGEDenoiser
+from mospa.models.popdg import POPDGDenoiser
 
 
 class NormalizedLayoutMixin:
@@ -54,8 +57,6 @@ class EDGEModule(NormalizedLayoutMixin, BaselineModule):
         self.net["denoiser"] = self.build_denoiser()
 
     def build_denoiser(self):
-        from mospa.models.edge import EDGEDenoiser
-
         m = self.cfg.model
         return EDGEDenoiser(
             motion_dim=self.rep.dim, audio_dim=self.audio_dim, seq_len=self.seq_len,
@@ -87,8 +88,6 @@ class EDGEModule(NormalizedLayoutMixin, BaselineModule):
     @torch.no_grad()
     def generate(self, cond_batch, generator=None, steps=None, guidance=None, sampler=None,
                  step_callback=None, noise=None, x0_callback=None) -> Tensor:
-        from mospa.diffusion.samplers import sample
-
         audio = cond_batch["audio"]
         shape = (audio.shape[0], audio.shape[1], self.rep.dim)
         net = self.sampling_nets()["denoiser"]
@@ -118,8 +117,6 @@ class POPDGModule(EDGEModule):
             )
 
     def build_denoiser(self):
-        from mospa.models.popdg import POPDGDenoiser
-
         m, p = self.cfg.model, self.cfg.model.popdg
         return POPDGDenoiser(
             motion_dim=self.rep.dim, audio_dim=self.audio_dim, seq_len=self.seq_len,

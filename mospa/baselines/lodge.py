@@ -60,7 +60,6 @@ train in order (`model.stages`), each with its own optimiser over its own networ
 
 from __future__ import annotations
 
-import zlib
 from typing import Any, Mapping, Sequence
 
 import torch
@@ -69,6 +68,11 @@ from torch import Tensor, nn
 
 from mospa.body.joints import MIRROR, NUM_JOINTS
 from mospa.data.motion import POS
+from mospa.diffusion.gaussian import randn_like_with
+from mospa.diffusion.samplers import Inpaint, sample
+from mospa.diffusion.schedule import clip_generators
+from mospa.models.edge import EDGEDenoiser
+from mospa.training.optim import build_optimizer
 
 # sign of each 6D entry (r00 r01 r02 r10 r11 r12) under R -> M R M, M = diag(-1, 1, 1)
 _SIXD_MIRROR_SIGN = (1.0, -1.0, -1.0, -1.0, 1.0, 1.0)
@@ -282,8 +286,6 @@ class CueCallback:
     def __init__(self, diffusion, values: Tensor, hard_mask: Tensor, soft_mask: Tensor, *,
                  soft: float = 1.0, soft_until: int = 50, generator: torch.Generator | None = None,
                  then=None) -> None:
-        from mospa.diffusion.samplers import Inpaint
-
         self.hard = Inpaint(diffusion, hard_mask, values, t_min=-1, generator=generator)
         soft_mask = soft_mask & ~hard_mask
         mask = soft_mask if float(soft) == 1.0 else soft_mask.to(values.dtype) * float(soft)
@@ -369,12 +371,8 @@ STAGE_NAMES = ("global", "local")
 
 def _seeded_normal(batch: Mapping[str, Any], shape: tuple[int, ...], salt: str, device) -> Tensor:
     """(B, *shape) standard normals fixed per clip id and start (validation draws)."""
-    out = []
-    for i in range(len(batch["audio"])):
-        key = f"{batch['id'][i]}/{int(batch['start'][i])}/{salt}" if "id" in batch else f"{i}/{salt}"
-        g = torch.Generator().manual_seed(zlib.crc32(key.encode()))
-        out.append(torch.randn(shape, generator=g))
-    return torch.stack(out).to(device)
+    gens = clip_generators(batch, len(batch["audio"]), salt)
+    return torch.stack([torch.randn(shape, generator=g) for g in gens]).to(device)
 
 
 class LODGEModule(NormalizedLayoutMixin, BaselineModule):
@@ -402,8 +400,6 @@ class LODGEModule(NormalizedLayoutMixin, BaselineModule):
         return (self.num_primitives + 2) * self.window
 
     def build(self) -> None:
-        from mospa.models.edge import EDGEDenoiser
-
         s, m = self.settings(), self.cfg.model
         if self.seq_len < 2 * self.window + 2 * int(s.hard_frames):
             raise ValueError(f"LODGE: data.window={self.seq_len} is too short for primitives of {self.window} frames")
@@ -488,8 +484,6 @@ class LODGEModule(NormalizedLayoutMixin, BaselineModule):
     def configure_optimizers(self):
         opts, scheds = super().configure_optimizers()
         if "disc" in self.net:
-            from mospa.training.optim import build_optimizer
-
             lr = self._stage_lrs[-1] if self._stage_lrs[-1] is not None else float(self.cfg.optim.lr)
             d_opt = build_optimizer(list(self.net["disc"].parameters()), self.cfg.optim, lr=lr)
             opts.append(d_opt)
@@ -516,8 +510,6 @@ class LODGEModule(NormalizedLayoutMixin, BaselineModule):
     def generate_primitives(self, cond_batch, generator=None, steps=None, guidance=None, sampler=None):
         """The global stage: (normalised primitives (B, (K + 2) W, 157), centre frames of the K
         beat primitives on the clip's timeline (B, K))."""
-        from mospa.diffusion.samplers import sample
-
         audio = cond_batch["audio"]
         cond = self.global_conditions(cond_batch)
         g = sample(self.diffusion, self.cond_model_fn(self.sampling_nets()["global"]),
@@ -529,9 +521,6 @@ class LODGEModule(NormalizedLayoutMixin, BaselineModule):
     @torch.no_grad()
     def generate(self, cond_batch, generator=None, steps=None, guidance=None, sampler=None,
                  step_callback=None, noise=None) -> Tensor:
-        from mospa.diffusion.samplers import sample
-        from mospa.diffusion.gaussian import randn_like_with
-
         s = self.settings()
         audio = cond_batch["audio"]
         b, n = audio.shape[:2]

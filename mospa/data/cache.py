@@ -11,12 +11,15 @@ from __future__ import annotations
 import hashlib
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
+from mospa.data import audio
 from mospa.data.layout import SequenceFiles
 from mospa.utils.io import save_npy_atomic
+from mospa.utils.progress import track
 
 
 def _file_digest(path: Path, h) -> None:
@@ -33,14 +36,12 @@ def cache_key(
     beat_pool: str = "decimate",
     causal: bool = False,
 ) -> str:
-    from mospa.data.audio import RECIPE_VERSION, check_options, normalize_parts
-
-    parts = normalize_parts(parts)
-    check_options(window, beat_pool, causal)
+    parts = audio.normalize_parts(parts)
+    audio.check_options(window, beat_pool, causal)
     h = hashlib.blake2b(digest_size=12)
     _file_digest(seq.left, h)
     _file_digest(seq.right, h)
-    h.update(f"|{RECIPE_VERSION}|{','.join(parts)}|{fps}".encode())
+    h.update(f"|{audio.RECIPE_VERSION}|{','.join(parts)}|{fps}".encode())
     h.update(f"|window={window}|beat_pool={beat_pool}".encode())
     if causal:  # only when set: the default recipe's keys (and caches) stay what they were
         h.update(b"|causal=True")
@@ -69,21 +70,42 @@ def load_entry(path: Path, dims: int, mmap: bool = True) -> np.ndarray | None:
 def _one_blas_thread() -> None:
     """Worker initializer: one BLAS thread per process (N workers on N cores; the small matrix
     products of the recipe get much slower with oversubscribed OpenBLAS threads)."""
-    from threadpoolctl import threadpool_limits
-
     threadpool_limits(1)
 
 
 def _extract(job: tuple[str, str, str, tuple[str, ...], int, str, str, bool]) -> str:
     left, right, out, parts, fps, window, beat_pool, causal = job
-    from mospa.data.audio import features_from_files
-
     options = {"causal": True} if causal else {}
-    feats = features_from_files(
+    feats = audio.features_from_files(
         left, right, parts=list(parts), fps=fps, window=window, beat_pool=beat_pool, **options
     )
     save_npy_atomic(out, np.ascontiguousarray(feats, dtype=np.float32))
     return out
+
+
+def _quiet(items, description="", total=None):
+    return items
+
+
+def run_jobs(fn: Callable, jobs: Sequence, workers: int, progress: bool, description: str,
+             mp_context=None) -> None:
+    """Run ``fn`` on every job: here, one after the other, with one worker or one job; else the
+    first here and the rest in ``workers`` processes (``mp_context``: the default's fork, or a
+    ``multiprocessing`` context), one BLAS thread each. A progress bar named ``description``
+    unless ``progress`` is false.
+
+    The first job runs in this process because librosa's numba kernels compile (and write their
+    on-disk cache) on the first clip: once here, not in every worker at the same time, which can
+    leave a corrupt cache behind that crashes every later extraction."""
+    show = track if progress else _quiet
+    if workers <= 1 or len(jobs) == 1:
+        for job in show(jobs, description=description):
+            fn(job)
+        return
+    fn(jobs[0])
+    with ProcessPoolExecutor(max_workers=workers, initializer=_one_blas_thread, mp_context=mp_context) as pool:
+        for _ in show(pool.map(fn, jobs[1:]), description=description, total=len(jobs) - 1):
+            pass
 
 
 def build_feature_cache(
@@ -98,9 +120,7 @@ def build_feature_cache(
     causal: bool = False,
 ) -> dict[str, Path]:
     """Make sure every sequence has a valid cache entry; returns id -> path."""
-    from mospa.data.audio import feature_dims
-
-    dims = feature_dims(list(parts))
+    dims = audio.feature_dims(list(parts))
     paths: dict[str, Path] = {}
     jobs = []
     for seq in sequences:
@@ -112,22 +132,7 @@ def build_feature_cache(
     if not jobs:
         return paths
     Path(cache_dir, "features").mkdir(parents=True, exist_ok=True)
-    if progress:
-        from mospa.utils.progress import track
-    else:
-        def track(it, description="", total=None):  # noqa: E306
-            return it
-    if workers <= 1 or len(jobs) == 1:
-        for job in track(jobs, description="audio features"):
-            _extract(job)
-    else:
-        # The first clip in this process: librosa's numba kernels compile (and write their
-        # on-disk cache) once here, not in every worker at the same time, which can leave a
-        # corrupt cache behind that crashes every later extraction.
-        _extract(jobs[0])
-        with ProcessPoolExecutor(max_workers=workers, initializer=_one_blas_thread) as pool:
-            for _ in track(pool.map(_extract, jobs[1:]), description="audio features", total=len(jobs) - 1):
-                pass
+    run_jobs(_extract, jobs, workers, progress, "audio features")
     return paths
 
 

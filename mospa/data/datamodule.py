@@ -24,9 +24,16 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset
 
-from mospa.data.audio import recipe_options
-from mospa.data.cache import build_feature_cache, cache_key, cache_path, load_entry
+from mospa.body.rotations import sixd_to_matrix
+from mospa.body.skeleton import Skeleton
+from mospa.data.audio import feature_dims, recipe_options
+from mospa.data.cache import build_feature_cache, cache_key, cache_path, load_entry, load_held
+from mospa.data.held_ears import build_held_cache, held_entry, hold_frames, require_sources
 from mospa.data.layout import SPLITS, DatasetError, SequenceFiles, check_dataset, fingerprint, index_dataset, load_motion
+from mospa.data.mirror import mirror_audio_features, mirror_ssl
+from mospa.data.motion import ROOT_POS, ROOT_ROT, MotionStats, mirror_vector, sam_to_vector
+from mospa.synth.generate import ensure_synthetic_set
+from mospa.utils.io import write_text_atomic
 
 
 def dataset_root(data_cfg) -> Path:
@@ -40,8 +47,6 @@ def cache_dir(data_cfg) -> Path:
 
 def build_skeleton(body_cfg, betas: np.ndarray | None = None):
     """The body for FK: a real SMPL-X model file if configured, else the built-in default."""
-    from mospa.body.skeleton import Skeleton
-
     if body_cfg.smplx_model:
         path = Path(body_cfg.smplx_model)
         if not path.is_file():
@@ -62,8 +67,6 @@ def ensure_synthetic(data_cfg) -> Path:
     root = dataset_root(data_cfg)
     if data_cfg.root:
         return root
-    from mospa.synth.generate import ensure_synthetic_set
-
     return ensure_synthetic_set(root, data_cfg.synth)
 
 
@@ -131,9 +134,6 @@ class WindowDataset(Dataset):
             ssl = hold_ssl(ssl, motion, self.hold_frames[j])
             held = True
         if self.mirror > 0 and float(torch.rand(())) < self.mirror:
-            from mospa.data.motion import mirror_vector
-            from mospa.data.mirror import mirror_audio_features, mirror_ssl
-
             motion = mirror_vector(motion).astype(np.float32)
             audio = mirror_audio_features(audio)
             ssl = mirror_ssl(ssl)
@@ -158,9 +158,6 @@ def hold_ssl(ssl: np.ndarray, motion: np.ndarray, k: int) -> np.ndarray:
     metres). Frames before k keep their own pose's view. This is the track a closed loop feeds
     while frames k.. are being generated (`mospa.generation.world`); trained on it, a model cannot read the
     turn off the future track and must predict it from where the source is."""
-    from mospa.body.rotations import sixd_to_matrix
-    from mospa.data.motion import ROOT_POS, ROOT_ROT
-
     m = torch.as_tensor(np.asarray(motion, np.float64))
     s = torch.as_tensor(np.asarray(ssl, np.float64))
     rot = sixd_to_matrix(m[:, ROOT_ROT])
@@ -187,8 +184,6 @@ def load_sequence(seq: SequenceFiles, features: np.ndarray, data_cfg, body_cfg) 
 
 def sequence_vectors(seq: SequenceFiles, data_cfg, body_cfg) -> tuple[np.ndarray, np.ndarray]:
     """(300-d motion vectors (T, 300), local SSL (T, 3)) float32 of a sequence at data.fps, as served."""
-    from mospa.data.motion import sam_to_vector
-
     m = load_motion(seq.motion)
     skeleton = build_skeleton(body_cfg, m["betas"]) if body_cfg.smplx_model else _default_skeleton()
     ssl = m.get("sound_source")
@@ -207,8 +202,6 @@ _SKELETON = None
 def _default_skeleton():
     global _SKELETON
     if _SKELETON is None:
-        from mospa.body.skeleton import Skeleton
-
         _SKELETON = Skeleton.default()
     return _SKELETON
 
@@ -232,8 +225,6 @@ class SAMDataModule(L.LightningDataModule):
 
     @property
     def audio_dim(self) -> int:
-        from mospa.data.audio import feature_dims
-
         return feature_dims(list(self.data_cfg.feature_parts))
 
     @property
@@ -254,8 +245,6 @@ class SAMDataModule(L.LightningDataModule):
         seqs = [s for split in SPLITS for s in index[split]]
         ears_hold = float(self.data_cfg.get("ears_hold", 0.0))
         if ears_hold > 0:
-            from mospa.data.held_ears import require_sources
-
             require_sources(self.data_cfg)  # before any work: SAM has no dry sources
         build_feature_cache(
             seqs, cache_dir(self.data_cfg), list(self.data_cfg.feature_parts), self.data_cfg.fps,
@@ -263,8 +252,6 @@ class SAMDataModule(L.LightningDataModule):
             **recipe_options(self.data_cfg),
         )
         if ears_hold > 0:  # the held-ear features of the training windows (data.ears_hold)
-            from mospa.data.held_ears import build_held_cache
-
             build_held_cache(index["train"], self.data_cfg, self.body_cfg, cache_dir(self.data_cfg),
                              workers=self.data_cfg.extract_workers, progress=self.progress)
 
@@ -311,9 +298,6 @@ class SAMDataModule(L.LightningDataModule):
 
     def _held(self, files: list[SequenceFiles], windows: list[tuple[int, int]]):
         """(per window its (holds, window, D) held-ear features (memory-mapped), the hold frames)."""
-        from mospa.data.cache import load_held
-        from mospa.data.held_ears import held_entry, hold_frames, require_sources
-
         require_sources(self.data_cfg)
         frames = hold_frames(self.data_cfg)
         w = self.data_cfg.window
@@ -338,8 +322,6 @@ class SAMDataModule(L.LightningDataModule):
         return held, frames
 
     def _motion_stats(self):
-        from mospa.data.motion import MotionStats
-
         kind = self.data_cfg.get("motion_std", "per_dim")
         if kind not in ("per_dim", "per_part"):
             raise DatasetError(f"data.motion_std={kind!r}: expected per_dim or per_part")
@@ -407,8 +389,6 @@ class SAMDataModule(L.LightningDataModule):
         }
 
     def save_summary(self, path: Path) -> None:
-        from mospa.utils.io import write_text_atomic
-
         write_text_atomic(path, json.dumps(self.summary(), indent=2))
 
 

@@ -33,9 +33,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import soundfile as sf
+from scipy.signal import resample_poly
 
 from mospa.data.audio import SAMPLE_RATE
 from mospa.data.layout import DatasetError, load_motion
+from mospa.data.motion import canonicalize, sam_to_vector, ssl_to_world
 
 HEARD_DIR = "heard"  # the same name as mospa.synth.generate.HEARD_DIR (kept import-free here)
 SAM_LABEL = "mono = mean of the recorded ears (SAM has no dry sources); source = SAM sound_source taken to the world by the root pose"
@@ -94,8 +97,6 @@ def _manifest(root: Path) -> dict:
 
 
 def _read_mono(path: Path) -> tuple[np.ndarray, int]:
-    import soundfile as sf
-
     try:
         y, sr = sf.read(str(path), dtype="float32", always_2d=True)
     except Exception as e:
@@ -132,9 +133,6 @@ def _from_side_folder(root: Path, seq_id: str, src_fps: float | None) -> HeardSo
 
 
 def _sam_fallback(root: Path, seq_id: str, src_fps: float, skeleton) -> HeardSource:
-    from mospa.data.motion import sam_to_vector
-    from mospa.data.motion import ssl_to_world
-
     ears = []
     rates = []
     for ear in ("l", "r"):
@@ -162,7 +160,7 @@ def _sam_fallback(root: Path, seq_id: str, src_fps: float, skeleton) -> HeardSou
 def _skeleton(skeleton):
     if skeleton is not None:
         return skeleton
-    from mospa.data.datamodule import _default_skeleton
+    from mospa.data.datamodule import _default_skeleton  # lazy: cycle, datamodule -> held_ears -> here
 
     return _default_skeleton()
 
@@ -196,8 +194,6 @@ def _ratio(src_fps: float, fps: float) -> int:
 def _resample(x: np.ndarray, sr_from: int, sr_to: int) -> np.ndarray:
     if sr_from == sr_to:
         return x
-    from scipy.signal import resample_poly
-
     g = math.gcd(int(sr_from), int(sr_to))
     return resample_poly(x.astype(np.float64), sr_to // g, sr_from // g).astype(np.float32)
 
@@ -205,8 +201,6 @@ def _resample(x: np.ndarray, sr_from: int, sr_to: int) -> np.ndarray:
 def canonical_map(root: str | Path, seq_id: str, skeleton=None) -> tuple[np.ndarray, np.ndarray]:
     """``(R_y (3, 3), offset (3,))``: the map ``x' = R_y x + offset`` data.canonicalize applies to
     the whole sequence (from its frame-0 pose, :func:`mospa.data.motion.canonicalize`)."""
-    from mospa.data.motion import canonicalize
-
     m = load_motion(Path(root) / "motion" / f"{seq_id}.npz")
     c = canonicalize(m["poses"][:1].astype(np.float64), m["trans"][:1].astype(np.float64), _skeleton(skeleton))
     return np.asarray(c.rotation, np.float64), np.asarray(c.offset, np.float64)
@@ -252,7 +246,7 @@ def heard_window_for(data_cfg, body_cfg, seq_id: str, start: int, length: int | 
                      source: HeardSource | None = None) -> HeardWindow:
     """:func:`heard_window` with the data module's settings: root (data.root or the synthetic
     set), data.fps, data.src_fps, data.canonicalize, data.window, and its skeleton."""
-    from mospa.data.datamodule import build_skeleton, dataset_root
+    from mospa.data.datamodule import build_skeleton, dataset_root  # lazy: cycle, datamodule -> held_ears -> here
 
     root = dataset_root(data_cfg)
     skeleton = None

@@ -45,13 +45,21 @@ windows are held, not what a held head hears.
 from __future__ import annotations
 
 import math
-from concurrent.futures import ProcessPoolExecutor
+import multiprocessing
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
+from omegaconf import OmegaConf
 
-from mospa.data.layout import DatasetError, SequenceFiles
+from mospa.data.audio import extract_features, feature_dims, recipe_options
+from mospa.data.cache import cache_key, cache_path, held_key, held_path, load_entry, load_held, run_jobs
+from mospa.data.heard_sources import _heard_files, _manifest, has_side_folder, heard_source, heard_window_for
+from mospa.data.layout import DatasetError, SequenceFiles, load_motion
+from mospa.data.streaming import (CAUSAL_REACH_S, CAUSAL_REACH_TEMPOGRAM_S, MIN_SAMPLES, SAMPLE_RATE,
+                                  SAMPLES_PER_FRAME, feature_lookahead)
+from mospa.synth.ears import head_pose, hop_track, render_hop, renderer_fn
+from mospa.utils.io import save_npy_atomic
 
 #: The default hold frames (window-relative): the first hop (k = 0) and, at the default hop of
 #: 30 frames and context of 210 (``sample.hop``/``sample.context``, :mod:`mospa.generation.world`), the
@@ -61,29 +69,24 @@ DEFAULT_HOLD_FRAMES = (0, 60, 120, 180, 210)
 
 def context_frames(parts: Sequence[str], fps: int = 30) -> int:
     """Frames rendered before a window: the reach of heard mode's trailing buffer."""
-    from mospa.data.streaming import CAUSAL_REACH_S, CAUSAL_REACH_TEMPOGRAM_S
-
     reach = CAUSAL_REACH_TEMPOGRAM_S if "tempogram" in list(parts) else CAUSAL_REACH_S
     return int(math.ceil(reach * fps))
 
 
 def renderer_of(root: str | Path) -> str:
     """The renderer that made a set's ears (``heard/heard.json``; spherical when unrecorded)."""
-    from mospa.data.heard_sources import _manifest
-
     return str(_manifest(Path(root)).get("renderer", "spherical"))
 
 
 def renderer_of_cfg(data_cfg) -> str:
-    from mospa.data.datamodule import dataset_root
+    from mospa.data.datamodule import dataset_root  # lazy: cycle, mospa.data.datamodule imports this
 
     return renderer_of(dataset_root(data_cfg))
 
 
 def require_sources(data_cfg) -> None:
     """Refuse ``data.ears_hold > 0`` on a dataset without the heard/ side folder (one line)."""
-    from mospa.data.datamodule import dataset_root
-    from mospa.data.heard_sources import has_side_folder
+    from mospa.data.datamodule import dataset_root  # lazy: cycle, mospa.data.datamodule imports this
 
     root = dataset_root(data_cfg)
     if not has_side_folder(root):
@@ -102,9 +105,6 @@ def segment_span(start: int, length: int, parts: Sequence[str], fps: int = 30,
                  context: int | None = None) -> tuple[int, int, int]:
     """(first frame, first sample, end sample) of the segment rendered for a window: from
     :func:`context_frames` before it (clipped at 0) to its end plus the recipe's lookahead."""
-    from mospa.data.streaming import MIN_SAMPLES, SAMPLES_PER_FRAME
-    from mospa.data.streaming import feature_lookahead
-
     context = context_frames(parts, fps) if context is None else int(context)
     first = max(0, int(start) - context)
     lo = first * SAMPLES_PER_FRAME
@@ -119,8 +119,6 @@ def held_segment(mono: np.ndarray, source_world: np.ndarray, head_pos: np.ndarra
     from then on: :func:`mospa.generation.heard.hop_track` and :func:`mospa.generation.heard.render_hop`, as a heard
     hop renders its buffer. ``mono`` (n,) at 30720 Hz from sequence frame 0; ``source_world``
     (frames, 3) and ``head_pos`` (frames, 3) / ``head_rot`` (frames, 3, 3) per 30-fps frame."""
-    from mospa.synth.ears import SAMPLES_PER_FRAME, hop_track, render_hop, renderer_fn
-
     n = len(head_pos)
     if not 0 <= done <= n:
         raise DatasetError(f"held ears: hold frame {done} is outside the {n} frames of motion")
@@ -141,9 +139,6 @@ def held_window_features(mono: np.ndarray, source_world: np.ndarray, head_pos: n
     ears held from each window-relative frame ``k`` of ``holds`` (module docstring; ``k = length``:
     nothing held): the window's rows of the features of :func:`held_segment` over
     :func:`segment_span`. Inputs as :func:`held_segment`."""
-    from mospa.data.audio import extract_features, feature_dims
-    from mospa.data.streaming import SAMPLE_RATE, SAMPLES_PER_FRAME
-
     if fps * SAMPLES_PER_FRAME != SAMPLE_RATE:
         raise DatasetError(f"data.ears_hold renders at {SAMPLE_RATE // SAMPLES_PER_FRAME} fps; data.fps={fps}")
     parts = list(parts)
@@ -169,10 +164,7 @@ def sequence_inputs(data_cfg, body_cfg, seq: SequenceFiles, motion: np.ndarray):
     """(mono, source_world, head_pos, head_rot) of one sequence for :func:`held_window_features`:
     the heard/ mono and world path in the served coordinates (:func:`heard_window_for` over the
     whole sequence) and the head pose of the served motion vectors (``motion`` (T, 300))."""
-    from mospa.data.datamodule import build_skeleton, dataset_root, _default_skeleton
-    from mospa.data.heard_sources import heard_source, heard_window_for
-    from mospa.data.layout import load_motion
-    from mospa.synth.ears import head_pose
+    from mospa.data.datamodule import _default_skeleton, build_skeleton, dataset_root  # lazy: cycle, mospa.data.datamodule imports this
 
     root = dataset_root(data_cfg)
     src = heard_source(root, seq.id, src_fps=data_cfg.src_fps, fallback=False)
@@ -197,10 +189,7 @@ def _config_extra(data_cfg, body_cfg) -> str:
 
 def held_entry(seq: SequenceFiles, data_cfg, body_cfg, cache_dir: str | Path) -> Path:
     """The cache path of a sequence's held-ear entry under the config's settings."""
-    from mospa.data.audio import recipe_options
-    from mospa.data.cache import held_key, held_path
-    from mospa.data.datamodule import dataset_root
-    from mospa.data.heard_sources import _heard_files
+    from mospa.data.datamodule import dataset_root  # lazy: cycle, mospa.data.datamodule imports this
 
     root = dataset_root(data_cfg)
     parts = list(data_cfg.feature_parts)
@@ -217,11 +206,7 @@ def compute_sequence(job: tuple) -> str:
     """One cache job: every training window of one sequence, every hold frame; writes the entry
     (windows * holds * window rows, D) atomically. ``job``: (data cfg, body cfg as plain
     containers, the sequence, its feature rows, the entry's path)."""
-    from omegaconf import OmegaConf
-
-    from mospa.data.audio import recipe_options
-    from mospa.data.datamodule import sequence_vectors, train_windows
-    from mospa.utils.io import save_npy_atomic
+    from mospa.data.datamodule import sequence_vectors, train_windows  # lazy: cycle, mospa.data.datamodule imports this
 
     data_c, body_c, seq, n_features, out = job
     data_cfg = OmegaConf.create(data_c)
@@ -246,11 +231,6 @@ def build_held_cache(sequences: Sequence[SequenceFiles], data_cfg, body_cfg, cac
                      workers: int = 1, progress: bool = True) -> dict[str, Path]:
     """Make sure every training sequence has a valid held-ear entry (after the feature cache,
     whose rows bound the windows); returns id -> path. Jobs as :func:`build_feature_cache`."""
-    from omegaconf import OmegaConf
-
-    from mospa.data.audio import feature_dims, recipe_options
-    from mospa.data.cache import _one_blas_thread, cache_key, cache_path, load_entry, load_held
-
     require_sources(data_cfg)
     parts = list(data_cfg.feature_parts)
     dims = feature_dims(parts)
@@ -277,27 +257,11 @@ def build_held_cache(sequences: Sequence[SequenceFiles], data_cfg, body_cfg, cac
     if not jobs:
         return paths
     Path(cache_dir, "held_ears").mkdir(parents=True, exist_ok=True)
-    if progress:
-        from mospa.utils.progress import track
-    else:
-        def track(it, description="", total=None):  # noqa: E306
-            return it
-    if workers <= 1 or len(jobs) == 1:
-        for job in track(jobs, description="held-ear features"):
-            compute_sequence(job)
-    else:
-        # As build_feature_cache: the first job in this process compiles librosa's numba kernels
-        # (and writes their on-disk cache) before any worker starts.
-        compute_sequence(jobs[0])
-        # spawn, not fork: that first job ran torch (the head's FK), whose OpenMP pool a forked
-        # worker inherits locked: the workers then wait forever (seen: 2 workers at 0% CPU).
-        import multiprocessing
-
-        with ProcessPoolExecutor(max_workers=workers, initializer=_one_blas_thread,
-                                 mp_context=multiprocessing.get_context("spawn")) as pool:
-            for _ in track(pool.map(compute_sequence, jobs[1:]), description="held-ear features",
-                           total=len(jobs) - 1):
-                pass
+    # spawn, not fork: the first job (run here, as build_feature_cache's) ran torch (the head's
+    # FK), whose OpenMP pool a forked worker inherits locked: the workers then wait forever
+    # (seen: 2 workers at 0% CPU).
+    run_jobs(compute_sequence, jobs, workers, progress, "held-ear features",
+             mp_context=multiprocessing.get_context("spawn"))
     return paths
 
 

@@ -19,11 +19,14 @@ from __future__ import annotations
 
 import hashlib
 import re
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable, Mapping
 
 import numpy as np
+
+from mospa.utils.progress import track
 
 # The SAM genres, in label order (the genre index of a sequence id); mospa.config.schema re-exports them.
 GENRES = ("dull", "neutral", "sensitive")
@@ -159,8 +162,6 @@ def index_dataset(
 def _read_npz(path: Path) -> dict[str, np.ndarray]:
     """The arrays of an npz archive; an empty, truncated, damaged or non-npz file is reported as
     corrupt (never by numpy's pickle hint: a motion file holds plain arrays only)."""
-    import zipfile
-
     size = path.stat().st_size
     if size == 0:
         raise DatasetError(f"{path}: motion file is corrupt: it is empty (0 bytes); replace it with the dataset's copy")
@@ -215,9 +216,9 @@ def load_motion(path: Path) -> dict[str, np.ndarray]:
 
 
 def _check_ears(seq: SequenceFiles) -> tuple[list[str], float | None]:
-    import soundfile as sf
+    import soundfile as sf  # lazy: libsndfile loads only for the deep check of the ears
 
-    from mospa.data.audio import wav_truncation
+    from mospa.data.audio import wav_truncation  # lazy: mospa.data.audio imports librosa (slow); layout stays light
 
     problems: list[str] = []
     infos = []
@@ -301,8 +302,6 @@ def check_dataset(root: str | Path, data_cfg, deep: bool = True, progress: bool 
         return report
     iterator: Iterable[SequenceFiles] = todo
     if progress:
-        from mospa.utils.progress import track
-
         iterator = track(todo, description="checking")
     for s in iterator:
         probs, secs = check_sequence(s, data_cfg.src_fps)
@@ -325,10 +324,10 @@ def fingerprint(sequences: Mapping[str, list[SequenceFiles]]) -> str:
 
 def check_command(cfg) -> int:
     """``mospa data check ROOT``: validate, print a summary table, exit non-zero on problems."""
-    from rich.console import Console
-    from rich.table import Table
+    from rich.console import Console  # lazy: rich's console and table load only for this command
+    from rich.table import Table  # lazy: as Console
 
-    from mospa.data.audio import feature_dims
+    from mospa.data.audio import feature_dims  # lazy: mospa.data.audio imports librosa (slow); layout stays light
 
     console = Console()
     report = check_dataset(cfg.data.root, cfg.data, deep=True, progress=True)

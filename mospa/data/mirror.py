@@ -21,7 +21,7 @@ def mirror_audio_features(audio: Any, parts: str | Iterable[str] | None = None) 
     """
     width = audio.shape[-1]
     if parts is not None:
-        from mospa.data.audio import feature_dims  # librosa is slow to import: only here
+        from mospa.data.audio import feature_dims  # lazy: mospa.data.audio imports librosa (slow): only here
 
         if width != feature_dims(parts):
             raise ValueError(

@@ -40,7 +40,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from mospa.body.joints import JOINT_NAMES, NUM_JOINTS
+from mospa.body.joints import JOINT_NAMES, MIRROR, NUM_JOINTS
 from mospa.body.rotations import (
     axis_angle_to_matrix,
     matrix_to_6d,
@@ -178,8 +178,6 @@ def mirror_vector(vec: Any) -> Any:
     1), on the swapped joints. FK of the mirrored rotations is the mirrored FK (for a skeleton
     whose rest pose is mirror-symmetric, as the built-in one is).
     """
-    from mospa.body.joints import MIRROR
-
     _check_vector(vec)
     io = _IO(vec)
     v = io.tensor(vec)

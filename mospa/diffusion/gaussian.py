@@ -65,6 +65,11 @@ class TrainingTargets(NamedTuple):
     noise: Tensor
 
 
+def _table(name: str) -> property:
+    """A read-only attribute for the float64 schedule table ``name`` (one of `GaussianDiffusion._np`)."""
+    return property(lambda self: self._np[name], doc=f"The float64 table {name!r} of the schedule, (num_steps,).")
+
+
 def randn_like_with(x_shape: tuple[int, ...], generator: torch.Generator | None, device: torch.device, dtype: torch.dtype) -> Tensor:
     """Standard normal noise of a shape, drawn on the generator's device, returned on `device`."""
     draw_device = generator.device if generator is not None else device
@@ -175,21 +180,10 @@ class GaussianDiffusion:
         """A diffusion over a named schedule ("cosine" or "linear")."""
         return cls(make_betas(schedule, num_steps), **kwargs)
 
-    @property
-    def betas(self) -> np.ndarray:
-        return self._np["betas"]
-
-    @property
-    def alphas_cumprod(self) -> np.ndarray:
-        return self._np["alphas_cumprod"]
-
-    @property
-    def posterior_variance(self) -> np.ndarray:
-        return self._np["posterior_variance"]
-
-    @property
-    def posterior_log_variance_clipped(self) -> np.ndarray:
-        return self._np["posterior_log_variance_clipped"]
+    betas = _table("betas")
+    alphas_cumprod = _table("alphas_cumprod")
+    posterior_variance = _table("posterior_variance")
+    posterior_log_variance_clipped = _table("posterior_log_variance_clipped")
 
     def respaced(self, num_steps: int) -> "GaussianDiffusion":
         """A diffusion that visits `num_steps` of this one's steps (see `space_timesteps`).
@@ -415,7 +409,7 @@ class GaussianDiffusion:
     def sample(self, model_fn: Callable[..., Tensor], shape: tuple[int, ...], **kwargs: Any) -> Tensor:
         """Generate samples; the keyword arguments and the contract are those of
         :func:`mospa.diffusion.samplers.sample`."""
-        from mospa.diffusion.samplers import sample
+        from mospa.diffusion.samplers import sample  # lazy: mospa.diffusion.samplers imports this module
 
         return sample(self, model_fn, shape, **kwargs)
 

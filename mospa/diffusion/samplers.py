@@ -35,6 +35,8 @@ import torch
 from torch import Tensor
 
 from mospa.diffusion.gaussian import GaussianDiffusion, randn_like_with
+from mospa.models.conditions import CONDITIONS, dropout_groups
+from mospa.utils.progress import track
 
 ModelFn = Callable[..., Tensor]
 StepCallback = Callable[[Tensor, int, Tensor], "Tensor | None"]
@@ -66,21 +68,32 @@ def condition_dropout_masks(
 
 
 def trained_null_conditions(
-    cond_drop: Mapping[str, float], together: bool = False, names: tuple[str, ...] = ("audio", "ssl", "genre"),
+    cond_drop: Mapping[str, float], together: bool = False, names: tuple[str, ...] = CONDITIONS,
 ) -> tuple[str, ...]:
     """The conditions of ``names`` that training replaced by their null with probability > 0
     (``diffusion.cond_drop``; with ``together`` all of them at cond_drop.audio's probability,
-    as MOSPA's drop masks do): the only ones a model has learned to do without."""
-    probs = {k: float(v) for k, v in cond_drop.items()}
-    if together:
-        p = probs.get("audio", max(probs.values(), default=0.0))
-        return tuple(names) if p > 0 else ()
-    return tuple(k for k in names if probs.get(k, 0.0) > 0)
+    as MOSPA's drop masks do: `mospa.models.conditions.dropout_groups`): the only ones a model
+    has learned to do without."""
+    dropped = {k for group, p in dropout_groups(cond_drop, together, names) if p > 0 for k in group}
+    return tuple(k for k in names if k in dropped)
+
+
+def group_dropout_masks(
+    batch_size: int,
+    groups: tuple[tuple[tuple[str, ...], float], ...],
+    generator: torch.Generator | None = None,
+    device: torch.device | str | None = None,
+) -> dict[str, Tensor]:
+    """{name: BoolTensor (B,)} for the (names, probability) groups of `dropout_groups`: one
+    `condition_dropout_masks` draw per group (named by its first condition), shared by every
+    name of the group."""
+    drawn = condition_dropout_masks(batch_size, {names[0]: p for names, p in groups}, generator, device)
+    return {k: drawn[names[0]] for names, _ in groups for k in names}
 
 
 def guidance_conditions(
     scale: float, cond_drop: Mapping[str, float], together: bool = False,
-    names: tuple[str, ...] = ("audio", "ssl", "genre"),
+    names: tuple[str, ...] = CONDITIONS,
 ) -> tuple[str, ...]:
     """The conditions classifier-free guidance drops in its unconditional pass: those trained
     to be dropped (`trained_null_conditions`). A scale other than 1 needs the unconditional
@@ -255,8 +268,6 @@ def sample(
 
         indices = list(range(diff.num_steps - 1, -1, -1))
         if progress:
-            from mospa.utils.progress import track
-
             indices = track(indices, description=f"sampling ({sampler}, {diff.num_steps} steps)", total=diff.num_steps)
         for i in indices:
             idx = torch.full((batch,), i, dtype=torch.long, device=device)

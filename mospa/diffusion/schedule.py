@@ -8,6 +8,8 @@ the least noisy step (alpha_bar_0 = 1 - beta_0) and t = T-1 the noisiest.
 from __future__ import annotations
 
 import math
+import zlib
+from typing import Any, Mapping
 
 import numpy as np
 import torch
@@ -97,3 +99,38 @@ def sample_timesteps(
     draw_device = generator.device if generator is not None else device
     t = torch.randint(0, num_steps, (batch_size,), generator=generator, device=draw_device)
     return t.to(device) if device is not None else t
+
+
+def clip_generators(batch: Mapping[str, Any], size: int, salt: str | None = None) -> list[torch.Generator]:
+    """One CPU generator per sample of ``batch``, seeded by crc32 of "<id>/<start>" (the
+    sample's index where the batch has no "id"), with "/<salt>" appended when given: the
+    validation draws, fixed per clip whatever the batching."""
+    out = []
+    for i in range(size):
+        key = f"{batch['id'][i]}/{int(batch['start'][i])}" if "id" in batch else str(i)
+        key = key if salt is None else f"{key}/{salt}"
+        out.append(torch.Generator().manual_seed(zlib.crc32(key.encode())))
+    return out
+
+
+def draw_t_noise(
+    shape: tuple[int, ...],
+    num_steps: int,
+    device: torch.device | str,
+    dtype: torch.dtype | None = None,
+    generator: torch.Generator | None = None,
+    fixed_for: Mapping[str, Any] | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Timesteps (B,) (`sample_timesteps`) and standard-normal noise of ``shape`` (B, ...).
+
+    Random (from ``generator``) in training; with ``fixed_for`` = the batch, fixed per clip
+    (`clip_generators`: each sample's timestep, then its noise), so a validation loss does not
+    depend on batching."""
+    b = shape[0]
+    if fixed_for is None:
+        t = sample_timesteps(b, num_steps, generator=generator, device=device)
+        return t, torch.randn(shape, generator=generator, device=device, dtype=dtype)
+    gens = clip_generators(fixed_for, b)
+    t = torch.cat([torch.randint(0, int(num_steps), (1,), generator=g) for g in gens])
+    noise = torch.stack([torch.randn(tuple(shape[1:]), generator=g) for g in gens])
+    return t.to(device), noise.to(device=device, dtype=dtype)

@@ -41,6 +41,7 @@ from mospa.evaluation.metrics.scoring import scored_motion
 from mospa.evaluation.metrics.spatial import mirror_audio_features, mirror_ssl
 from mospa.generation.heard import generate_heard
 from mospa.generation.world import Hops, generate_world_batched, world_sources
+from mospa.models.conditions import BATCH_KEYS, CONDITIONS
 from mospa.utils.errors import EvaluationError
 
 #: What each eval.ssl mode hands the model, and which of its inputs carry the ground truth's answer.
@@ -54,7 +55,6 @@ HEARD_SIDE_FOLDER = "mono and world path from the dataset's heard/ side folder (
 HEARD_APPROXIMATION = ("mono = mean of the recorded ears (approximation: SAM has no dry sources, and the mean still "
                        "carries the recorded head's interaural cues); world path = the npz sound_source taken to the "
                        "world by the ground truth's root pose")
-BATCH_KEYS = ("audio", "ssl", "genre", "motion")
 
 
 def fk_joints(vectors: Tensor, skeleton=None) -> Tensor:
@@ -88,7 +88,7 @@ def generate_batched(module, cond: dict[str, Tensor], *, steps: int | None, seed
     n = cond["audio"].shape[0]
     outs = []
     for a in range(0, n, batch_size):
-        part = {k: cond[k][a:a + batch_size] for k in BATCH_KEYS[:3]}
+        part = {k: cond[k][a:a + batch_size] for k in CONDITIONS}
         outs.append(module.generate(part, generator=g, steps=steps, guidance=guidance).float().cpu())
     return torch.cat(outs)
 

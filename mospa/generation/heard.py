@@ -51,17 +51,35 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import torch
 
-from mospa.utils.errors import SamplingError
+from mospa.data.audio import check_samples, extract_features, read_audio_file, recipe_options
+from mospa.data.streaming import default_buffer_frames, feature_lookahead
+from mospa.generation.world import ClosedLoop, Hops, WorldSourceError
 from mospa.synth.ears import (  # noqa: F401  (re-exported: mospa.generation.heard's own names)
-    FPS, HEAD_JOINT, INITIAL_HEAD_HEIGHT, MIN_SAMPLES, MIN_SOURCE_DISTANCE, RENDERERS, SAMPLE_RATE,
-    SAMPLES_PER_FRAME, EarsError, _segment, head_pose, hop_span, hop_track, initial_pose, render_hop,
+    FPS,
+    HEAD_JOINT,
+    INITIAL_HEAD_HEIGHT,
+    MIN_SAMPLES,
+    MIN_SOURCE_DISTANCE,
+    RENDERERS,
+    SAMPLE_RATE,
+    SAMPLES_PER_FRAME,
+    EarsError,
+    _segment,
+    head_pose,
+    hop_span,
+    hop_track,
+    initial_pose,
+    render_hop,
     start_distance,
 )
 from mospa.synth.ears import renderer_fn as _renderer_fn
+from mospa.utils.errors import SamplingError
+from mospa.utils.progress import track
 
 
 class HeardError(SamplingError):
@@ -119,9 +137,6 @@ class HeardLoop:
                  steps: int | None = None, guidance: float | None = None, sampler: str | None = None,
                  generator: torch.Generator | None = None, renderer: str = "spherical",
                  buffer_frames: int | None = None) -> None:
-        from mospa.data.audio import recipe_options
-        from mospa.data.streaming import default_buffer_frames, feature_lookahead
-        from mospa.generation.world import ClosedLoop, Hops, WorldSourceError
 
         cfg = module.cfg
         if int(getattr(cfg.data, "fps", FPS)) != FPS:
@@ -176,7 +191,6 @@ class HeardLoop:
 
     def step(self) -> int:
         """One hop; returns the frames it made (0 when the clip is complete)."""
-        from mospa.data.audio import extract_features
 
         done = self.done
         if done >= self.frames:
@@ -218,7 +232,6 @@ class HeardLoop:
     def run(self, progress: bool = False) -> HeardResult:
         starts = range(self.done, self.frames, self.hop)
         if progress:
-            from mospa.utils.progress import track
 
             starts = track(starts, description=f"heard hops of {self.hop} frames")
         for _ in starts:
@@ -284,38 +297,37 @@ def read_mono(path, flag: str = "--mono", notice=print) -> np.ndarray:
     """(n,) float32 at 30720 Hz from an audio file; a file of 2+ channels is mixed down (their
     mean) with a one-line notice; empty, truncated, unreadable or non-finite files are one
     :class:`HeardError` naming the flag and the file."""
-    from pathlib import Path
-
-    import soundfile as sf
-
-    from mospa.data.audio import wav_truncation
 
     path = Path(path)
     if path.is_dir():
         raise HeardError(f"{flag} {path} is a folder; {flag} takes a mono audio file (.wav)")
-    if not path.is_file():
-        raise HeardError(f"{flag} {path}: audio file not found")
-    cut = wav_truncation(path)
-    if cut:
-        raise HeardError(f"{flag} {path} {cut}; give the whole file")
-    try:
-        data, sr = sf.read(str(path), dtype="float32", always_2d=True)
-    except Exception as e:  # libsndfile's own errors
-        msg = str(e).splitlines()[0] if str(e) else type(e).__name__
-        raise HeardError(f"{flag} {path}: cannot read audio ({msg}); give a mono .wav") from None
-    if data.shape[0] == 0:
-        raise HeardError(f"{flag} {path}: audio file is empty (0 samples); give a clip with sound")
-    if not np.isfinite(data).all():
-        raise HeardError(f"{flag} {path}: holds {int(np.count_nonzero(~np.isfinite(data)))} NaN or inf sample(s)")
+
+    def fail(kind: str, detail) -> HeardError:
+        if kind == "unreadable":  # libsndfile's own errors: their first line
+            detail = str(detail).splitlines()[0] if str(detail) else type(detail).__name__
+        return HeardError(f"{flag} {path}" + _READ_ERRORS[kind].format(detail))
+
+    data, sr = read_audio_file(path, fail, chain=False)
+    check_samples(data, fail)
     if data.shape[1] > 1:
         notice(f"mospa: {flag} {path} has {data.shape[1]} channels: mixed down to mono (their mean); heard "
                f"mode renders both ears itself (give the ears with --stereo for world mode)")
     y = data.mean(axis=1).astype(np.float32)
     if sr != SAMPLE_RATE:
-        import librosa
+        import librosa  # lazy: slow to import, and only a clip at another sample rate needs it
 
         y = librosa.resample(y, orig_sr=sr, target_sr=SAMPLE_RATE).astype(np.float32)
     return y
+
+
+#: :func:`read_mono`'s messages, after "{flag} {path}" (kinds of :func:`mospa.data.audio.read_audio_file`).
+_READ_ERRORS = {
+    "missing": ": audio file not found",
+    "truncated": " {}; give the whole file",
+    "unreadable": ": cannot read audio ({}); give a mono .wav",
+    "empty": ": audio file is empty (0 samples); give a clip with sound",
+    "nonfinite": ": holds {} NaN or inf sample(s)",
+}
 
 
 def check_heard_source(points: np.ndarray, what: str) -> None:

@@ -50,9 +50,10 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from mospa.body.joints import JOINT_NAMES, NUM_JOINTS
-from mospa.body.rotations import matrix_to_6d, skew
+from mospa.body.rotations import matrix_to_6d, sixd_to_matrix, skew
 from mospa.body.skeleton import Skeleton
 from mospa.body import source_frame
+from mospa.data.motion import facing_direction, joint_velocities
 
 # ---------------------------------------------------------------------- body halves
 _IDX = {name: i for i, name in enumerate(JOINT_NAMES)}
@@ -211,8 +212,6 @@ def positions_to_rotations(joints: Tensor, skeleton: Skeleton, prior: float = 0.
 
 
 def _refine(rot: Tensor, joints: Tensor, skeleton: Skeleton, iters: int, lr: float) -> Tensor:
-    from mospa.body.rotations import sixd_to_matrix
-
     trans = joints[..., 0, :] - skeleton.rest_like(joints)[0]
     r6 = matrix_to_6d(rot).clone().requires_grad_(True)
     opt = torch.optim.Adam([r6], lr=lr)
@@ -232,8 +231,6 @@ def positions_to_vector(joints: Tensor, skeleton: Skeleton, **ik) -> Tensor:
     (exactly); rotations [75:225] come from ``positions_to_rotations`` (their FK is the input
     where bone lengths agree with ``skeleton``).
     """
-    from mospa.data.motion import joint_velocities
-
     lead = joints.shape[:-2]
     rot = positions_to_rotations(joints, skeleton, **ik)
     return torch.cat((
@@ -657,8 +654,6 @@ def facing_reward(joints: Tensor, source_dir: Tensor, active: Tensor,
     sound source (only its horizontal part counts); active (B, T) frames where the source
     sounds. A token without active frames gets 0.
     """
-    from mospa.data.motion import facing_direction
-
     f = facing_direction(joints)
     s = source_dir * source_dir.new_tensor((1.0, 0.0, 1.0))
     s = s / s.norm(dim=-1, keepdim=True).clamp_min(1e-9)

@@ -77,20 +77,23 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from mospa.models.conditions import ConditionedDenoiser, check_condition_inputs, shape_of
 from mospa.models.embeddings import sinusoid
-from mospa.models.mospa import CONDITIONS, normalize_ssl
+from mospa.models.mospa import normalize_ssl
 
 ROTARY_THETA = 10000.0
-
-
-def _shape(x: object) -> str:
-    return str(tuple(x.shape)) if torch.is_tensor(x) else type(x).__name__
 
 
 def _positive_ints(owner: str, **values: int) -> None:
     for name, value in values.items():
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
             raise ValueError(f"{owner}: {name} must be a positive integer, got {value!r}")
+
+
+def _non_negative_ints(owner: str, **values: int) -> None:
+    for name, value in values.items():
+        if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+            raise ValueError(f"{owner}: {name} must be an integer >= 0, got {value!r}")
 
 
 # ---------------------------------------------------------------------- rotary embedding
@@ -282,55 +285,6 @@ class EDGEDecoderLayer(nn.Module):
         return z + self.film3(h, f)
 
 
-# ---------------------------------------------------------------------- input checks
-def check_condition_inputs(owner, x_t, t, audio, ssl, genre, drop, *, motion_dim, audio_dim,
-                           max_frames, use_ssl, use_genre, num_genres) -> tuple[int, int]:
-    """Validate the shared denoiser inputs (see EDGEDenoiser.forward); returns (B, T)."""
-    if not torch.is_tensor(x_t) or x_t.dim() != 3 or x_t.shape[-1] != motion_dim:
-        raise ValueError(f"{owner}: x_t: expected (B, T, {motion_dim}); got {_shape(x_t)}")
-    if not x_t.is_floating_point():
-        raise ValueError(f"{owner}: x_t: expected a floating tensor, got {x_t.dtype}")
-    b, n = x_t.shape[:2]
-    if not 1 <= n <= max_frames:
-        raise ValueError(f"{owner}: x_t: expected 1 <= T <= seq_len={max_frames} frames; got T={n}")
-    where = f"with B={b}, T={n}"
-    if not torch.is_tensor(t) or tuple(t.shape) != (b,):
-        raise ValueError(f"{owner}: t: expected (B,) {where}; got {_shape(t)}")
-    if t.is_complex() or t.dtype == torch.bool:
-        raise ValueError(f"{owner}: t: expected integer diffusion steps, got {t.dtype}")
-    if not torch.is_tensor(audio) or tuple(audio.shape) != (b, n, audio_dim):
-        raise ValueError(f"{owner}: audio: expected (B, T, {audio_dim}) {where}; got {_shape(audio)}")
-    if not audio.is_floating_point():
-        raise ValueError(f"{owner}: audio: expected a floating tensor, got {audio.dtype}")
-    if use_ssl:
-        if not torch.is_tensor(ssl) or tuple(ssl.shape) != (b, n, 3):
-            raise ValueError(f"{owner}: ssl: expected (B, T, 3) {where}; got {_shape(ssl)}")
-        if not ssl.is_floating_point():
-            raise ValueError(f"{owner}: ssl: expected a floating tensor, got {ssl.dtype}")
-    if use_genre:
-        if not torch.is_tensor(genre) or tuple(genre.shape) != (b,):
-            raise ValueError(f"{owner}: genre: expected (B,) {where}; got {_shape(genre)}")
-        if genre.is_floating_point() or genre.is_complex() or genre.dtype == torch.bool:
-            raise ValueError(f"{owner}: genre: expected integer genre indices, got {genre.dtype}")
-        # (a value check would sync an accelerator every step: CPU only)
-        if genre.device.type == "cpu" and genre.numel() and (int(genre.min()) < 0 or int(genre.max()) >= num_genres):
-            raise ValueError(
-                f"{owner}: genre: expected indices in [0, {num_genres}); got {sorted(set(genre.tolist()))}"
-            )
-    if drop is not None:
-        if not isinstance(drop, Mapping):
-            raise ValueError(f"{owner}: drop: expected a dict of (B,) BoolTensors, got {type(drop).__name__}")
-        for name, mask in drop.items():
-            if name not in CONDITIONS:
-                raise ValueError(f"{owner}: drop: unknown condition {name!r}; valid: {', '.join(CONDITIONS)}")
-            if not torch.is_tensor(mask) or tuple(mask.shape) != (b,) or mask.dtype != torch.bool:
-                raise ValueError(
-                    f"{owner}: drop[{name!r}]: expected a (B,) bool tensor {where}; got "
-                    f"{_shape(mask)} {getattr(mask, 'dtype', '')}"
-                )
-    return b, n
-
-
 def replace_dropped(tokens: Tensor, null: Tensor, mask: Tensor | None) -> Tensor:
     """tokens (B, N, d) with the samples where mask (B,) is True replaced by null (1, N, d)."""
     if mask is None:
@@ -353,13 +307,75 @@ def group_attention_mask(groups: Tensor, dropped: Tensor) -> Tensor:
 
 
 # ---------------------------------------------------------------------- the network
-class EDGEDenoiser(nn.Module):
+class NullTokenDenoiser(ConditionedDenoiser):
+    """What EDGE and POPDG share around their different cores: the checks of their common
+    sizes, the SSL and genre embedders with their learned null tokens, the pooled vector (with
+    its null, for a dropped audio), the memory norm and the motion input projection."""
+
+    def _setup_common(self, motion_dim: int, audio_dim: int, seq_len: int, latent_dim: int, num_heads: int,
+                      dropout: float, use_ssl: bool, use_genre: bool, num_genres: int) -> None:
+        """Check the shared sizes, keep them, and build the timestep path and the audio
+        projection (the first modules of both networks)."""
+        owner = self.error_owner
+        if latent_dim % num_heads or (latent_dim // num_heads) % 2:
+            raise ValueError(
+                f"{owner}: latent_dim ({latent_dim}) must be divisible by num_heads ({num_heads}) "
+                f"with an even head size (rotary pairs)"
+            )
+        if not 0.0 <= dropout < 1.0:
+            raise ValueError(f"{owner}: dropout must be in [0, 1), got {dropout}")
+        self.motion_dim = motion_dim
+        self.audio_dim = audio_dim
+        self.seq_len = seq_len
+        self.latent_dim = latent_dim
+        self.use_ssl = bool(use_ssl)
+        self.use_genre = bool(use_genre)
+        self.num_genres = num_genres
+        self.time = TimestepPath(latent_dim)
+        self.audio_proj = nn.Linear(audio_dim, latent_dim)
+
+    def _add_ssl_genre(self, d: int) -> None:
+        """ssl_proj, ssl_type, null_ssl (use_ssl) and genre_embed, null_genre (use_genre)."""
+        if self.use_ssl:
+            self.ssl_proj = nn.Linear(3, d)
+            self.ssl_type = nn.Parameter(torch.randn(1, 1, d) * 0.02)
+            self.null_ssl = nn.Parameter(torch.randn(1, self.seq_len, d))
+        if self.use_genre:
+            self.genre_embed = nn.Embedding(self.num_genres, d)
+            self.null_genre = nn.Parameter(torch.randn(1, 1, d))
+
+    def _add_pooling_and_input(self, d: int) -> None:
+        """null_pooled, pooled_proj, memory_norm and input_proj."""
+        self.null_pooled = nn.Parameter(torch.randn(1, d))
+        self.pooled_proj = pooled_mlp(d)
+        self.memory_norm = nn.LayerNorm(d)
+        self.input_proj = nn.Linear(self.motion_dim, d)
+
+    def ssl_tokens(self, ssl: Tensor, dtype: torch.dtype) -> Tensor:
+        """(B, T, 3) SSL -> (B, T, d): Linear(s / |s|) + the SSL type embedding."""
+        return self.ssl_proj(normalize_ssl(ssl.to(dtype), "per_frame")) + self.ssl_type
+
+    def genre_token(self, genre: Tensor) -> Tensor:
+        """(B,) genre -> (B, 1, d)."""
+        return self.genre_embed(genre.long())[:, None, :]
+
+    def pooled(self, cond: Tensor, audio_dropped: Tensor | None) -> Tensor:
+        """MLP of the mean condition token (B, d); the null pooled vector where audio is dropped."""
+        pooled = self.pooled_proj(cond.mean(dim=1))
+        if audio_dropped is None:
+            return pooled
+        return torch.where(audio_dropped.to(pooled.device)[:, None], self.null_pooled.to(pooled.dtype), pooled)
+
+
+class EDGEDenoiser(NullTokenDenoiser):
     """EDGE's FiLM Transformer decoder with spatial-audio, SSL and genre conditions.
 
     forward(x_t (B, T, motion_dim), t (B,) long, audio (B, T, audio_dim), ssl (B, T, 3),
     genre (B,) long, drop=None, extra_memory=None) -> (B, T, out_dim or motion_dim), T <=
     seq_len. See the module docstring for the maths, the token layout and the dropping.
     """
+
+    error_owner = "EDGEDenoiser"
 
     def __init__(
         self,
@@ -380,59 +396,31 @@ class EDGEDenoiser(nn.Module):
         extra_memory_tokens: int = 0,
     ) -> None:
         super().__init__()
-        owner = "EDGEDenoiser"
+        owner = self.error_owner
         _positive_ints(owner, motion_dim=motion_dim, audio_dim=audio_dim, seq_len=seq_len,
                        latent_dim=latent_dim, ff_dim=ff_dim, num_layers=num_layers,
                        num_heads=num_heads, num_genres=num_genres)
         if out_dim is not None:
             _positive_ints(owner, out_dim=out_dim)
-        if isinstance(cond_layers, bool) or not isinstance(cond_layers, int) or cond_layers < 0:
-            raise ValueError(f"{owner}: cond_layers must be an integer >= 0, got {cond_layers!r}")
-        if isinstance(extra_memory_tokens, bool) or not isinstance(extra_memory_tokens, int) \
-                or extra_memory_tokens < 0:
-            raise ValueError(f"{owner}: extra_memory_tokens must be an integer >= 0, got {extra_memory_tokens!r}")
-        if latent_dim % num_heads or (latent_dim // num_heads) % 2:
-            raise ValueError(
-                f"{owner}: latent_dim ({latent_dim}) must be divisible by num_heads ({num_heads}) "
-                f"with an even head size (rotary pairs)"
-            )
-        if not 0.0 <= dropout < 1.0:
-            raise ValueError(f"{owner}: dropout must be in [0, 1), got {dropout}")
+        _non_negative_ints(owner, cond_layers=cond_layers, extra_memory_tokens=extra_memory_tokens)
         if not rotary_theta > 0:
             raise ValueError(f"{owner}: rotary_theta must be > 0, got {rotary_theta}")
-
-        self.motion_dim = motion_dim
-        self.audio_dim = audio_dim
-        self.seq_len = seq_len
-        self.latent_dim = latent_dim
+        self._setup_common(motion_dim, audio_dim, seq_len, latent_dim, num_heads, dropout,
+                           use_ssl, use_genre, num_genres)
         self.num_layers = num_layers
         self.num_heads = num_heads
-        self.use_ssl = bool(use_ssl)
-        self.use_genre = bool(use_genre)
-        self.num_genres = num_genres
         self.rotary_theta = float(rotary_theta)
         self.out_dim = motion_dim if out_dim is None else out_dim
         self.extra_memory_tokens = extra_memory_tokens
 
         d = latent_dim
-        self.time = TimestepPath(d)
-        self.audio_proj = nn.Linear(audio_dim, d)
-        if self.use_ssl:
-            self.ssl_proj = nn.Linear(3, d)
-            self.ssl_type = nn.Parameter(torch.randn(1, 1, d) * 0.02)
-            self.null_ssl = nn.Parameter(torch.randn(1, seq_len, d))
-        if self.use_genre:
-            self.genre_embed = nn.Embedding(num_genres, d)
-            self.null_genre = nn.Parameter(torch.randn(1, 1, d))
+        self._add_ssl_genre(d)
         self.cond_encoder = nn.ModuleList(
             EncoderLayer(d, num_heads, ff_dim, dropout, self.rotary_theta) for _ in range(cond_layers)
         )
         # EDGE's null_cond_embed / null_cond_hidden
         self.null_audio = nn.Parameter(torch.randn(1, seq_len, d))
-        self.null_pooled = nn.Parameter(torch.randn(1, d))
-        self.pooled_proj = pooled_mlp(d)
-        self.memory_norm = nn.LayerNorm(d)
-        self.input_proj = nn.Linear(motion_dim, d)
+        self._add_pooling_and_input(d)
         self.layers = nn.ModuleList(
             EDGEDecoderLayer(d, num_heads, ff_dim, dropout, self.rotary_theta) for _ in range(num_layers)
         )
@@ -451,13 +439,12 @@ class EDGEDenoiser(nn.Module):
         groups = [torch.zeros(n, dtype=torch.long, device=dev)]
         names = ["audio"]
         if self.use_ssl:
-            s = normalize_ssl(ssl.to(audio.dtype), "per_frame")
-            parts.append(self.ssl_proj(s) + self.ssl_type)
+            parts.append(self.ssl_tokens(ssl, audio.dtype))
             pos.append(frames)
             groups.append(torch.full((n,), len(names), dtype=torch.long, device=dev))
             names.append("ssl")
         if self.use_genre:
-            parts.append(self.genre_embed(genre.long())[:, None, :])
+            parts.append(self.genre_token(genre))
             pos.append(torch.full((1,), n, device=dev))
             groups.append(torch.full((1,), len(names), dtype=torch.long, device=dev))
             names.append("genre")
@@ -482,31 +469,14 @@ class EDGEDenoiser(nn.Module):
         if self.use_genre:
             out.append(replace_dropped(tokens[:, i:i + 1], self.null_genre, drop.get("genre")))
         tokens = torch.cat(out, dim=1)
-        pooled = self.pooled_proj(tokens.mean(dim=1))
-        if masks[0] is not None:
-            pooled = torch.where(masks[0].to(dev)[:, None], self.null_pooled.to(pooled.dtype), pooled)
-        return tokens, pos_all, pooled
+        return tokens, pos_all, self.pooled(tokens, masks[0])
 
     # ------------------------------------------------------------------ forward
-    def forward(
-        self,
-        x_t: Tensor,
-        t: Tensor,
-        audio: Tensor,
-        ssl: Tensor | None,
-        genre: Tensor | None,
-        drop: Mapping[str, Tensor] | None = None,
-        extra_memory: Tensor | None = None,
-    ) -> Tensor:
-        """(B, T, motion_dim) noisy motion + conditions -> (B, T, out_dim) x0 prediction.
-
-        ssl may be None when use_ssl=False, genre None when use_genre=False.
-        """
-        b, n = check_condition_inputs(
-            "EDGEDenoiser", x_t, t, audio, ssl, genre, drop, motion_dim=self.motion_dim,
-            audio_dim=self.audio_dim, max_frames=self.seq_len, use_ssl=self.use_ssl,
-            use_genre=self.use_genre, num_genres=self.num_genres,
-        )
+    def denoise(self, x_t: Tensor, t: Tensor, audio: Tensor, ssl: Tensor | None, genre: Tensor | None,
+                drop: dict[str, Tensor], extra_memory: Tensor | None = None) -> Tensor:
+        """(B, T, motion_dim) noisy motion + conditions (checked by `forward`) -> (B, T,
+        out_dim) x0 prediction."""
+        b, n = x_t.shape[:2]
         e = self.extra_memory_tokens
         if e == 0 and extra_memory is not None:
             raise ValueError("EDGEDenoiser: extra_memory given but extra_memory_tokens=0")
@@ -514,9 +484,8 @@ class EDGEDenoiser(nn.Module):
                       or tuple(extra_memory.shape) != (b, e, self.latent_dim)):
             raise ValueError(
                 f"EDGEDenoiser: extra_memory: expected (B, {e}, {self.latent_dim}) with B={b}; "
-                f"got {_shape(extra_memory)}"
+                f"got {shape_of(extra_memory)}"
             )
-        drop = dict(drop or {})
         dtype = x_t.dtype
         cond, cond_pos, pooled = self.encode_conditions(audio.to(dtype), ssl, genre, drop)
         f, time_tokens = self.time(t)
@@ -552,6 +521,7 @@ __all__ = [
     "FeedForward",
     "FiLM",
     "MultiHeadAttention",
+    "NullTokenDenoiser",
     "TimestepPath",
     "apply_rotary",
     "check_condition_inputs",

@@ -46,16 +46,14 @@ nn.TransformerEncoderLayer). attn_dropout=0 lets training use the fused attentio
 
 from __future__ import annotations
 
-from typing import Mapping
-
 import torch
 from torch import Tensor, nn
 
 from mospa.data.motion import MOTION_DIM
+from mospa.models.conditions import CONDITIONS, ConditionedDenoiser
 from mospa.models.embeddings import SinusoidalPositionalEncoding, TimestepEmbedding
 from mospa.models.transformer import Encoder, EncoderLayer
 
-CONDITIONS: tuple[str, ...] = ("audio", "ssl", "genre")
 SSL_NORMS: tuple[str, ...] = ("per_frame", "none", "release_time")
 ACTIVATIONS: tuple[str, ...] = ("gelu", "relu")
 IMPLS: tuple[str, ...] = ("fused", "torch")
@@ -86,16 +84,16 @@ def normalize_ssl(ssl: Tensor, mode: str, eps: float = SSL_EPS) -> Tensor:
     raise ValueError(f"ssl_norm: expected one of {SSL_NORMS}, got {mode!r}")
 
 
-def _shape(x: object) -> str:
-    return str(tuple(x.shape)) if torch.is_tensor(x) else type(x).__name__
-
-
-class MOSPADenoiser(nn.Module):
+class MOSPADenoiser(ConditionedDenoiser):
     """The MOSPA Transformer denoiser (see the module docstring for tokens and masking).
 
     forward(x_t (B, T, motion_dim), t (B,), audio (B, T, audio_dim), ssl (B, T, 3),
-    genre (B,) long, drop=None) -> (B, T, motion_dim).
+    genre (B,) long, drop=None) -> (B, T, motion_dim), T <= max_len; ssl may be None when
+    use_ssl=False, genre None when use_genre=False (a given one is checked all the same).
     """
+
+    max_frames_name = "max_len"
+    checks_unused = True
 
     def __init__(
         self,
@@ -231,83 +229,21 @@ class MOSPADenoiser(nn.Module):
             )
         self.output = nn.Linear(d, self.motion_dim)
 
+    @property
+    def max_frames(self) -> int:
+        return self.max_len
+
     # ------------------------------------------------------------------ sizes
     def num_tokens(self, num_frames: int) -> int:
         """Sequence length for T frames: T * (2 + use_ssl) + use_genre + 1."""
         return num_frames * (2 + int(self.use_ssl)) + int(self.use_genre) + 1
 
-    # ------------------------------------------------------------------ checks
-    def _check_inputs(self, x_t, t, audio, ssl, genre, drop) -> tuple[int, int]:
-        if not torch.is_tensor(x_t) or x_t.dim() != 3 or x_t.shape[-1] != self.motion_dim:
-            raise ValueError(
-                f"x_t: expected (B, T, {self.motion_dim}); got {_shape(x_t)}"
-            )
-        if not x_t.is_floating_point():
-            raise TypeError(f"x_t: expected a floating tensor, got {x_t.dtype}")
-        b, n = x_t.shape[:2]
-        if not 1 <= n <= self.max_len:
-            raise ValueError(
-                f"x_t: expected 1 <= T <= max_len={self.max_len} frames; got T={n}"
-            )
-        where = f"with B={b}, T={n}"
-        if not torch.is_tensor(t) or tuple(t.shape) != (b,):
-            raise ValueError(f"t: expected (B,) {where}; got {_shape(t)}")
-        if t.is_complex() or t.dtype == torch.bool:
-            raise TypeError(f"t: expected integer (or float) diffusion steps, got {t.dtype}")
-        if not torch.is_tensor(audio) or tuple(audio.shape) != (b, n, self.audio_dim):
-            raise ValueError(
-                f"audio: expected (B, T, {self.audio_dim}) {where}; got {_shape(audio)}"
-            )
-        if not audio.is_floating_point():
-            raise TypeError(f"audio: expected a floating tensor, got {audio.dtype}")
-        if self.use_ssl or ssl is not None:
-            if not torch.is_tensor(ssl) or tuple(ssl.shape) != (b, n, 3):
-                raise ValueError(f"ssl: expected (B, T, 3) {where}; got {_shape(ssl)}")
-            if not ssl.is_floating_point():
-                raise TypeError(f"ssl: expected a floating tensor, got {ssl.dtype}")
-        if self.use_genre or genre is not None:
-            if not torch.is_tensor(genre) or tuple(genre.shape) != (b,):
-                raise ValueError(f"genre: expected (B,) {where}; got {_shape(genre)}")
-            if genre.is_floating_point() or genre.is_complex() or genre.dtype == torch.bool:
-                raise TypeError(f"genre: expected integer genre indices, got {genre.dtype}")
-            # A value check costs a device sync on accelerators; do it on CPU only.
-            if genre.device.type == "cpu" and genre.numel() and (
-                int(genre.min()) < 0 or int(genre.max()) >= self.num_genres
-            ):
-                raise ValueError(
-                    f"genre: expected indices in [0, {self.num_genres}); got values "
-                    f"{sorted(set(genre.tolist()))} (use drop['genre'] for the null genre)"
-                )
-        if drop is not None:
-            if not isinstance(drop, Mapping):
-                raise TypeError(f"drop: expected a dict of BoolTensors, got {type(drop).__name__}")
-            for name, mask in drop.items():
-                if name not in CONDITIONS:
-                    raise ValueError(
-                        f"drop: unknown condition {name!r}; valid: {', '.join(CONDITIONS)}"
-                    )
-                if not torch.is_tensor(mask) or tuple(mask.shape) != (b,):
-                    raise ValueError(f"drop[{name!r}]: expected (B,) {where}; got {_shape(mask)}")
-                if mask.dtype != torch.bool:
-                    raise TypeError(f"drop[{name!r}]: expected a bool tensor, got {mask.dtype}")
-        return b, n
-
     # ------------------------------------------------------------------ forward
-    def forward(
-        self,
-        x_t: Tensor,
-        t: Tensor,
-        audio: Tensor,
-        ssl: Tensor | None,
-        genre: Tensor | None,
-        drop: Mapping[str, Tensor] | None = None,
-    ) -> Tensor:
-        """(B, T, motion_dim) noisy motion + conditions -> (B, T, motion_dim) prediction.
-
-        ssl may be None when use_ssl=False, genre None when use_genre=False.
-        """
-        _, n = self._check_inputs(x_t, t, audio, ssl, genre, drop)
-        drop = drop or {}
+    def denoise(self, x_t: Tensor, t: Tensor, audio: Tensor, ssl: Tensor | None, genre: Tensor | None,
+                drop: dict[str, Tensor]) -> Tensor:
+        """(B, T, motion_dim) noisy motion + conditions (checked by `forward`) -> (B, T,
+        motion_dim) prediction."""
+        n = x_t.shape[1]
         dtype = x_t.dtype
 
         audio = audio.to(dtype)

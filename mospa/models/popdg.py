@@ -73,7 +73,6 @@ mixes the conditions before the replacement here, so no encoder mask is needed.
 from __future__ import annotations
 
 import math
-from typing import Mapping
 
 import torch
 from torch import Tensor, nn
@@ -83,14 +82,12 @@ from mospa.models.edge import (
     ROTARY_THETA,
     FeedForward,
     MultiHeadAttention,
-    TimestepPath,
+    NullTokenDenoiser,
+    _non_negative_ints,
     _positive_ints,
-    check_condition_inputs,
     film,
-    pooled_mlp,
     replace_dropped,
 )
-from mospa.models.mospa import normalize_ssl
 
 CHAIN_NAMES: tuple[str, ...] = (
     "pelvis", "spine1", "spine2", "spine3", "neck",
@@ -207,13 +204,15 @@ class POPDGDecoderLayer(nn.Module):
         return z + self.align3(self.drops[3](self.ff(self.norm4(z))), f)
 
 
-class POPDGDenoiser(nn.Module):
+class POPDGDenoiser(NullTokenDenoiser):
     """POPDG's denoiser with spatial-audio, SSL and genre conditions.
 
     forward(x_t (B, T, motion_dim), t (B,) long, audio (B, T, audio_dim), ssl (B, T, 3),
     genre (B,) long, drop=None) -> (B, T, 2 motion_dim) with learned_variance (x0 then v),
     else (B, T, motion_dim); T must equal seq_len (the channel attention is sized by it).
     """
+
+    error_owner = "POPDGDenoiser"
 
     def __init__(
         self,
@@ -235,13 +234,12 @@ class POPDGDenoiser(nn.Module):
         learned_variance: bool = True,
     ) -> None:
         super().__init__()
-        owner = "POPDGDenoiser"
+        owner = self.error_owner
         _positive_ints(owner, motion_dim=motion_dim, audio_dim=audio_dim, seq_len=seq_len,
                        latent_dim=latent_dim, ff_dim=ff_dim, num_layers=num_layers,
                        num_heads=num_heads, channel_heads=channel_heads, space_heads=space_heads,
                        joint_dim=joint_dim, num_genres=num_genres)
-        if isinstance(music_layers, bool) or not isinstance(music_layers, int) or music_layers < 0:
-            raise ValueError(f"{owner}: music_layers must be an integer >= 0, got {music_layers!r}")
+        _non_negative_ints(owner, music_layers=music_layers)
         if seq_len % channel_heads:
             raise ValueError(
                 f"{owner}: seq_len ({seq_len}) must be divisible by channel_heads ({channel_heads}): "
@@ -249,43 +247,19 @@ class POPDGDenoiser(nn.Module):
             )
         if joint_dim % space_heads:
             raise ValueError(f"{owner}: joint_dim ({joint_dim}) must be divisible by space_heads ({space_heads})")
-        if latent_dim % num_heads or (latent_dim // num_heads) % 2:
-            raise ValueError(
-                f"{owner}: latent_dim ({latent_dim}) must be divisible by num_heads ({num_heads}) "
-                f"with an even head size (rotary pairs)"
-            )
-        if not 0.0 <= dropout < 1.0:
-            raise ValueError(f"{owner}: dropout must be in [0, 1), got {dropout}")
-
-        self.motion_dim = motion_dim
-        self.audio_dim = audio_dim
-        self.seq_len = seq_len
-        self.latent_dim = latent_dim
-        self.use_ssl = bool(use_ssl)
-        self.use_genre = bool(use_genre)
-        self.num_genres = num_genres
+        self._setup_common(motion_dim, audio_dim, seq_len, latent_dim, num_heads, dropout,
+                           use_ssl, use_genre, num_genres)
         self.learned_variance = bool(learned_variance)
         self.rotary_theta = ROTARY_THETA
 
         d = latent_dim
-        self.time = TimestepPath(d)
-        self.audio_proj = nn.Linear(audio_dim, d)
         self.music_encoder = nn.ModuleList(
             MusicEncoderLayer(d, seq_len, num_heads, channel_heads, ff_dim, dropout, ROTARY_THETA)
             for _ in range(music_layers)
         )
         self.null_audio = nn.Parameter(torch.randn(1, seq_len, d))
-        if self.use_ssl:
-            self.ssl_proj = nn.Linear(3, d)
-            self.ssl_type = nn.Parameter(torch.randn(1, 1, d) * 0.02)
-            self.null_ssl = nn.Parameter(torch.randn(1, seq_len, d))
-        if self.use_genre:
-            self.genre_embed = nn.Embedding(num_genres, d)
-            self.null_genre = nn.Parameter(torch.randn(1, 1, d))
-        self.null_pooled = nn.Parameter(torch.randn(1, d))
-        self.pooled_proj = pooled_mlp(d)
-        self.memory_norm = nn.LayerNorm(d)
-        self.input_proj = nn.Linear(motion_dim, d)
+        self._add_ssl_genre(d)
+        self._add_pooling_and_input(d)
         self.layers = nn.ModuleList(
             POPDGDecoderLayer(d, num_heads, ff_dim, dropout, ROTARY_THETA, space_heads, joint_dim)
             for _ in range(num_layers)
@@ -296,30 +270,16 @@ class POPDGDenoiser(nn.Module):
     def out_dim(self) -> int:
         return self.motion_dim * (2 if self.learned_variance else 1)
 
-    def forward(
-        self,
-        x_t: Tensor,
-        t: Tensor,
-        audio: Tensor,
-        ssl: Tensor | None,
-        genre: Tensor | None,
-        drop: Mapping[str, Tensor] | None = None,
-    ) -> Tensor:
-        """(B, T, motion_dim) noisy motion + conditions -> (B, T, out_dim), T == seq_len.
-
-        ssl may be None when use_ssl=False, genre None when use_genre=False.
-        """
-        b, n = check_condition_inputs(
-            "POPDGDenoiser", x_t, t, audio, ssl, genre, drop, motion_dim=self.motion_dim,
-            audio_dim=self.audio_dim, max_frames=self.seq_len, use_ssl=self.use_ssl,
-            use_genre=self.use_genre, num_genres=self.num_genres,
-        )
+    def denoise(self, x_t: Tensor, t: Tensor, audio: Tensor, ssl: Tensor | None, genre: Tensor | None,
+                drop: dict[str, Tensor]) -> Tensor:
+        """(B, T, motion_dim) noisy motion + conditions (checked by `forward`) -> (B, T,
+        out_dim), T == seq_len."""
+        n = x_t.shape[1]
         if n != self.seq_len:
             raise ValueError(
                 f"POPDGDenoiser: x_t: expected exactly T = seq_len = {self.seq_len} frames (the "
                 f"channel attention's projections are sized by seq_len); got T={n}"
             )
-        drop = dict(drop or {})
         dtype, dev = x_t.dtype, x_t.device
         frames = torch.arange(n, device=dev)
 
@@ -329,16 +289,12 @@ class POPDGDenoiser(nn.Module):
         cond = [replace_dropped(music, self.null_audio, drop.get("audio"))]
         pos = [frames]
         if self.use_ssl:
-            s = self.ssl_proj(normalize_ssl(ssl.to(dtype), "per_frame")) + self.ssl_type
-            cond.append(replace_dropped(s, self.null_ssl[:, :n], drop.get("ssl")))
+            cond.append(replace_dropped(self.ssl_tokens(ssl, dtype), self.null_ssl[:, :n], drop.get("ssl")))
             pos.append(frames)
         if self.use_genre:
-            g = self.genre_embed(genre.long())[:, None, :]
-            cond.append(replace_dropped(g, self.null_genre, drop.get("genre")))
+            cond.append(replace_dropped(self.genre_token(genre), self.null_genre, drop.get("genre")))
         cond = torch.cat(cond, dim=1)
-        pooled = self.pooled_proj(cond.mean(dim=1))
-        if "audio" in drop:
-            pooled = torch.where(drop["audio"].to(dev)[:, None], self.null_pooled.to(pooled.dtype), pooled)
+        pooled = self.pooled(cond, drop.get("audio"))
 
         c_t, time_tokens = self.time(t)
         f = c_t + pooled

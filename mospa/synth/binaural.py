@@ -294,7 +294,7 @@ def render_binaural(mono, sr: int, source_local, fps: float = CONTROL_FPS, *,
 
 def _import_slab():
     try:
-        import slab  # noqa: PLC0415 - optional extra, imported on demand
+        import slab  # noqa: PLC0415  # lazy: optional extra (mospa[hrtf]), imported on demand
     except ImportError as err:
         raise ImportError(
             "render_binaural_hrtf needs the optional MIT KEMAR HRTF from the PyPI package 'slab': "

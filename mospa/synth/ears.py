@@ -12,7 +12,11 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from mospa.body.rotations import sixd_to_matrix
+from mospa.body.skeleton import Skeleton
+from mospa.data.motion import ROOT_POS, rot6d_from_vector
 from mospa.data.streaming import MIN_SAMPLES, SAMPLE_RATE, SAMPLES_PER_FRAME  # noqa: F401  (re-exported)
+from mospa.synth import binaural
 
 FPS = 30
 
@@ -35,10 +39,6 @@ RENDERERS = ("spherical", "kemar")
 def head_pose(motion, skeleton=None):
     """(..., T, 300) motion in metres -> (head world position (..., T, 3), head global rotation
     (..., T, 3, 3), local to world). Numpy in (float64 out), tensors in (tensors out)."""
-    from mospa.body.rotations import sixd_to_matrix
-    from mospa.body.skeleton import Skeleton
-    from mospa.data.motion import ROOT_POS, rot6d_from_vector
-
     skeleton = skeleton or Skeleton.default()
     as_numpy = not torch.is_tensor(motion)
     v = torch.from_numpy(np.asarray(motion, np.float64)) if as_numpy else motion
@@ -66,8 +66,6 @@ def start_distance(point) -> float:
 # ---------------------------------------------------------------------- rendering
 def renderer_fn(name: str):
     """The binaural renderer called ``name`` (:data:`RENDERERS`), checked."""
-    from mospa.synth import binaural
-
     if name == "spherical":
         return binaural.render_binaural
     if name == "kemar":
@@ -99,10 +97,8 @@ def render_hop(render, mono: np.ndarray, source: np.ndarray, track_pos: np.ndarr
                first: int, lo: int, hi: int) -> np.ndarray:
     """(2, hi - lo) ears of samples lo..hi-1 of ``mono`` from a per-frame head track whose row 0
     is clip frame ``first`` (``source`` (frames, 3) world positions from clip frame 0)."""
-    from mospa.synth.binaural import to_local
-
     m = len(track_pos)
-    local = to_local(source[first:first + m], track_pos, track_rot)
+    local = binaural.to_local(source[first:first + m], track_pos, track_rot)
     return np.asarray(render(_segment(mono, lo, hi), SAMPLE_RATE, local, fps=FPS), np.float32)
 
 

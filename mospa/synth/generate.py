@@ -25,14 +25,22 @@ the dry mono source as placed in the scene (``{id}_mono.wav``) and the source's 
 
 from __future__ import annotations
 
+import json
 import math
+import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import soundfile as sf
 
+from mospa.config import save_config
 from mospa.data.audio import SAMPLE_RATE
+from mospa.data.cache import _one_blas_thread
+from mospa.synth import binaural, choreography, sounds
+from mospa.utils.io import atomic_path, save_npy_atomic, write_text_atomic
+from mospa.utils.progress import track
 
 SECONDS = 10.0
 MOTION_FPS = 120
@@ -76,16 +84,14 @@ class SeqSpec:
 
 def plan_dataset(sequences: int, seed: int) -> tuple[list[SeqSpec], dict[int, str]]:
     """Which clip, location and genre each sequence gets, and the 8:1:1 split."""
-    from mospa.synth.sounds import CLASS_NAMES
-
     if sequences < 3:
         raise ValueError("--sequences must be at least 3 (one per split)")
-    per_clip = 48 if sequences >= 48 * len(CLASS_NAMES) else max(3, min(48, 3 * math.ceil(sequences / (3 * 2 * len(CLASS_NAMES)))))
+    per_clip = 48 if sequences >= 48 * len(sounds.CLASS_NAMES) else max(3, min(48, 3 * math.ceil(sequences / (3 * 2 * len(sounds.CLASS_NAMES)))))
     n_clips = math.ceil(sequences / per_clip)
     if n_clips > 999:
         raise ValueError("at most 999 audio clips (three-digit audio ids)")
     rng = np.random.default_rng([seed, 7])
-    class_order = list(CLASS_NAMES)
+    class_order = list(sounds.CLASS_NAMES)
     rng.shuffle(class_order)
     clips = {a + 1: class_order[a % len(class_order)] for a in range(n_clips)}
     specs = []
@@ -124,9 +130,7 @@ def _source_trajectory(spec: SeqSpec, info: dict, frames: int) -> np.ndarray:
 
 
 def _clip(audio_id: int, class_name: str, seed: int):
-    from mospa.synth.sounds import make_clip
-
-    return make_clip(class_name, np.random.default_rng([seed, 1, audio_id]), SAMPLE_RATE, SECONDS)
+    return sounds.make_clip(class_name, np.random.default_rng([seed, 1, audio_id]), SAMPLE_RATE, SECONDS)
 
 
 def check_renderer(renderer: str) -> str:
@@ -134,22 +138,18 @@ def check_renderer(renderer: str) -> str:
     if renderer not in RENDERERS:
         raise ValueError(f"data.synth.renderer={renderer!r}: expected one of {', '.join(RENDERERS)}")
     if renderer == "kemar":
-        from mospa.synth.binaural import _kemar_table
-
         try:
-            _kemar_table(SAMPLE_RATE)
+            binaural._kemar_table(SAMPLE_RATE)
         except ImportError as err:
             raise ImportError(f"data.synth.renderer=kemar (mospa/synth/binaural.py): {err}") from err
     return renderer
 
 
 def _render_ears(renderer: str, mono: np.ndarray, at_head: np.ndarray) -> np.ndarray:
-    from mospa.synth.binaural import render_binaural, render_binaural_hrtf
-
     if renderer == "spherical":
-        return render_binaural(mono, SAMPLE_RATE, at_head, fps=MOTION_FPS)
+        return binaural.render_binaural(mono, SAMPLE_RATE, at_head, fps=MOTION_FPS)
     if renderer == "kemar":
-        return render_binaural_hrtf(mono, SAMPLE_RATE, at_head, fps=MOTION_FPS)
+        return binaural.render_binaural_hrtf(mono, SAMPLE_RATE, at_head, fps=MOTION_FPS)
     raise ValueError(f"data.synth.renderer={renderer!r}: expected one of {', '.join(RENDERERS)}")
 
 
@@ -161,10 +161,6 @@ def render_sequence(spec: SeqSpec, seed: int, renderer: str = "spherical") -> di
     rendering ``mono`` at ``source_world`` through the head reproduces ``ears``;
     ``source_world`` (frames, 3) is the source in the motion's world (that of ``trans``).
     """
-    from mospa.synth.binaural import to_local
-    from mospa.synth.choreography import choose_reaction, generate_motion
-    from mospa.synth.sounds import SOUND_CLASSES, envelope
-
     rng = np.random.default_rng([seed, 2, spec.index])
     dry, info = _clip(spec.audio_id, spec.class_name, seed)
     # Per-sequence onset shift (0..1 s, more silence before the sound) and loudness (+-4 dB).
@@ -182,13 +178,13 @@ def render_sequence(spec: SeqSpec, seed: int, renderer: str = "spherical") -> di
         if key in info:
             info[key] = [float(t) + dt for t in info[key] if float(t) + dt < SECONDS]
     frames = int(round(SECONDS * MOTION_FPS))
-    info["envelope"] = envelope(mono, SAMPLE_RATE, MOTION_FPS)[:frames]
+    info["envelope"] = sounds.envelope(mono, SAMPLE_RATE, MOTION_FPS)[:frames]
     source = _source_trajectory(spec, info, frames)
     az, _el, r = SOURCE_POSITIONS[spec.location]
-    sc = SOUND_CLASSES[spec.class_name]
-    reaction = choose_reaction(sc, r, info["gain"], rng, azimuth_deg=az)
-    motion = generate_motion(rng, reaction, source, info, spec.genre)
-    at_head = to_local(source, motion["head_pos"], motion["head_rot"])
+    sc = sounds.SOUND_CLASSES[spec.class_name]
+    reaction = choreography.choose_reaction(sc, r, info["gain"], rng, azimuth_deg=az)
+    motion = choreography.generate_motion(rng, reaction, source, info, spec.genre)
+    at_head = binaural.to_local(source, motion["head_pos"], motion["head_rot"])
     ears = _render_ears(renderer, mono, at_head)
     peak = float(np.abs(ears).max())
     ear_gain = 1.0
@@ -216,10 +212,6 @@ def heard_paths(root: str | Path, seq_id: str) -> tuple[Path, Path]:
 
 
 def _write_heard(root: Path, out: dict) -> dict:
-    import soundfile as sf
-
-    from mospa.utils.io import atomic_path, save_npy_atomic
-
     spec: SeqSpec = out["spec"]
     mono_path, source_path = heard_paths(root, spec.id)
     with atomic_path(mono_path, suffix=".wav") as tmp:
@@ -230,10 +222,6 @@ def _write_heard(root: Path, out: dict) -> dict:
 
 
 def _write_sequence(root: Path, out: dict, sam: bool = True) -> dict:
-    import soundfile as sf
-
-    from mospa.utils.io import atomic_path
-
     spec: SeqSpec = out["spec"]
     heard = _write_heard(root, out)
     if not sam:  # completing the side folder of an existing set
@@ -259,12 +247,8 @@ def _job(args: tuple) -> dict:
 
 
 def _run_jobs(jobs: list, workers: int, progress: bool, what: str) -> list[dict]:
-    from mospa.utils.progress import track
-
     if workers <= 1:
         return [_job(j) for j in (track(jobs, what) if progress else jobs)]
-    from mospa.data.cache import _one_blas_thread
-
     with ProcessPoolExecutor(max_workers=workers, initializer=_one_blas_thread) as pool:
         it = pool.map(_job, jobs, chunksize=4)
         return list(track(it, what, total=len(jobs)) if progress else it)
@@ -299,10 +283,6 @@ placed before that scaling is `mono / ear_gain`) and `moving` (whether the path 
 
 
 def _finish_heard(root: Path, seed: int, sequences: int, renderer: str, heard: dict[str, dict]) -> None:
-    import json
-
-    from mospa.utils.io import write_text_atomic
-
     write_text_atomic(root / HEARD_DIR / "README.md",
                       HEARD_README.format(sr=SAMPLE_RATE, fps=MOTION_FPS, renderer=renderer))
     write_text_atomic(root / HEARD_DIR / HEARD_MANIFEST, json.dumps(
@@ -317,10 +297,6 @@ def generate_dataset(out: str | Path, sequences: int = 60, seed: int = 0, worker
     ``renderer``: ``spherical`` or ``kemar`` (needs ``pip install 'mospa[hrtf]'``). Writes the
     SAM layout, ``synthetic.json`` and the ``heard/`` side folder.
     """
-    import json
-
-    from mospa.utils.io import write_text_atomic
-
     check_renderer(renderer)
     root = Path(out)
     (root / "audio").mkdir(parents=True, exist_ok=True)
@@ -339,8 +315,6 @@ def generate_dataset(out: str | Path, sequences: int = 60, seed: int = 0, worker
     write_text_atomic(root / "subject_ids.txt", "".join(f"{s.id} S{s.subject:02d}\n" for s in specs))
     write_text_atomic(root / "ignore_list.txt", "")
     ssl = np.stack([source_offset(i) for i in range(len(SOURCE_POSITIONS))]).astype(np.float32)
-    from mospa.utils.io import save_npy_atomic
-
     save_npy_atomic(root / "ssl.npy", ssl)
     write_text_atomic(root / "synthetic.json", json.dumps(
         {"generator": "mospa.synth", "version": SYNTH_VERSION, "renderer": renderer, "sequences": sequences,
@@ -351,8 +325,6 @@ def generate_dataset(out: str | Path, sequences: int = 60, seed: int = 0, worker
 
 def read_meta(root: str | Path) -> dict | None:
     """``synthetic.json`` of a set, or None when it is missing or unreadable."""
-    import json
-
     path = Path(root) / "synthetic.json"
     try:
         meta = json.loads(path.read_text())
@@ -374,10 +346,6 @@ def complete_heard(root: str | Path, workers: int = 2, progress: bool = True) ->
     own synthetic.json (seed, sequences, renderer), leaving the SAM files alone. Every sequence
     is re-rendered and its ears compared with the written ones; returns False (and writes no
     manifest) when any differ: the set came from another generator and must be regenerated."""
-    import json
-
-    from mospa.utils.io import write_text_atomic
-
     root = Path(root)
     meta = read_meta(root)
     if meta is None:
@@ -425,10 +393,6 @@ def ensure_synthetic_set(root: str | Path, synth_cfg, progress: bool = True) -> 
 
 
 def synth_command(cfg) -> int:
-    import time
-
-    from mospa.config import save_config
-
     s = cfg.data.synth
     t0 = time.perf_counter()
     root = generate_dataset(s.dir, sequences=s.sequences, seed=s.seed, workers=s.workers,

@@ -204,6 +204,20 @@ def _times(rng: np.random.Generator, start: float, end: float, gap_lo: float, ga
     return out
 
 
+def _unit(v: np.ndarray) -> np.ndarray:
+    """``v`` scaled to a peak of 1 (silence stays silence)."""
+    return v / (np.abs(v).max() + 1e-12)
+
+
+def _mix(first: np.ndarray, *rest: tuple[float, np.ndarray]) -> np.ndarray:
+    """Layers each scaled to a peak of 1 (:func:`_unit`), summed in order: ``first`` at weight 1,
+    then each ``(weight, layer)`` of ``rest``."""
+    y = _unit(first)
+    for weight, layer in rest:
+        y = y + weight * _unit(layer)
+    return y
+
+
 def _finish(y: np.ndarray) -> np.ndarray:
     y = np.nan_to_num(np.asarray(y, dtype=np.float64))
     peak = float(np.max(np.abs(y))) if y.size else 0.0
@@ -465,10 +479,7 @@ def glass_break(rng, sr, duration):
     shards = _burst(_impulses(n, sr, when, amps), sr, 0.006, (3000, 12000), rng)
     crack = _burst(_impulses(n, sr, events), sr, 0.004, (1500, 12000), rng)
 
-    def unit(v):
-        return v / (np.abs(v).max() + 1e-12)
-
-    y = unit(y) + 0.5 * unit(shards) + 1.2 * unit(crack)
+    y = _mix(y, (0.5, shards), (1.2, crack))
     return _finish(y), {"event_times": _floats(events)}
 
 
@@ -505,10 +516,7 @@ def gunshot(rng, sr, duration):
     boom = _ring(x, sr, [rng.uniform(60, 120)], [0.05], [1.0])
     tail = _burst(x, sr, rng.uniform(0.15, 0.4), (150, 1500), rng)
 
-    def unit(v):
-        return v / (np.abs(v).max() + 1e-12)
-
-    y = unit(blast) + 0.6 * unit(body) + 0.5 * unit(boom) + 0.2 * unit(tail)
+    y = _mix(blast, (0.6, body), (0.5, boom), (0.2, tail))
     return _finish(_soft_clip(y, 2.0)), {"event_times": _floats(shots)}
 
 
@@ -532,10 +540,7 @@ def door_slam(rng, sr, duration):
     tail = _burst(x, sr, rng.uniform(0.2, 0.5), (80, 2000), rng)
     thump = _burst(x, sr, 0.02, (40, 600), rng)
 
-    def unit(v):
-        return v / (np.abs(v).max() + 1e-12)
-
-    y = unit(thud) + 0.7 * unit(thump) + 0.35 * unit(click) + 0.15 * unit(tail)
+    y = _mix(thud, (0.7, thump), (0.35, click), (0.15, tail))
     return _finish(_soft_clip(y, 1.3)), {"event_times": _floats(slams)}
 
 
@@ -603,10 +608,7 @@ def hammering(rng, sr, duration):
     wood = _ring(x, sr, [rng.uniform(150, 300), rng.uniform(500, 800)], [0.03, 0.02], [1.0, 0.5])
     click = _burst(x, sr, 0.002, (500, 10000), rng)
 
-    def unit(v):
-        return v / (np.abs(v).max() + 1e-12)
-
-    y = unit(metal) + 0.8 * unit(wood) + 0.4 * unit(click)
+    y = _mix(metal, (0.8, wood), (0.4, click))
     return _finish(y), {"interval_s": float(interval), "event_times": _floats(strikes)}
 
 
@@ -660,10 +662,7 @@ def typing(rng, sr, duration):
     bar = _ring(space, sr, [rng.uniform(150, 250), rng.uniform(600, 900)], [0.02, 0.01], [1.0, 0.5])
     bar += _burst(space, sr, 0.006, (800, 4000), rng)
 
-    def unit(v):
-        return v / (np.abs(v).max() + 1e-12)
-
-    y = unit(click) + 0.6 * unit(thock) + 0.8 * unit(bar)
+    y = _mix(click, (0.6, thock), (0.8, bar))
     return _finish(y), {"mean_interval_s": float(mean), "event_times": _floats(np.sort(np.concatenate([keys, spaces])))}
 
 
@@ -1021,15 +1020,30 @@ def engine(rng, sr, duration):
     return _finish(y), {"mode": mode, "cylinders": cyl, "idle_rpm": float(idle), "event_times": _floats(revs)}
 
 
-def passing_vehicle(rng, sr, duration, speed_of_sound: float = 343.0):
-    """A car passing by: engine and tyre noise swelling and fading, with a Doppler pitch drop."""
+def _pass_by(rng, sr, duration, speeds, closests, speed_of_sound):
+    """A source passing on a straight line: ``(n, speed, closest, t_pass, r, doppler)``: the
+    sample count, a speed (m/s) and closest distance (m) drawn from the ranges ``speeds`` /
+    ``closests``, the time of the pass (30..70 % of the clip), the distance and the Doppler
+    factor per sample."""
     n = _num(sr, duration)
     t = np.arange(n) / sr
-    speed, closest = rng.uniform(8, 25), rng.uniform(2.5, 8.0)
+    speed, closest = rng.uniform(*speeds), rng.uniform(*closests)
     t_pass = rng.uniform(0.3, 0.7) * duration
     x = speed * (t - t_pass)
     r = np.hypot(x, closest)
     doppler = speed_of_sound / (speed_of_sound + speed * x / r)
+    return n, speed, closest, t_pass, r, doppler
+
+
+def _pass_info(rng, speed, closest, t_pass, **extra) -> dict:
+    """The info of a pass-by clip (:func:`_pass_by`): its geometry, a drawn direction, ``extra``."""
+    return {"moving": True, "speed_mps": float(speed), "closest_m": float(closest), "pass_time_s": float(t_pass),
+            "direction": int(rng.choice([-1, 1])), **extra}
+
+
+def passing_vehicle(rng, sr, duration, speed_of_sound: float = 343.0):
+    """A car passing by: engine and tyre noise swelling and fading, with a Doppler pitch drop."""
+    n, speed, closest, t_pass, r, doppler = _pass_by(rng, sr, duration, (8, 25), (2.5, 8.0), speed_of_sound)
     rpm = rng.uniform(1800, 3200)
     cyl = int(rng.choice([4, 6]))
     firing = rpm / 60 * cyl / 2 * doppler * (1 + 0.01 * _control(rng, n, sr, 50, 2))
@@ -1038,20 +1052,12 @@ def passing_vehicle(rng, sr, duration, speed_of_sound: float = 343.0):
     rush = _filt(_noise(rng, n), "highpass", 2000, sr)
     e = eng / (np.abs(eng).max() + 1e-12)
     y = (e + 0.5 * tyre / (np.abs(tyre).max() + 1e-12) + 0.1 * rush / (np.abs(rush).max() + 1e-12)) * closest / r
-    info = {"moving": True, "speed_mps": float(speed), "closest_m": float(closest), "pass_time_s": float(t_pass),
-            "direction": int(rng.choice([-1, 1])), "rpm": float(rpm)}
-    return _finish(y), info
+    return _finish(y), _pass_info(rng, speed, closest, t_pass, rpm=float(rpm))
 
 
 def helicopter(rng, sr, duration, speed_of_sound: float = 343.0):
     """Helicopter flying over: rotor blade slap, tail rotor buzz, turbine whine, Doppler."""
-    n = _num(sr, duration)
-    t = np.arange(n) / sr
-    speed, closest = rng.uniform(20, 50), rng.uniform(30, 100)
-    t_pass = rng.uniform(0.3, 0.7) * duration
-    x = speed * (t - t_pass)
-    r = np.hypot(x, closest)
-    doppler = speed_of_sound / (speed_of_sound + speed * x / r)
+    n, speed, closest, t_pass, r, doppler = _pass_by(rng, sr, duration, (20, 50), (30, 100), speed_of_sound)
     blade = rng.uniform(12, 22)
     cb = _cycles(blade * doppler, sr)
     frac = cb - np.floor(cb)
@@ -1061,9 +1067,7 @@ def helicopter(rng, sr, duration, speed_of_sound: float = 343.0):
     whine = _sin(_cycles(_cap(rng.uniform(2500, 5000), sr, 0.4) * doppler, sr))
     y = slap / (np.abs(slap).max() + 1e-12) + 0.3 * tail / (np.abs(tail).max() + 1e-12) + 0.05 * whine
     y = y * closest / r
-    info = {"moving": True, "speed_mps": float(speed), "closest_m": float(closest), "pass_time_s": float(t_pass),
-            "direction": int(rng.choice([-1, 1])), "blade_hz": float(blade)}
-    return _finish(y), info
+    return _finish(y), _pass_info(rng, speed, closest, t_pass, blade_hz=float(blade))
 
 
 def wind(rng, sr, duration):
@@ -1076,10 +1080,7 @@ def wind(rng, sr, duration):
     whistle_ = _filt(_noise(rng, n), "bandpass", (fc * 0.95, fc * 1.05), sr)
     hiss = _filt(noise, "highpass", 2000, sr)
 
-    def unit(v):
-        return v / (np.abs(v).max() + 1e-12)
-
-    y = unit(low) * gust + rng.uniform(0.2, 0.6) * unit(whistle_) * gust ** 2 + 0.05 * unit(hiss) * gust
+    y = _unit(low) * gust + rng.uniform(0.2, 0.6) * _unit(whistle_) * gust ** 2 + 0.05 * _unit(hiss) * gust
     return _finish(y), {"whistle_hz": float(fc)}
 
 

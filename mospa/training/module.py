@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import copy
 import math
-import zlib
 from typing import Any, Mapping
 
 import lightning as L
@@ -18,21 +17,25 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from torch import Tensor, nn
 
+from mospa.body.skeleton import Skeleton
+from mospa.data.motion import ROOT_POS, VEL, positions_from_vector
 from mospa.diffusion import GaussianDiffusion
-from mospa.diffusion.samplers import condition_dropout_masks, guidance_conditions
-from mospa.diffusion.schedule import sample_timesteps
-from mospa.training.losses import LOSS_TERMS, compute_losses, total_loss, weights_at_epoch
+from mospa.diffusion.samplers import group_dropout_masks, guidance_conditions
+from mospa.diffusion.schedule import draw_t_noise
+from mospa.evaluation.evaluator import load_evaluator
+from mospa.evaluation.metrics import FrechetDistance, RPrecision
+from mospa.evaluation.metrics.scoring import scored_motion, scoring_of
+from mospa.models.conditions import CONDITIONS, dropout_groups
+from mospa.models.mospa import MOSPADenoiser
 from mospa.runs import restore_rng_state, save_rng_state
-
-CONDITIONS = ("audio", "ssl", "genre")
+from mospa.training.losses import LOSS_TERMS, compute_losses, total_loss, weights_at_epoch
+from mospa.training.optim import build_optimizer, warmup_cosine
 
 
 def build_network(model_cfg, audio_dim: int, seq_len: int) -> nn.Module:
     """The denoiser named by ``model.name``, sized from config; audio width from the data."""
     name = model_cfg.name
     if name == "mospa":
-        from mospa.models.mospa import MOSPADenoiser
-
         return MOSPADenoiser(
             audio_dim=audio_dim,
             seq_len=seq_len,
@@ -57,8 +60,6 @@ def build_network(model_cfg, audio_dim: int, seq_len: int) -> nn.Module:
 
 
 def build_skeleton_for_losses(body_cfg):
-    from mospa.body.skeleton import Skeleton
-
     if body_cfg.smplx_model:
         return Skeleton.from_smplx(body_cfg.smplx_model)
     return Skeleton.default()
@@ -71,8 +72,6 @@ def root_from_velocity(motion: Tensor) -> Tensor:
     ``model.root_from=velocity``: the absolute root channel carries 0.3 m per normalised unit,
     so a sample's per-frame noise there is a jump of metres; the velocity channel's unit is
     millimetres a frame, so its noise integrates to a smooth path."""
-    from mospa.data.motion import ROOT_POS, VEL
-
     out = motion.clone()
     vel = motion[..., VEL.start:VEL.start + 3]  # the root's (joint 0's) velocity
     out[..., 1:, ROOT_POS] = motion[..., :1, ROOT_POS] + torch.cumsum(vel[..., :-1, :], dim=-2)
@@ -137,9 +136,6 @@ class MotionDiffusionModule(L.LightningModule):
         # Optional evaluator for val/FID and val/R@1 (kept out of the state dict: a plain list).
         self._evaluator: list = []
         if self.cfg.train.get("evaluator"):
-            from mospa.evaluation.evaluator import load_evaluator
-            from mospa.evaluation.metrics import FrechetDistance, RPrecision
-
             ev = load_evaluator(self.cfg.train.evaluator)
             self._evaluator.append(ev)
             self.val_fid = FrechetDistance(ev.embedding_dim)
@@ -164,11 +160,10 @@ class MotionDiffusionModule(L.LightningModule):
         probs = {k: float(v) for k, v in d.cond_drop.items() if float(v) > 0}
         if not probs:
             return None
-        if d.cond_drop_together:
-            p = float(d.cond_drop.get("audio", max(probs.values())))
-            one = condition_dropout_masks(batch_size, {"all": p}, device=device)["all"]
-            return {k: one for k in CONDITIONS}
-        return condition_dropout_masks(batch_size, probs, device=device)
+        # together: one draw for all of CONDITIONS; else one per condition dropped with p > 0
+        together = bool(d.cond_drop_together)
+        return group_dropout_masks(batch_size, dropout_groups(d.cond_drop if together else probs, together),
+                                   device=device)
 
     def guidance_keys(self, scale: float) -> tuple[str, ...]:
         """Conditions the unconditional pass of guidance drops: those training dropped with
@@ -243,18 +238,8 @@ class MotionDiffusionModule(L.LightningModule):
 
     def _noise_for(self, batch, x0: Tensor, generator: torch.Generator | None, per_sample_seed: bool):
         """Timesteps and noise: random in training; fixed per clip id in validation."""
-        b = x0.shape[0]
-        if not per_sample_seed:
-            t = sample_timesteps(b, self.diffusion.num_steps, generator=generator, device=x0.device)
-            noise = torch.randn(x0.shape, generator=generator, device=x0.device, dtype=x0.dtype)
-            return t, noise
-        ts, noises = [], []
-        for i in range(b):
-            key = f"{batch['id'][i]}/{int(batch['start'][i])}" if "id" in batch else str(i)
-            g = torch.Generator().manual_seed(zlib.crc32(key.encode()))
-            ts.append(torch.randint(0, self.diffusion.num_steps, (1,), generator=g))
-            noises.append(torch.randn(x0.shape[1:], generator=g))
-        return torch.cat(ts).to(x0.device), torch.stack(noises).to(device=x0.device, dtype=x0.dtype)
+        return draw_t_noise(tuple(x0.shape), self.diffusion.num_steps, x0.device, x0.dtype, generator,
+                            fixed_for=batch if per_sample_seed else None)
 
     def _losses(self, net: nn.Module, batch, train: bool = True):
         x0 = batch["motion"]
@@ -329,9 +314,6 @@ class MotionDiffusionModule(L.LightningModule):
             k = min(int(self.cfg.train.sample_clips), b)
             sub = {key: (v[:k] if torch.is_tensor(v) else v[:k]) for key, v in batch.items()}
             gen = torch.Generator(device=batch["motion"].device).manual_seed(int(self.cfg.run.seed))
-            from mospa.data.motion import positions_from_vector
-            from mospa.evaluation.metrics.scoring import scored_motion, scoring_of
-
             # scored as mospa eval scores (eval.scoring; fk: FK of the rotations), sample and truth alike
             pred = scored_motion(self.generate(sub, generator=gen), self.skeleton, scoring_of(self.cfg))
             truth = scored_motion(self.denormalize(sub["motion"]), self.skeleton, scoring_of(self.cfg))
@@ -388,16 +370,12 @@ class MotionDiffusionModule(L.LightningModule):
             else self.denormalize(x)
 
     def configure_optimizers(self):
-        from mospa.training.optim import build_optimizer
-
         o = self.cfg.optim
         opt = build_optimizer(self.net.parameters(), o, lr=o.lr)
         total = self.trainer.estimated_stepping_batches if self.trainer is not None else 1
         total = int(total) if total and math.isfinite(total) else 1
         warmup = int(o.get("warmup_steps", 0) or 0)
         if warmup > 0:
-            from mospa.training.optim import warmup_cosine
-
             sched = warmup_cosine(opt, total=max(1, total), warmup=warmup, lr=o.lr, lr_min=o.lr_min)
         else:
             sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(1, total), eta_min=o.lr_min)

@@ -11,17 +11,16 @@ from typing import Any, Mapping
 
 from omegaconf import DictConfig
 
+from mospa.baselines import module_class
+from mospa.training.module import MotionDiffusionModule
+
 
 def build_module(cfg, audio_dim: int, stats: Mapping[str, Any] | None = None):
     """The training module of ``model.name``: MOSPA's, or a baseline from :mod:`mospa.baselines`."""
     cfg_model = cfg["model"] if not isinstance(cfg, DictConfig) else cfg.model
     name = cfg_model["name"]
     if name == "mospa":
-        from mospa.training.module import MotionDiffusionModule
-
         return MotionDiffusionModule(cfg, audio_dim=audio_dim, stats=stats)
-    from mospa.baselines import module_class
-
     return module_class(name)(cfg, audio_dim=audio_dim, stats=stats)
 
 
