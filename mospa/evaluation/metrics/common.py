@@ -32,10 +32,20 @@ from typing import Any
 
 import torch
 from torch import Tensor
+from torchmetrics import Metric
 from torchmetrics.utilities.data import dim_zero_cat
 
 from mospa.body.joints import NUM_JOINTS
 from mospa.data.motion import MOTION_DIM, positions_from_vector
+
+
+class EvalMetric(Metric):
+    """The base of every metric here: scored, never differentiated, and its ``update`` does not
+    need the full state (torchmetrics' ``full_state_update=False`` fast path). A subclass says
+    only its ``higher_is_better`` (None where the value closest to the real motion's is best)."""
+
+    is_differentiable = False
+    full_state_update = False
 
 
 def as_tensor(x: Any, name: str) -> Tensor:

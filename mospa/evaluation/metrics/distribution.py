@@ -20,9 +20,8 @@ from typing import Any
 
 import torch
 from torch import Tensor
-from torchmetrics import Metric
 
-from mospa.evaluation.metrics.common import check_features, check_same_shape, make_rows, ordered_rows
+from mospa.evaluation.metrics.common import EvalMetric, check_features, check_same_shape, make_rows, ordered_rows
 
 PROTOCOLS = ("mospa", "guo")
 
@@ -53,7 +52,7 @@ def frechet_distance(
     return (mu1 - mu2).square().sum() + s1.trace() + s2.trace() - 2.0 * eig.sqrt().sum()
 
 
-class FrechetDistance(Metric):
+class FrechetDistance(EvalMetric):
     """FID between real and generated embeddings, from float64 running sums (exact under DDP).
 
     ``update(features (N, num_features), real: bool)``; ``compute() -> {"fid": Tensor}``.
@@ -62,9 +61,7 @@ class FrechetDistance(Metric):
     `DistributedSampler` adds: evaluate without padding (or accept their tiny effect).
     """
 
-    is_differentiable = False
     higher_is_better = False
-    full_state_update = False
 
     def __init__(self, num_features: int, eps: float = 1e-8, **kwargs: Any) -> None:
         super().__init__(**kwargs)
@@ -173,7 +170,7 @@ def topk_accuracy(ranks: Tensor, top_k: int) -> Tensor:
     return (flat[:, None, :] < ks[None, :, None]).to(torch.float64).mean(dim=-1)
 
 
-class RPrecision(Metric):
+class RPrecision(EvalMetric):
     """R-precision of paired (audio/condition, motion) embeddings, top-1 .. top-k.
 
     ``update(audio_emb (B, D), motion_emb (B, D), index=None)``: row i of both is one clip
@@ -194,9 +191,7 @@ class RPrecision(Metric):
     ``compute() -> {"R@k": mean, "R@k_all": (repeats,), "matching_score": mean ||a_i - m_i||}``.
     """
 
-    is_differentiable = False
     higher_is_better = True
-    full_state_update = False
 
     def __init__(
         self,
@@ -260,7 +255,7 @@ def pair_diversity(emb: Tensor, pairs: Tensor) -> Tensor:
     return (e[p[:, 0]] - e[p[:, 1]]).norm(dim=-1).mean(dim=-1)
 
 
-class Diversity(Metric):
+class Diversity(EvalMetric):
     """Mean L2 distance between random pairs of (generated motion) embeddings.
 
     ``update(embeddings (B, D), index=None)``; pairs=64 (MOSPA) or 300 (Guo), repeated
@@ -268,9 +263,7 @@ class Diversity(Metric):
     samples). ``compute() -> {"diversity": mean, "diversity_all": (repeats,)}``.
     """
 
-    is_differentiable = False
     higher_is_better = None  # closest to the real motion's value is best
-    full_state_update = False
 
     def __init__(self, pairs: int = 64, repeats: int = 32, seed: int = 0, **kwargs: Any) -> None:
         super().__init__(**kwargs)

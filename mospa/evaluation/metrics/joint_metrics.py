@@ -24,11 +24,10 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import Tensor
-from torchmetrics import Metric
 
 from mospa.body.joints import FOOT_JOINTS, JOINT_NAMES
 from mospa.data.motion import MOTION_FPS
-from mospa.evaluation.metrics.common import check_joints, check_same_shape, make_rows, ordered_rows
+from mospa.evaluation.metrics.common import EvalMetric, check_joints, check_same_shape, make_rows, ordered_rows
 
 LEFT_ANKLE = JOINT_NAMES.index("left_ankle")
 RIGHT_ANKLE = JOINT_NAMES.index("right_ankle")
@@ -60,7 +59,7 @@ def average_pairwise_distance(x: Tensor) -> Tensor:
     return d2.sqrt().sum() / (n * (n - 1))
 
 
-class APD(Metric):
+class APD(EvalMetric):
     """Average pairwise distance of the predictions, one per test clip (the release's formula).
 
     ``update(joints (B, T, J, 3) | vectors (B, T, 300), index=None)``: all clips of one length.
@@ -68,9 +67,7 @@ class APD(Metric):
     summed over ordered pairs i != j, divided by N (N - 1)).
     """
 
-    is_differentiable = False
     higher_is_better = None  # closest to the real motion's value is best
-    full_state_update = False
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
@@ -132,7 +129,7 @@ def joint_errors(pred: Tensor, target: Tensor, mode: str = "global", root: int =
     return (p - q).norm(dim=-1)
 
 
-class MPJPE(Metric):
+class MPJPE(EvalMetric):
     """Mean per-joint position error between predictions and ground truth, in mm.
 
     mode: "global" (MPJPE), "root_relative" (R-MPJPE, root joint subtracted per frame),
@@ -145,9 +142,7 @@ class MPJPE(Metric):
     over all joints, frames and clips).
     """
 
-    is_differentiable = False
     higher_is_better = False
-    full_state_update = False
 
     def __init__(self, mode: str = "global", scale: float = 1000.0, **kwargs: Any) -> None:
         super().__init__(**kwargs)
@@ -211,7 +206,7 @@ def skating_masks(
     return inst, avg
 
 
-class FootSkating(Metric):
+class FootSkating(EvalMetric):
     """Foot skating ratio after GMD (contact below `height` m at t and t + 1, horizontal speed
     above `speed` m/s).
 
@@ -226,9 +221,7 @@ class FootSkating(Metric):
     Pooled over all frames of all clips.
     """
 
-    is_differentiable = False
     higher_is_better = False
-    full_state_update = False
 
     def __init__(
         self,
@@ -301,7 +294,7 @@ def pfc_per_clip(joints: Tensor, fps: float = MOTION_FPS) -> Tensor:
     return 10000.0 * (left * right * a).mean(dim=-1)
 
 
-class PFC(Metric):
+class PFC(EvalMetric):
     """EDGE's physical foot contact score (lower is better), the mean of `pfc_per_clip`.
 
     ``update(joints (B, T, 25, 3) | vectors (B, T, 300))``, T >= 3.
@@ -309,9 +302,7 @@ class PFC(Metric):
     by its maximum: the score does not depend on it.
     """
 
-    is_differentiable = False
     higher_is_better = False
-    full_state_update = False
 
     def __init__(self, fps: float = MOTION_FPS, **kwargs: Any) -> None:
         super().__init__(**kwargs)
@@ -356,7 +347,7 @@ def ground_distances(
     return (-(m + tolerance)).clamp_min(0.0), (m - tolerance).clamp_min(0.0)
 
 
-class PenetrationFloating(Metric):
+class PenetrationFloating(EvalMetric):
     """Ground penetration and floating of the lowest joint, mean over frames, in mm.
 
     ``update(joints (B, T, J, 3) | vectors (B, T, 300))``;
@@ -364,9 +355,7 @@ class PenetrationFloating(Metric):
     max(0, -(min_j y + 0.005)) and max(0, min_j y - 0.005), times `scale` = 1000).
     """
 
-    is_differentiable = False
     higher_is_better = False
-    full_state_update = False
 
     def __init__(
         self, tolerance: float = 0.005, ground: float = 0.0, scale: float = 1000.0, **kwargs: Any

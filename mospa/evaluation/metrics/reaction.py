@@ -31,9 +31,9 @@ from typing import Any, Mapping, Sequence
 import torch
 from torch import Tensor
 
+from mospa.body import source_frame
 from mospa.data.motion import MOTION_FPS
 from mospa.evaluation.metrics.spatial import net_yaw_change
-from mospa.body import source_frame
 
 TURN_DEG = 20.0
 REACT_SPEED = 0.25  # m/s, mean over the 25 joints

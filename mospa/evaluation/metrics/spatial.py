@@ -30,13 +30,15 @@ from typing import Any
 
 import torch
 from torch import Tensor
-from torchmetrics import Metric
 
 from mospa.body.joints import MIRROR, NUM_JOINTS
 from mospa.data.mirror import mirror_audio_features, mirror_ssl  # noqa: F401 (re-exported)
-from mospa.data.motion import MOTION_FPS, facing_direction
-from mospa.data.motion import ssl_to_world  # noqa: F401  (re-exported: defined beside its inverse)
-from mospa.evaluation.metrics.common import as_tensor, check_joints, check_same_shape
+from mospa.data.motion import (
+    MOTION_FPS,
+    facing_direction,
+    ssl_to_world,  # noqa: F401  (re-exported: defined beside its inverse)
+)
+from mospa.evaluation.metrics.common import EvalMetric, as_tensor, check_joints, check_same_shape
 
 ROOT = 0
 APPROACH, NEITHER, AVOID = -1, 0, 1
@@ -134,7 +136,7 @@ def approach_class(
 
 
 # ---------------------------------------------------------------------- metrics
-class FacingError(Metric):
+class FacingError(EvalMetric):
     """Angle between where the body faces and where the source is, in degrees.
 
     ``update(joints (B, T, 25, 3) | vectors (B, T, 300), source_world (B, T, 3) | (B, 3))``.
@@ -144,9 +146,7 @@ class FacingError(Metric):
     it is to the side, 180 behind.
     """
 
-    is_differentiable = False
     higher_is_better = False
-    full_state_update = False
 
     def __init__(self, fps: float = MOTION_FPS, last_seconds: float = 1.0, **kwargs: Any) -> None:
         super().__init__(**kwargs)
@@ -175,7 +175,7 @@ class FacingError(Metric):
         }
 
 
-class ApproachAgreement(Metric):
+class ApproachAgreement(EvalMetric):
     """Does the prediction approach / avoid the source when the ground truth does?
 
     ``update(pred (B, T, 25, 3) | (B, T, 300), target (same), source_world (B, T, 3) | (B, 3))``;
@@ -186,9 +186,7 @@ class ApproachAgreement(Metric):
     approach / neither / avoid}``.
     """
 
-    is_differentiable = False
     higher_is_better = True
-    full_state_update = False
 
     def __init__(
         self,
@@ -222,7 +220,7 @@ class ApproachAgreement(Metric):
         return {"approach_accuracy": c.trace() / total, "approach_confusion": c}
 
 
-class SwapConsistency(Metric):
+class SwapConsistency(EvalMetric):
     """Left/right swap test: with the ears swapped and the SSL mirrored, the turn must mirror.
 
     ``update(original (B, T, 25, 3) | (B, T, 300), mirrored (same))``: the predictions for
@@ -233,9 +231,7 @@ class SwapConsistency(Metric):
     dy_orig * dy_mirrored < 0}``.
     """
 
-    is_differentiable = False
     higher_is_better = None
-    full_state_update = False
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
