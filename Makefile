@@ -29,12 +29,17 @@ chromium:
 	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libportaudio2) || \
 	  echo "libportaudio2 not installed: the KEMAR (mospa[hrtf]) tests will be skipped"
 
+# Two workers (pytest-xdist; CI has 2 cores). pyproject's addopts add --dist loadgroup: a
+# module's tests that share a module-scoped fixture run on one worker, the longest first
+# (tests/conftest.py orders them).
+XDIST := -n 2
+
 test: venv chromium
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q $(XDIST)
 
 # The fast subset: everything but the end-to-end runs marked slow.
 test-fast: venv
-	$(BIN)/python -m pytest -q -m "not slow"
+	$(BIN)/python -m pytest -q $(XDIST) -m "not slow"
 
 bench: venv
 	$(BIN)/python benchmarks/features.py

@@ -243,6 +243,7 @@ def test_config_defaults_and_heard_demo():
     assert a == b  # heard_demo is the demo recipe plus ears_hold
 
 
+@pytest.mark.slow
 def test_worker_processes_give_the_same_entries(held, tmp_path):
     """data.extract_workers=2 (the first job in this process, the rest in a pool): the same entries."""
     import shutil

@@ -120,6 +120,7 @@ def _worker(rank: int, init_file: str, out: str) -> None:
         dist.destroy_process_group()
 
 
+@pytest.mark.slow
 def test_metrics_two_process_ddp_equal_single_process(tmp_path):
     ctx = mp.spawn(_worker, args=(str(tmp_path / "init"), str(tmp_path)), nprocs=WORLD,
                    join=False)

@@ -313,6 +313,7 @@ def _chromium(url: str, tmp: Path, *flags: str) -> subprocess.CompletedProcess:
 
 
 @pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (make test installs it where apt is)")
+@pytest.mark.slow
 def test_report_loads_and_plays_in_headless_chromium(tmp_path):
     """The page as Chromium sees it: the tables are there, every video decodes (the renderer's
     H.264 + AAC MP4 and a plain one) and plays, and the screenshot is a drawn page."""

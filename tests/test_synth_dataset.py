@@ -40,6 +40,7 @@ def test_layout_and_shapes(synth):
     assert len(labels) >= 2
 
 
+@pytest.mark.slow
 def test_deterministic_whatever_the_workers(synth, tmp_path):
     other = generate_dataset(tmp_path / "again", sequences=30, seed=3, workers=1, progress=False)
     for rel in ("splits/crossmodal_train.txt", "audio.txt"):

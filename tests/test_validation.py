@@ -101,14 +101,33 @@ def test_eval_ssl_accepts_what_evaluation_accepts(monkeypatch):
     check_config(compose(["eval.ssl=later"]))
 
 
-def test_every_repository_config_is_in_range():
-    """Every group file, each experiment with each ablation, and each experiment with each model."""
+def _config_combos() -> dict[str, list[list[str]]]:
+    """Every group file (one test per group), and each experiment with each ablation and with
+    each model (two tests per experiment): split so that two workers share them."""
     g = groups()
-    combos = [[f"{group}={name}"] for group, names in g.items() for name in names]
+    combos = {group: [[f"{group}={name}"] for name in names] for group, names in g.items()}
     for exp in g["experiment"]:
-        combos += [[f"experiment={exp}", f"ablation={a}"] for a in g["ablation"]]
-        combos += [[f"experiment={exp}", f"model={m}"] for m in g["model"]]
-    for overrides in combos:
+        combos[f"experiment={exp}+ablation"] = [[f"experiment={exp}", f"ablation={a}"] for a in g["ablation"]]
+        combos[f"experiment={exp}+model"] = [[f"experiment={exp}", f"model={m}"] for m in g["model"]]
+    return combos
+
+
+_COMBOS = _config_combos()
+
+
+def test_the_config_combos_cover_every_group_and_experiment():
+    g = groups()
+    assert set(g) <= set(_COMBOS)
+    assert all(len(_COMBOS[group]) == len(names) > 0 for group, names in g.items())
+    for e in g["experiment"]:
+        assert len(_COMBOS[f"experiment={e}+ablation"]) == len(g["ablation"]) > 0
+        assert len(_COMBOS[f"experiment={e}+model"]) == len(g["model"]) > 0
+
+
+@pytest.mark.parametrize("part", sorted(_COMBOS))
+def test_every_repository_config_is_in_range(part):
+    """Every group file, each experiment with each ablation, and each experiment with each model."""
+    for overrides in _COMBOS[part]:
         try:
             check_config(compose(overrides))
         except ConfigError as e:
