@@ -153,16 +153,18 @@ def cmd_sweep_run(args):
 
     _at_least("--workers", args.workers, 1)
     _at_least("--retries", args.retries, 0)
+    if args.replicates is not None:
+        _at_least("--replicates", args.replicates, 1)
     return sweep_run_command(
         args.file, workers=args.workers, gpus=args.gpus, shard=args.shard, dry_run=args.dry_run,
-        out=args.out, retries=args.retries, seed=args.seed, overrides=args.overrides,
+        out=args.out, retries=args.retries, seed=args.seed, overrides=args.overrides, replicates=args.replicates,
     )
 
 
 def cmd_sweep_report(args):
     from mospa.sweeps import sweep_report_command  # lazy: each command's imports wait for it, so mospa --help stays instant
 
-    return sweep_report_command(args.dir)
+    return sweep_report_command(args.dir, reference=args.reference)
 
 
 def _media_command(name: str, args):
@@ -383,8 +385,13 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--out", help="folder for sweeps (default runs/sweeps); runs go to OUT/<sweep name>/<run id>")
     sp.add_argument("--retries", type=int, help="re-launches of a crashed run per invocation, resuming it (default 1)")
     sp.add_argument("--seed", type=int, default=0, help="seed of a random sweep's draws (with the sweep name)")
+    sp.add_argument("--replicates", type=int,
+                    help="every row N times, over the seeds 0..N-1 of the replicate axis (run.seed unless the file's "
+                         "replicates: names another); each run is named <row>/seed<k>")
     sp = add(sweep, "report", cmd_sweep_report, "gather a sweep's eval.json files into report.md, report.csv, plots")
     sp.add_argument("dir", help="the sweep folder (e.g. runs/sweeps/ablation_paper)")
+    sp.add_argument("--reference", help="the row the others are compared with over seeds (Welch's t-test, Holm's "
+                                         "correction; default: full)")
 
     sp = add(sub, "report", cmd_report,
              "one self-contained HTML page (config, curves, eval tables, clips) of a run or sweep folder")

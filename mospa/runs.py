@@ -651,6 +651,9 @@ def build_loggers(cfg: DictConfig, run_dir: Path, run_name: str, resume_step: in
                 save_dir=str(run_dir), project=w.project, entity=w.entity, group=w.group,
                 tags=list(w.tags), name=w.name or run_name, id=run_id, resume="allow", mode=w.mode,
                 config=OmegaConf.to_container(cfg, resolve=True),
+                # a sweep's row (mospa sweep run sets it per run): passed, not left to wandb's
+                # settings, which a process reads once
+                job_type=os.environ.get("WANDB_JOB_TYPE") or None,
             )
         )
     return loggers

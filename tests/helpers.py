@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import struct
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -50,3 +53,40 @@ def numpy_local(source: np.ndarray, rot6: np.ndarray, pos: np.ndarray) -> np.nda
     z = np.cross(x, y)
     rot = np.stack([x, y, z], axis=-2)
     return np.einsum("...ji,...j->...i", rot, source - pos)
+
+
+def wandb_records(path: Path) -> list:
+    """The records of a ``.wandb`` file: a 7-byte header (``:W&B``, magic, version), then the
+    LevelDB log format (32 KiB blocks; 7-byte chunk headers crc32/length/type; FULL=1, FIRST=2,
+    MIDDLE=3, LAST=4), each record a ``wandb_internal_pb2.Record``."""
+    from wandb.proto import wandb_internal_pb2 as pb
+
+    data = path.read_bytes()
+    assert data[:4] == b":W&B", data[:8]
+    block, pos, pending, raw = 32768, 7, b"", []
+    while pos + 7 <= len(data):
+        left = block - pos % block
+        if left < 7:
+            pos += left
+            continue
+        _crc, length, kind = struct.unpack("<IHB", data[pos:pos + 7])
+        if kind == 0 and length == 0:  # zero padding up to the end of a block
+            pos += left
+            continue
+        chunk = data[pos + 7:pos + 7 + length]
+        pos += 7 + length
+        if kind == 1:
+            raw.append(chunk)
+        elif kind == 2:
+            pending = chunk
+        elif kind == 3:
+            pending += chunk
+        elif kind == 4:
+            raw.append(pending + chunk)
+            pending = b""
+    out = []
+    for r in raw:
+        rec = pb.Record()
+        rec.ParseFromString(r)
+        out.append(rec)
+    return out

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import math
 import re
-import struct
 import subprocess
 import warnings
 from pathlib import Path
@@ -17,6 +16,7 @@ import torch
 from torch.utils.data import DataLoader
 
 from fakesam import write_fake_sam
+from helpers import wandb_records
 from mospa.config import compose
 from mospa.media.callback import MediaCallback
 from mospa.training.run import build_callbacks, train
@@ -32,43 +32,6 @@ TINY = [
 
 
 # ------------------------------------------------------------------ reading an offline wandb run
-def wandb_records(path: Path) -> list:
-    """The records of a ``.wandb`` file: a 7-byte header (``:W&B``, magic, version), then the
-    LevelDB log format (32 KiB blocks; 7-byte chunk headers crc32/length/type; FULL=1, FIRST=2,
-    MIDDLE=3, LAST=4), each record a ``wandb_internal_pb2.Record``."""
-    from wandb.proto import wandb_internal_pb2 as pb
-
-    data = path.read_bytes()
-    assert data[:4] == b":W&B", data[:8]
-    block, pos, pending, raw = 32768, 7, b"", []
-    while pos + 7 <= len(data):
-        left = block - pos % block
-        if left < 7:
-            pos += left
-            continue
-        _crc, length, kind = struct.unpack("<IHB", data[pos:pos + 7])
-        if kind == 0 and length == 0:  # zero padding up to the end of a block
-            pos += left
-            continue
-        chunk = data[pos + 7:pos + 7 + length]
-        pos += 7 + length
-        if kind == 1:
-            raw.append(chunk)
-        elif kind == 2:
-            pending = chunk
-        elif kind == 3:
-            pending += chunk
-        elif kind == 4:
-            raw.append(pending + chunk)
-            pending = b""
-    out = []
-    for r in raw:
-        rec = pb.Record()
-        rec.ParseFromString(r)
-        out.append(rec)
-    return out
-
-
 def history_rows(run_dir: Path) -> tuple[Path, list[dict]]:
     (wb,) = list((run_dir / "wandb").glob("offline-run-*"))
     (f,) = list(wb.glob("*.wandb"))

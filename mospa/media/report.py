@@ -483,8 +483,8 @@ def _run_sections(page: Page, d: Path, evals: Sequence[Path]) -> None:
 def _sweep_sections(page: Page, d: Path, evals: Sequence[Path]) -> None:
     rep = make_report(d)
     n_ok = sum(e.ok for e in rep.entries)
-    body = [f"<p>{n_ok} of {len(rep.entries)} runs have results. Each cell is mean ± 95% CI of the model's "
-            "row; the best value of each metric is in bold.</p>"]
+    what = rep.caption or "Each cell is mean ± 95% CI of the model's row; the best value of each metric is in bold."
+    body = [f"<p>{n_ok} of {len(rep.entries)} runs have results. {_e(what)}</p>"]
     tables = markdown_tables(rep.markdown) if n_ok else []
     body += [html_table(h, r, cls="sweep", markdown=True) for h, r in tables]
     if not tables:

@@ -18,6 +18,13 @@ The command line is ``mospa sweep run`` / ``mospa sweep report`` in :mod:`mospa.
 Extra ``key=value`` words after the flags (``args.overrides``) go to every run, after the
 sweep's own parameters: machine-specific settings such as ``data.root=/data/SAM``. They are
 not part of the run ids, so the same sweep keeps its ids on every machine.
+
+Replicates (``--replicates N``, or a replicate axis in the file: ``run.seed``, see
+:mod:`mospa.sweeps.spec`): each (row, seed) is one run like any other (its own id, folder,
+resume and retries), named ``<row>/seed<k>``. For wandb's grouped view every run of a
+replicated sweep logs ``group=<sweep>/<row>``, ``name=<row>/seed<k>``, the sweep's name as a tag
+and (through ``WANDB_JOB_TYPE``) ``job_type=<row>``; the seed is in its config (``run.seed``). A
+sweep without a replicate axis keeps ``group=<sweep>`` (each row is one run) and gets the job type.
 """
 
 from __future__ import annotations
@@ -42,12 +49,15 @@ from typing import Any, Sequence
 import yaml
 
 from mospa.sweeps.spec import (Run, Sweep, SweepError, expand, format_value, load, metric_name, parse_shard,
-                               shard as take_shard)
+                               replicate_axis, shard as take_shard, with_replicates)
 from mospa.utils.io import write_text_atomic
 
 DEFAULT_OUT = "runs/sweeps"
 DEFAULT_RETRIES = 1
 LOG_TAIL_LINES = 10
+# wandb's limits on a run's job type and group (longer ones are refused by its server).
+WANDB_JOB_TYPE_MAX = 64
+WANDB_GROUP_MAX = 128
 
 STATUS_FILE = "status.json"
 EVAL_FILE = "eval.json"
@@ -151,8 +161,16 @@ def run_args(sweep: Sweep, run: Run, run_dir: Path, extra: Sequence[str] = (), r
             raise SweepError("run.dir is set by the runner for each run; use --out to choose where runs go")
         pairs.append((k, v))
     pairs.append(("run.dir", str(run_dir)))
+    replicated = run.replicate is not None or replicate_axis(sweep) is not None
     if "logger.wandb.group" not in run.params:
-        pairs.append(("logger.wandb.group", sweep.name))
+        # wandb's 'group by': one group per row of a replicated sweep (its seeds), else the sweep
+        group = f"{sweep.name}/{run.row}" if replicated and run.row else sweep.name
+        pairs.append(("logger.wandb.group", group[:WANDB_GROUP_MAX]))
+    if replicated:
+        if "logger.wandb.tags" not in run.params:
+            pairs.append(("logger.wandb.tags", format_value([sweep.name])))
+        if "logger.wandb.name" not in run.params and run.name:
+            pairs.append(("logger.wandb.name", run.name))
     pairs.append(("logger.wandb.mode", wandb_mode()))
     if resume:
         pairs.append(("train.resume", "last"))
@@ -317,14 +335,18 @@ class SweepRunner:
 
     def _setting(self, run: Run) -> str:
         keys = self.sweep.varying or list(run.params)
-        return " ".join(f"{k}={format_value(run.params[k])}" for k in keys if k in run.params)
+        text = " ".join(f"{k}={format_value(run.params[k])}" for k in keys if k in run.params)
+        return f"{run.name}  {text}" if replicate_axis(self.sweep) and run.name else text
 
     # -- environment of a run
-    def _env(self, worker: int) -> dict[str, str]:
+    def _env(self, worker: int, run: Run | None = None) -> dict[str, str]:
         env = dict(os.environ)
         env.pop("MOSPA_RUN_DIR", None)  # each run has its own run.dir; never inherit one
         env["PYTHONUNBUFFERED"] = "1"
         env["MOSPA_SWEEP"] = self.sweep.name
+        if run is not None and run.row:
+            # wandb reads its job type from here (mospa's logger config has no job_type key)
+            env["WANDB_JOB_TYPE"] = run.row[:WANDB_JOB_TYPE_MAX]
         if self.gpus:
             env["CUDA_VISIBLE_DEVICES"] = str(self.gpus[worker % len(self.gpus)])
         if self.workers > 1:
@@ -352,7 +374,8 @@ class SweepRunner:
             status = old if isinstance(old, dict) else {}
             status.setdefault("attempts", 0)
             status.setdefault("history", [])
-            status.update(id=run.id, sweep=self.sweep.name, params=run.params, overrides=run.overrides)
+            status.update(id=run.id, sweep=self.sweep.name, params=run.params, overrides=run.overrides,
+                          **_naming(run))
             outcome: Outcome | None = None
             for attempt in range(self.retries + 1):
                 if self._stop.is_set():
@@ -360,7 +383,7 @@ class SweepRunner:
                 resume = int(status["attempts"]) > 0
                 pairs = run_args(self.sweep, run, run_dir, self.extra, resume=resume)
                 cmd = build_command(self.sweep, pairs, run_dir)
-                env = self._env(worker)
+                env = self._env(worker, run)
                 status["attempts"] = int(status["attempts"]) + 1
                 status.update(
                     state="running", returncode=None, started=_now(), ended=None, error=None,
@@ -476,6 +499,14 @@ class SweepRunner:
         return list(self.results)
 
 
+def _naming(run: Run) -> dict:
+    """The row, name and replicate of a run, for status.json."""
+    out = {"row": run.row, "name": run.name or run.row} if run.row else {}
+    if run.replicate is not None:
+        out["replicate"] = run.replicate
+    return out
+
+
 def _signal_group(proc: subprocess.Popen, sig: int) -> None:
     try:
         os.killpg(proc.pid, sig)
@@ -497,15 +528,16 @@ def print_summary(console, sweep: Sweep, outcomes: Sequence[Outcome], sweep_dir:
     order = {"done": 0, "failed": 1, "interrupted": 2, "busy": 3, "skipped": 4}
     rows = sorted(outcomes, key=lambda o: (order.get(o.state, 9), o.run.index))
     table = Table(title=f"sweep {sweep.name}: {sweep_dir}", title_justify="left")
-    for col in ("run", "setting", "state", "attempts", "time"):
+    named = replicate_axis(sweep) is not None
+    for col in ("run",) + (("name",) if named else ()) + ("setting", "state", "attempts", "time"):
         table.add_column(col)
     keys = sweep.varying or []
     for o in rows:
         setting = " ".join(f"{k}={format_value(o.run.params[k])}" for k in keys if k in o.run.params)
         label = {"skipped": "skipped (done before)", "busy": "skipped (running elsewhere)"}.get(o.state, o.state)
         style = {"done": "green", "failed": "red", "interrupted": "red", "busy": "yellow"}.get(o.state, "dim")
-        table.add_row(o.run.id, Text(setting), Text(label, style=style), str(o.attempts),
-                      f"{o.seconds:.0f} s" if o.state in ("done", "failed", "interrupted") else "")
+        table.add_row(o.run.id, *([Text(o.run.name)] if named else []), Text(setting), Text(label, style=style),
+                      str(o.attempts), f"{o.seconds:.0f} s" if o.state in ("done", "failed", "interrupted") else "")
     console.print(table)
     for o in rows:
         if o.state not in ("failed", "interrupted"):
@@ -526,9 +558,11 @@ def print_summary(console, sweep: Sweep, outcomes: Sequence[Outcome], sweep_dir:
 def write_manifest(sweep: Sweep, runs: Sequence[Run], sweep_dir: Path, seed: int) -> Path:
     """``sweep.json``: the file's content and every run of the full expansion (all shards)."""
     path = sweep_dir / MANIFEST_FILE
+    axis = replicate_axis(sweep)
     _write_json(path, {
         "name": sweep.name, "file": str(sweep.path) if sweep.path else None, "method": sweep.method,
         "seed": seed, "metric": sweep.metric, "varying": sweep.varying, "config": sweep.config,
+        "replicates": axis, "replicates_flag": sweep.replicates_flag,
         "runs": [r.to_json() for r in runs],
     })
     return path
@@ -548,17 +582,19 @@ def sweep_run_command(
     file: str | os.PathLike, workers: int | None = None, gpus: str | Sequence[Any] | None = None,
     shard: str | None = None, dry_run: bool = False, out: str | os.PathLike | None = None,
     retries: int | None = None, seed: int | None = 0, overrides: Sequence[str] = (),
-    cwd: str | os.PathLike | None = None, any_program: bool = False,
+    cwd: str | os.PathLike | None = None, any_program: bool = False, replicates: int | None = None,
 ) -> int:
     """``mospa sweep run``; returns the exit code (0 all done, 1 a run failed, 2 a usage error,
-    130 interrupted). ``workers`` defaults to one per GPU given, else 1.
+    130 interrupted). ``workers`` defaults to one per GPU given, else 1. ``replicates``
+    (``--replicates N``): every row of the sweep N times, over the seeds 0 .. N-1 of its
+    replicate axis (``run.seed`` unless the file's ``replicates:`` names another).
 
     The file's command must run mospa (a shared sweep file must not run other programs);
     ``any_program=True``, which the command line never passes, lifts that for Python callers
     that wrote the file themselves (tests with a stand-in program)."""
     console = _console()
     try:
-        sweep = load(file, any_program=any_program)
+        sweep = with_replicates(load(file, any_program=any_program), replicates)
         seed = 0 if seed is None else int(seed)
         runs = expand(sweep, seed=seed)
         mine = take_shard(runs, parse_shard(shard) if shard else None)
@@ -580,6 +616,12 @@ def sweep_run_command(
         return 2
 
     shard_note = f", shard {shard}: {len(mine)} of them" if shard else ""
+    axis = replicate_axis(sweep)
+    if axis:
+        n_rows = len({r.row for r in runs})
+        seeds = sorted({format_value(r.replicate) for r in runs}, key=lambda v: (len(v), v))
+        shard_note += (f"; {n_rows} row(s) x {len(seeds)} replicate(s) over {axis} ({', '.join(seeds)})"
+                       + (f" from --replicates {sweep.replicates_flag}" if sweep.replicates_flag else ""))
     if sweep.config.get("early_terminate"):
         console.print("note: early_terminate needs wandb's controller; offline, every run goes to the end",
                       markup=False)
@@ -589,7 +631,9 @@ def sweep_run_command(
         for r in mine:
             st = read_json(sweep_dir / r.id / STATUS_FILE)
             state = "done" if is_done(sweep_dir / r.id, metric_name(sweep)) else (st.get("state", "pending") if isinstance(st, dict) else "pending")
-            console.print(f"{r.id}  {state:<8} {' '.join(r.overrides)}", markup=False, highlight=False, soft_wrap=True)
+            name = f"{r.name}  " if axis else ""
+            console.print(f"{r.id}  {state:<8} {name}{' '.join(r.overrides)}", markup=False, highlight=False,
+                          soft_wrap=True)
         return 0
 
     sweep_dir.mkdir(parents=True, exist_ok=True)
@@ -603,7 +647,7 @@ def sweep_run_command(
             (sweep_dir / r.id).mkdir(parents=True, exist_ok=True)
             _write_json(sweep_dir / r.id / STATUS_FILE, {
                 "id": r.id, "sweep": sweep.name, "state": "pending", "attempts": 0, "history": [],
-                "params": r.params, "overrides": r.overrides,
+                "params": r.params, "overrides": r.overrides, **_naming(r),
             })
     console.print(
         f"sweep {sweep.name} ({sweep.method}): {len(runs)} runs{shard_note}; {len(skipped)} done before, "

@@ -36,6 +36,16 @@ the chosen configuration is scored on the test split once (the report says how).
 
 Each run gets an id: the first 10 hex digits of the SHA-256 of its sorted overrides, so
 reordering parameters in the file keeps the ids and changing any value makes a new run.
+
+Replicates. A sweep's *replicate axis* is the parameter whose values are repeats of one
+configuration rather than settings to compare: ``run.seed`` when the file has it (``values``,
+wandb's ``min``/``max`` or mospa's ``range``), or the parameter a top-level ``replicates: KEY``
+names. ``expand(sweep, replicates=N)`` (``mospa sweep run --replicates N``) sets that axis (or
+``run.seed``) to the N seeds ``0 .. N-1`` without editing the file. Every run then belongs to a
+*row* (its parameters without the axis) and is named ``<row>/seed<k>``; ``mospa sweep report``
+groups a row's runs over the axis. A row is labelled by the value of the one setting that varies
+(``no_genre``), by ``key=value,...`` when several do, ``point<i>`` for a random draw, and ``all``
+when nothing but the axis varies.
 """
 
 from __future__ import annotations
@@ -45,7 +55,7 @@ import itertools
 import json
 import math
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -67,7 +77,13 @@ VALIDATION_PREFIX = "val/"
 TOP_LEVEL_KEYS = (
     "name", "description", "program", "command", "method", "metric", "parameters",
     "early_terminate", "run_cap", "entity", "project", "controller", "job", "image_uri",
+    "replicates",  # mospa's: which parameter is the replicate axis (wandb warns about it)
 )
+
+# The replicate axis when the file names none: the training seed.
+DEFAULT_REPLICATE_AXIS = "run.seed"
+# A row's label when nothing but the replicate axis varies.
+SINGLE_ROW = "all"
 
 DISTRIBUTIONS = (
     "constant", "categorical", "int_uniform", "uniform", "q_uniform",
@@ -110,9 +126,17 @@ class Run:
     params: dict[str, Any]
     overrides: list[str] = field(default_factory=list)
     index: int = 0  # position in the full expansion (before sharding)
+    row: str = ""  # the row's label (its parameters without the replicate axis)
+    replicate: Any = None  # the replicate axis's value (the seed), None without an axis
+    name: str = ""  # <row>/seed<k> with a replicate axis, else the row
 
     def to_json(self) -> dict:
-        return {"id": self.id, "index": self.index, "params": self.params, "overrides": self.overrides}
+        out = {"id": self.id, "index": self.index, "params": self.params, "overrides": self.overrides}
+        if self.row:
+            out.update(row=self.row, name=self.name or self.row)
+        if self.replicate is not None:
+            out["replicate"] = self.replicate
+        return out
 
 
 @dataclass
@@ -126,11 +150,17 @@ class Sweep:
     program: str | None = None
     metric: dict | None = None
     run_cap: int | None = None
+    replicates: str | None = None  # the file's `replicates:` (or --replicates's axis)
+    replicates_flag: int | None = None  # --replicates N, when given
 
     @property
     def varying(self) -> list[str]:
         """Names of the parameters that can differ between runs."""
         return [p.name for p in self.params if not p.constant]
+
+    @property
+    def replicate_axis(self) -> str | None:
+        return replicate_axis(self)
 
 
 # ------------------------------------------------------------------ formatting and ids
@@ -196,10 +226,12 @@ def _param(name: str, spec: Any) -> Param:
             f"parameter '{name}' has nested 'parameters'; write each one as a flat dotted key "
             f"instead (e.g. '{name}.x: {{value: 1}}'), which mospa reads as an override"
         )
-    known = {"value", "values", "distribution", "min", "max", "q", "mu", "sigma", "a", "b", "probabilities"}
+    known = {"value", "values", "distribution", "min", "max", "q", "mu", "sigma", "a", "b", "probabilities", "range"}
     unknown = sorted(set(spec) - known)
     if unknown:
         raise SweepError(f"parameter '{name}': unknown key(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
+    if "range" in spec:
+        spec = _range_spec(name, spec)
     dist = spec.get("distribution")
     if dist is None:
         if "value" in spec:
@@ -265,6 +297,48 @@ def _param(name: str, spec: Any) -> Param:
     return Param(name=name, kind=dist, spec=s)
 
 
+def _range_spec(name: str, spec: Mapping[str, Any]) -> dict:
+    """mospa's ``range`` shorthand (Python's ``range``: ``N``, ``[start, stop]`` or ``[start, stop,
+    step]``, stop excluded) as wandb's ``values``. wandb's own controller does not know it: a file
+    that also goes to ``wandb sweep`` writes ``values`` or ``min``/``max`` instead."""
+    others = sorted(set(spec) - {"range"})
+    if others:
+        raise SweepError(f"parameter '{name}': 'range' stands alone (it gives the values); drop {', '.join(others)}")
+    r = spec["range"]
+    args = r if isinstance(r, list) else [r]
+    if not 1 <= len(args) <= 3 or not all(isinstance(a, int) and not isinstance(a, bool) for a in args):
+        raise SweepError(f"parameter '{name}': range must be N, [start, stop] or [start, stop, step] (integers); got {r!r}")
+    if len(args) == 3 and args[2] == 0:
+        raise SweepError(f"parameter '{name}': range step cannot be 0")
+    values = list(range(*args))
+    if not values:
+        raise SweepError(f"parameter '{name}': range {r!r} is empty")
+    return {"values": values}
+
+
+def replicate_axis(sweep: Sweep) -> str | None:
+    """The sweep's replicate axis: the parameter ``replicates:`` names, else ``run.seed`` when it
+    is a parameter, else None."""
+    if sweep.replicates:
+        return sweep.replicates
+    return DEFAULT_REPLICATE_AXIS if any(p.name == DEFAULT_REPLICATE_AXIS for p in sweep.params) else None
+
+
+def with_replicates(sweep: Sweep, n: int | None) -> Sweep:
+    """The sweep with its replicate axis (or ``run.seed``) set to the ``n`` seeds ``0 .. n-1``
+    (``mospa sweep run --replicates N``); the sweep itself when ``n`` is None."""
+    if n is None:
+        return sweep
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise SweepError(f"--replicates must be a positive integer; got {n!r}")
+    axis = replicate_axis(sweep) or DEFAULT_REPLICATE_AXIS
+    seeds = Param(name=axis, kind="categorical", spec={"values": list(range(n))})
+    params = [seeds if p.name == axis else p for p in sweep.params]
+    if not any(p.name == axis for p in sweep.params):
+        params.append(seeds)  # last: it varies fastest, so a row's seeds come together
+    return replace(sweep, params=params, replicates=axis, replicates_flag=n)
+
+
 def parse(config: Mapping[str, Any], path: str | Path | None = None) -> Sweep:
     """Validate a sweep configuration (a loaded YAML mapping)."""
     if not isinstance(config, Mapping):
@@ -314,12 +388,19 @@ def parse(config: Mapping[str, Any], path: str | Path | None = None) -> Sweep:
             f"its command runs 'mospa run'; use 'mospa train' (runs are ranked on {metric['name'] if metric else 'val/...'}), "
             f"then score the chosen run once ('mospa sweep report' prints the command)"
         )
+    replicates = config.get("replicates")
+    if replicates is not None and (not isinstance(replicates, str) or not any(p.name == replicates for p in params)):
+        raise SweepError(
+            f"{path or 'sweep'}: replicates must name one of the parameters (the replicate axis, e.g. "
+            f"replicates: data.synth.seed); got {replicates!r}. Without it the axis is {DEFAULT_REPLICATE_AXIS} "
+            f"when that is a parameter"
+        )
     name = config.get("name") or (Path(path).stem if path else "sweep")
     return Sweep(
         name=safe_name(str(name)), method=str(method), params=params, config=dict(config),
         path=Path(path) if path else None, command=[str(c) for c in command],
         program=None if config.get("program") is None else str(config["program"]),
-        metric=dict(metric) if metric else None, run_cap=run_cap,
+        metric=dict(metric) if metric else None, run_cap=run_cap, replicates=replicates,
     )
 
 
@@ -482,34 +563,88 @@ def _make_run(params: dict[str, Any], index: int) -> Run:
     return Run(id=run_id(ov), params=params, overrides=ov, index=index)
 
 
-def expand(sweep: Sweep, seed: int = 0) -> list[Run]:
-    """Every run of the sweep, in a stable order."""
+def _label_text(text: str) -> str:
+    """A row label usable in a run name, a wandb group and a folder: no '/' and no spaces."""
+    return re.sub(r"[\s/]+", "_", text).strip() or SINGLE_ROW
+
+
+def row_label(params: Mapping[str, Any], keys: Sequence[str]) -> str:
+    if not keys:
+        return SINGLE_ROW
+    if len(keys) == 1:
+        return _label_text(format_value(params[keys[0]]))
+    return _label_text(",".join(f"{k}={format_value(params[k])}" for k in keys))
+
+
+def replicate_name(row: str, value: Any) -> str:
+    return f"{row}/seed{format_value(value)}"
+
+
+def _name_rows(sweep: Sweep, runs: list[Run], labels: Sequence[str] | None = None) -> list[Run]:
+    """Give every run its row, replicate and name. ``labels``: one per run (random draws)."""
+    axis = replicate_axis(sweep)
+    keys = [k for k in sweep.varying if k != axis]
+    by_label: dict[str, str] = {}
+    for i, r in enumerate(runs):
+        base = {k: v for k, v in r.params.items() if k != axis}
+        key = run_id(overrides_of(base))
+        label = labels[i] if labels is not None else row_label(r.params, keys)
+        if by_label.setdefault(label, key) != key:  # two rows, one label (after cleaning): keep them apart
+            label = f"{label}-{key[:6]}"
+        r.row = label
+        r.replicate = r.params.get(axis) if axis else None
+        r.name = replicate_name(label, r.replicate) if axis else label
+    return runs
+
+
+def expand(sweep: Sweep, seed: int = 0, replicates: int | None = None) -> list[Run]:
+    """Every run of the sweep, in a stable order, each with its row and name.
+
+    ``replicates``: set the replicate axis (or ``run.seed``) to that many seeds (`with_replicates`)."""
+    sweep = with_replicates(sweep, replicates)
     if sweep.method == "bayes":
         raise SweepError(BAYES_MESSAGE.format(file=sweep.path or "FILE"))
+    axis = replicate_axis(sweep)
     if sweep.method == "grid":
         names = [p.name for p in sweep.params]
         grids = [_grid_values(p) for p in sweep.params]
         runs = [_make_run(dict(zip(names, combo)), i) for i, combo in enumerate(itertools.product(*grids))]
         if sweep.run_cap is not None:
             runs = runs[: sweep.run_cap]
-        return runs
+        return _name_rows(sweep, runs)
     # random
     if sweep.run_cap is None:
         raise SweepError(
             f"{sweep.path or 'sweep'}: method random needs run_cap (how many runs) to expand offline"
         )
     rng = np.random.default_rng(random_seed(sweep.name, seed))
+    drawn = [p for p in sweep.params if p.name != axis]
     runs: list[Run] = []
     seen: set[str] = set()
     tries = 0
     while len(runs) < sweep.run_cap and tries < 100 * sweep.run_cap:
         tries += 1
-        run = _make_run({p.name: sample_param(p, rng) for p in sweep.params}, len(runs))
+        run = _make_run({p.name: sample_param(p, rng) for p in drawn}, len(runs))
         if run.id in seen:
             continue  # the same point twice would share one folder: draw again
         seen.add(run.id)
         runs.append(run)
-    return runs
+    labels = [f"point{i + 1}" for i in range(len(runs))]
+    if axis is None:
+        return _name_rows(sweep, runs, labels)
+    # Every drawn point once per replicate (the axis is not drawn: each point gets every seed).
+    spec = next(p for p in sweep.params if p.name == axis)
+    values = _grid_values(spec) if spec.kind in ("constant", "categorical", "int_uniform", "q_uniform") else None
+    if values is None:
+        raise SweepError(f"replicate axis '{axis}': give its seeds as values, min/max (integers) or range")
+    out, out_labels = [], []
+    for label, base in zip(labels, runs):
+        for v in values:
+            params = dict(base.params)
+            params[axis] = v
+            out.append(_make_run(params, len(out)))
+            out_labels.append(label)
+    return _name_rows(sweep, out, out_labels)
 
 
 def shard(runs: Sequence[Run], spec: str | tuple[int, int] | None) -> list[Run]:
