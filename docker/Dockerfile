@@ -40,7 +40,10 @@ RUN pip install --quiet ${TORCH_INDEX:+--index-url "$TORCH_INDEX"} torch==2.13.0
 # Editable, as in the Makefile: mospa reads its configs/ beside the package source.
 COPY . /opt/mospa
 WORKDIR /opt/mospa
+# librosa's numba kernels compiled once into the image (mospa.data.audio.warm: two processes
+# compiling them at once on a fresh install can tear their cache).
 RUN pip install --quiet -e '.[dev,live,hrtf]' \
+ && python -m mospa.data.audio.warm \
  && git config --system --add safe.directory /opt/mospa
 
 # Runs, data and models live under /work (mount it): data/SAM, models/smplx, runs/ are the

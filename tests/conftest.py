@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 import tempfile
 
 import pytest
@@ -51,6 +53,8 @@ def pytest_configure(config):
         os.environ[var] = os.path.join(home, var.lower())
     os.environ["MPLBACKEND"] = "Agg"
     os.environ["WANDB_MODE"] = "offline"
+    if not os.environ.get("PYTEST_XDIST_WORKER"):  # the controller (or the only process), before any worker
+        _warm_librosa_kernels()
 
 
 # ------------------------------------------------------------------ two workers (pytest-xdist)
@@ -117,3 +121,14 @@ def pytest_collection_modifyitems(config, items):
     # is run with --no-loadscope-reorder so that it keeps this order).
     weight = {key: sum(_seconds(it) for it in unit) for key, unit in units.items()}
     items[:] = [it for key in sorted(units, key=lambda k: -weight[k]) for it in units[key]]
+
+
+def _warm_librosa_kernels() -> None:
+    """Before the workers start: librosa's numba kernels compiled once, in one process, if their
+    on-disk cache is missing (a fresh install not made by `make`, which warms it itself). Two
+    workers compiling them at once can tear the cache and crash a later process
+    (mospa.data.audio.warm)."""
+    from mospa.utils.librosa_cache import kernels_cached
+
+    if not kernels_cached():
+        subprocess.run([sys.executable, "-m", "mospa.data.audio.warm"], check=True)

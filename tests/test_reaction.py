@@ -10,6 +10,7 @@ import torch
 
 from mospa.body.skeleton import Skeleton
 from mospa.evaluation.metrics.reaction import (
+    body_motion_about_root,
     mean_joint_speed,
     mirrored_turn,
     reaction_latency_s,
@@ -118,3 +119,27 @@ def test_speed_latency_and_genre_order():
     no_sound = reaction_latency_s(joints, torch.zeros_like(act))
     assert torch.isnan(no_sound).all()
     assert math.isclose(r["per_genre"]["neutral"]["latency_s"], 0.5, abs_tol=1e-9)
+
+
+def test_turning_share_genre_gap_and_the_body_columns_against_numpy():
+    """turning_share counts every clip that turns by more than 20 degrees; genre_speed_gap is the
+    sensitive genre's mean speed minus the dull one's; the body columns are the limbs' speed and
+    acceleration about the root, a numpy formula here, blind to where the body goes."""
+    rng = np.random.default_rng(4)
+    base = _clips([0.0, 45.0, -90.0, 10.0]).numpy()  # two of four turn by more than 20 degrees
+    wobble = base + rng.normal(scale=0.01, size=base.shape)
+    carried = wobble + np.linspace(0.0, 3.0, T)[None, :, None, None]  # the same limbs, the body carried 3 m
+    joints, gt = torch.from_numpy(wobble), torch.from_numpy(base)
+    r = reaction_summary(joints, gt, torch.tensor([[1.0, 0, 1]] * 4), genre=torch.tensor([0, 1, 2, 2]))
+    assert r["turning_share"] == 0.5 and r["gt_turning_share"] == 0.5
+    rel = wobble[:, :, 1:] - wobble[:, :, :1]
+    vel = np.diff(rel, axis=1) * 30.0
+    acc = np.diff(vel, axis=1) * 30.0
+    assert math.isclose(r["joint_speed"], np.linalg.norm(vel, axis=-1).mean(), rel_tol=1e-9)
+    assert math.isclose(r["joint_accel"], np.linalg.norm(acc, axis=-1).mean(), rel_tol=1e-9)
+    assert r["joint_accel"] > 5 * r["gt_joint_accel"]  # the wobble: jitter shows as acceleration
+    speed, accel = body_motion_about_root(torch.from_numpy(carried))
+    assert np.allclose(speed.numpy(), np.linalg.norm(vel, axis=-1).mean(axis=(1, 2)))
+    assert np.allclose(accel.numpy(), np.linalg.norm(acc, axis=-1).mean(axis=(1, 2)))
+    sp = mean_joint_speed(joints).mean(dim=1).numpy()
+    assert math.isclose(r["genre_speed_gap"], sp[2:].mean() - sp[0], rel_tol=1e-9)

@@ -1,4 +1,9 @@
-"""The body: the 25 SMPL-X joints, rotation conversions, the skeleton and its FK."""
+"""The body wing (tier 0): the 25 SMPL-X joints (``joints``), rotation conversions
+(``rotations``), the skeleton and its FK (``skeleton``, with the restricted SMPL-X reader) and the
+one home of the source seen from a body (``source_frame``: world <-> body frame, azimuth, mirror).
+
+Imports nothing of mospa but :mod:`mospa.utils`; every other wing may import it.
+"""
 
 from mospa.body.joints import (
     FOOT_JOINTS,

@@ -1,8 +1,11 @@
-"""Gaussian diffusion core, independent of the network: schedules, forward and reverse maths,
-respacing, DDPM / DDIM sampling, classifier-free guidance and condition dropout.
+"""The diffusion wing (tier 2): the Gaussian diffusion core, independent of the network:
+schedules and the validation noise (``schedule``), forward and reverse maths and respacing
+(``gaussian``), DDPM / DDIM sampling, classifier-free guidance, inpainting and condition dropout
+(``samplers``).
 
 The denoiser protocol is `model_fn(x_t, t, cond, drop_mask=None) -> model_out` (see
-`mospa.diffusion.samplers`).
+`mospa.diffusion.samplers`). May import :mod:`mospa.models.conditions` (the condition names),
+data, body and utils; the models do not import it.
 """
 
 from mospa.diffusion.gaussian import (

@@ -216,9 +216,11 @@ class MetricSuite:
         # ground truth turns by more than 20 degrees, and |turn| against the ground truth's.
 
         if "ssl" in self.test:
-            react = reaction_summary(joints, gt_joints, self.test["ssl"])
-            for key in ("turn_toward", "turn_agreement", "yaw_ratio"):
-                out[key] = react[key]
+            react = reaction_summary(joints, gt_joints, self.test["ssl"], genre=self.test.get("genre"))
+            for key in ("turn_toward", "turn_agreement", "yaw_ratio", "turning_share", "joint_speed", "joint_accel",
+                        "speed_ordered", "genre_speed_gap"):
+                if key in react:
+                    out[key] = float(react[key])
         return out
 
     def encode(self, motion: Tensor) -> Tensor:

@@ -1,4 +1,10 @@
-"""Networks (plain nn.Module components): the MOSPA denoiser and shared embeddings."""
+"""The models wing (tier 2): the networks, plain ``nn.Module`` components: the MOSPA denoiser
+(``mospa``), the condition names, their dropout groups and the one check of the conditioning
+shapes (``conditions``), embeddings, the fused transformer, dropout, and the baselines'
+networks (``edge``, ``popdg``, ``bailando``).
+
+May import data, body and utils; training, generation and evaluation import it.
+"""
 
 from mospa.models.conditions import CONDITIONS
 from mospa.models.embeddings import SinusoidalPositionalEncoding, TimestepEmbedding, sinusoid

@@ -78,6 +78,17 @@ def mean_joint_speed(joints: Tensor, fps: float = MOTION_FPS) -> Tensor:
     return (j[:, 1:] - j[:, :-1]).norm(dim=-1).mean(dim=-1) * fps
 
 
+def body_motion_about_root(joints: Tensor, fps: float = MOTION_FPS) -> tuple[Tensor, Tensor]:
+    """(N, T, 25, 3) -> per clip (N,) mean joint speed (m/s) and mean joint acceleration (m/s^2)
+    of the 24 joints about the root (the pelvis subtracted: how the limbs move, not where the
+    body goes); first and second forward differences over frames."""
+    j = _joints(joints, "joints")
+    rel = j[:, :, 1:] - j[:, :, :1]
+    vel = (rel[:, 1:] - rel[:, :-1]) * fps
+    acc = (vel[:, 1:] - vel[:, :-1]) * fps
+    return vel.norm(dim=-1).mean(dim=(1, 2)), acc.norm(dim=-1).mean(dim=(1, 2))
+
+
 def reaction_latency_s(joints: Tensor, active: Tensor, fps: float = MOTION_FPS,
                        react_speed: float = REACT_SPEED) -> Tensor:
     """(N,) seconds from the first active audio frame to the first frame at or after it whose
@@ -127,9 +138,13 @@ def reaction_summary(
 
     Keys: ``clips``, ``turning_clips``, ``turn_toward`` and ``gt_turn_toward`` (rates over the
     turning clips), ``turn_agreement``, ``yaw_ratio``, ``mean_abs_yaw_deg`` and ``gt_mean_abs_yaw_deg``,
-    ``swap_mirror`` (when ``mirrored_joints``), and with ``genre``: ``per_genre`` {name: {speed,
-    gt_speed, latency_s, gt_latency_s}}, ``speed_ordered`` / ``gt_speed_ordered`` (dull <
-    neutral < sensitive) and, with ``active``, ``latency_ordered`` / ``gt_latency_ordered``.
+    ``turning_share`` / ``gt_turning_share`` (the share of ALL clips that turn by more than
+    ``turn_deg``), the body columns ``joint_speed`` / ``joint_accel`` and their ``gt_``
+    (:func:`body_motion_about_root`, means over clips), ``swap_mirror`` (when
+    ``mirrored_joints``), and with ``genre``: ``per_genre`` {name: {speed, gt_speed, latency_s,
+    gt_latency_s}}, ``speed_ordered`` / ``gt_speed_ordered`` (dull < neutral < sensitive),
+    ``genre_speed_gap`` / ``gt_genre_speed_gap`` (sensitive minus dull mean speed, m/s) and,
+    with ``active``, ``latency_ordered`` / ``gt_latency_ordered``.
     """
     dy = yaw_change_deg(joints)
     dy_gt = yaw_change_deg(gt_joints)
@@ -152,7 +167,13 @@ def reaction_summary(
         "yaw_ratio": float(dy.abs().mean()) / gt_mean if gt_mean > 0 else math.nan,
         "mean_abs_yaw_deg": float(dy.abs().mean()),
         "gt_mean_abs_yaw_deg": gt_mean,
+        "turning_share": float((dy.abs() > turn_deg).double().mean()),
+        "gt_turning_share": float(turning.double().mean()),
     }
+    speed, accel = body_motion_about_root(joints, fps)
+    gt_speed_r, gt_accel = body_motion_about_root(gt_joints, fps)
+    out.update(joint_speed=float(speed.mean()), gt_joint_speed=float(gt_speed_r.mean()),
+               joint_accel=float(accel.mean()), gt_joint_accel=float(gt_accel.mean()))
     if mirrored_joints is not None:
         out["swap_mirror"] = rate(mirrored_turn(dy, yaw_change_deg(mirrored_joints), turn_deg))
     if genre is not None:
@@ -174,6 +195,9 @@ def reaction_summary(
         out["per_genre"] = per
         out["speed_ordered"] = _ordered([per[n]["speed"] for n in genre_names], increasing=True)
         out["gt_speed_ordered"] = _ordered([per[n]["gt_speed"] for n in genre_names], increasing=True)
+        # the last genre's mean speed over the first's (sensitive - dull), m/s
+        out["genre_speed_gap"] = per[genre_names[-1]]["speed"] - per[genre_names[0]]["speed"]
+        out["gt_genre_speed_gap"] = per[genre_names[-1]]["gt_speed"] - per[genre_names[0]]["gt_speed"]
         if active is not None:
             out["latency_ordered"] = _ordered([per[n]["latency_s"] for n in genre_names], increasing=False)
             out["gt_latency_ordered"] = _ordered([per[n]["gt_latency_s"] for n in genre_names], increasing=False)
@@ -182,6 +206,7 @@ def reaction_summary(
 
 __all__ = [
     "TURN_DEG",
+    "body_motion_about_root",
     "REACT_SPEED",
     "yaw_change_deg",
     "source_azimuth_deg",
