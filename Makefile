@@ -9,14 +9,13 @@ DEMO_OUT ?= outputs/demo
 
 .PHONY: venv chromium test test-fast bench demo clean
 
-# --no-compile: modules are byte-compiled when first imported, not all of torch's and sympy's at
-# install. mospa.data.audio.warm compiles librosa's numba kernels once, in one process, before
-# anything runs in parallel (two processes compiling them at once can tear their cache).
+# mospa.data.audio.warm compiles librosa's numba kernels once, in one process, before anything
+# runs in parallel (two processes compiling them at once can tear their cache).
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet --no-compile torch==2.13.0
-	$(BIN)/pip install --quiet --no-compile -e '.[dev,live,hrtf]'
+	$(BIN)/pip install --quiet torch==2.13.0
+	$(BIN)/pip install --quiet -e '.[dev,live,hrtf]'
 	$(BIN)/python -m mospa.data.audio.warm
 	touch $(STAMP)
 

@@ -113,6 +113,7 @@ def test_vqvae_shapes():
     assert torch.isfinite(out["commit"])
 
 
+@pytest.mark.slow
 def test_vqvae_reconstructs_a_tiny_training_set():
     torch.manual_seed(0)
     joints = fk_clips(4, 32, seed=3)
@@ -398,6 +399,7 @@ def test_module_stages_generate_and_conversion():
     torch.testing.assert_close(pos[:, 0, 0], m.root0.expand(2, 3))
 
 
+@pytest.mark.slow
 def test_trainer_runs_all_three_stages_and_checkpoint_reloads(tmp_path_factory):
     from fakesam import write_fake_sam
 
@@ -427,6 +429,7 @@ def test_trainer_runs_all_three_stages_and_checkpoint_reloads(tmp_path_factory):
     assert out.shape == (1, 240, 300) and torch.isfinite(out).all()
 
 
+@pytest.mark.slow
 def test_a_run_killed_inside_a_stage_resumes_exactly(tmp_path_factory):
     """Killed after epoch 1 (the gpt stage of vqvae / gpt / actor_critic over 3 epochs), resumed
     with train.resume=last: it continues in the right stage with that stage's optimiser, and

@@ -225,6 +225,7 @@ TRAIN = [
 ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["edge", "popdg"])
 def test_edge_family_trains_resumes_and_samples_through_the_cli_path(sam, tmp_path, name):
     from mospa.generation.sample import load_checkpoint

@@ -80,6 +80,7 @@ def test_save_is_resolved_and_reloadable(cfgdir, tmp_path):
     assert not list((tmp_path / "out").glob(".*tmp"))
 
 
+@pytest.mark.slow
 def test_repository_configs_compose():
     """Every file of every group in configs/ composes against the schema."""
     from mospa.config import groups

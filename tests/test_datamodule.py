@@ -32,6 +32,7 @@ def test_window_index():
     assert first_windows([375, 240, 239], 240) == [(0, 0), (1, 0)]
 
 
+@pytest.mark.slow
 def test_batches_shapes_and_windows(sam):
     root, splits = sam
     dm, cfg = _dm(root)
@@ -65,6 +66,7 @@ def test_cached_features_are_the_clip_features(sam):
     assert int(item["genre"]) == {"0": 0, "1": 1, "2": 2}[sid[-1]]
 
 
+@pytest.mark.slow
 def test_the_causal_recipe_has_its_own_cache_entries(sam):
     root, splits = sam
     dm, cfg = _dm(root, "data.feature_parts=[mfcc,onset,rms]")

@@ -231,6 +231,7 @@ class MirroringData(StubData):
         self.datasets["train"] = WindowDataset(seqs, [(i, 0) for i in range(len(seqs))], T_CLIP, mirror=0.5)
 
 
+@pytest.mark.slow
 def test_reference_rows_do_not_depend_on_the_model_scored(tmp_path, monkeypatch):
     """Real motion (its bootstrap), Random training motion (its picks, never mirrored by the
     training augmentation) and Mean pose come out the same for two models whose samplers draw

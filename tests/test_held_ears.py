@@ -29,6 +29,11 @@ def _cfg(root, cache, *extra):
                     *extra])
 
 
+# every test here shares a module fixture that renders and caches held ears (15-18 s): the
+# module runs in make test, not in make test-fast
+pytestmark = pytest.mark.slow
+
+
 @pytest.fixture(scope="module")
 def held(tmp_path_factory):
     """A tiny synthetic set prepared twice: ears_hold=0 (nothing held-ear made), then ears_hold=1."""

@@ -84,6 +84,7 @@ def test_louder_ear_matches_source_side():
     assert checked >= 6
 
 
+@pytest.mark.slow
 def test_reactions_point_the_right_way(synth):
     """Turn reactions end facing the source; flee reactions end farther from it."""
     from mospa.body.skeleton import Skeleton

@@ -109,6 +109,7 @@ class KillAfterEpoch(L.Callback):
             raise Killed(f"killed after epoch {self.epoch}")
 
 
+@pytest.mark.slow
 def test_resume_is_exact(sam, tmp_path):
     straight = tmp_path / "straight"
     train(tiny_cfg(sam, straight, "trainer.max_epochs=3"))
