@@ -145,8 +145,10 @@ def test_trainers_share_the_public_run_machinery():
         froms = [n for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and (n.module or "").startswith("mospa")]
         private = [f"{n.module}.{a.name}" for n in froms for a in n.names if a.name.startswith("_")]
         assert private == [], (rel, private)
-        names = {a.name for n in froms if n.module == "mospa.runs" for a in n.names}
-        assert {"claim_run_dir", "build_loggers", "trainer_kwargs", "finish_wandb", "resolve_run_dir"} <= names, rel
+        used = {n.attr for n in ast.walk(tree)
+                if isinstance(n, ast.Attribute) and isinstance(n.value, ast.Name) and n.value.id == "runs"}
+        assert any(n.module == "mospa" and [a.name for a in n.names] == ["runs"] for n in froms), rel
+        assert {"claim_run_dir", "build_loggers", "trainer_kwargs", "finish_wandb", "resolve_run_dir"} <= used, rel
 
 
 def test_an_upward_import_added_inside_a_function_is_refused():

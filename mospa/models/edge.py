@@ -312,11 +312,16 @@ class NullTokenDenoiser(ConditionedDenoiser):
     sizes, the SSL and genre embedders with their learned null tokens, the pooled vector (with
     its null, for a dropped audio), the memory norm and the motion input projection."""
 
-    def _setup_common(self, motion_dim: int, audio_dim: int, seq_len: int, latent_dim: int, num_heads: int,
-                      dropout: float, use_ssl: bool, use_genre: bool, num_genres: int) -> None:
-        """Check the shared sizes, keep them, and build the timestep path and the audio
-        projection (the first modules of both networks)."""
+    def _setup_common(self, motion_dim: int, audio_dim: int, seq_len: int, latent_dim: int, ff_dim: int,
+                      num_layers: int, num_heads: int, dropout: float, use_ssl: bool, use_genre: bool,
+                      num_genres: int, **more_sizes: int) -> None:
+        """Check the shared sizes (and `more_sizes`, the network's own, all positive integers),
+        keep them, and build the timestep path and the audio projection (the first modules of
+        both networks)."""
         owner = self.error_owner
+        _positive_ints(owner, motion_dim=motion_dim, audio_dim=audio_dim, seq_len=seq_len,
+                       latent_dim=latent_dim, ff_dim=ff_dim, num_layers=num_layers,
+                       num_heads=num_heads, num_genres=num_genres, **more_sizes)
         if latent_dim % num_heads or (latent_dim // num_heads) % 2:
             raise ValueError(
                 f"{owner}: latent_dim ({latent_dim}) must be divisible by num_heads ({num_heads}) "
@@ -397,16 +402,11 @@ class EDGEDenoiser(NullTokenDenoiser):
     ) -> None:
         super().__init__()
         owner = self.error_owner
-        _positive_ints(owner, motion_dim=motion_dim, audio_dim=audio_dim, seq_len=seq_len,
-                       latent_dim=latent_dim, ff_dim=ff_dim, num_layers=num_layers,
-                       num_heads=num_heads, num_genres=num_genres)
-        if out_dim is not None:
-            _positive_ints(owner, out_dim=out_dim)
+        self._setup_common(motion_dim, audio_dim, seq_len, latent_dim, ff_dim, num_layers, num_heads, dropout,
+                           use_ssl, use_genre, num_genres, **({} if out_dim is None else {"out_dim": out_dim}))
         _non_negative_ints(owner, cond_layers=cond_layers, extra_memory_tokens=extra_memory_tokens)
         if not rotary_theta > 0:
             raise ValueError(f"{owner}: rotary_theta must be > 0, got {rotary_theta}")
-        self._setup_common(motion_dim, audio_dim, seq_len, latent_dim, num_heads, dropout,
-                           use_ssl, use_genre, num_genres)
         self.num_layers = num_layers
         self.num_heads = num_heads
         self.rotary_theta = float(rotary_theta)

@@ -235,10 +235,9 @@ class POPDGDenoiser(NullTokenDenoiser):
     ) -> None:
         super().__init__()
         owner = self.error_owner
-        _positive_ints(owner, motion_dim=motion_dim, audio_dim=audio_dim, seq_len=seq_len,
-                       latent_dim=latent_dim, ff_dim=ff_dim, num_layers=num_layers,
-                       num_heads=num_heads, channel_heads=channel_heads, space_heads=space_heads,
-                       joint_dim=joint_dim, num_genres=num_genres)
+        self._setup_common(motion_dim, audio_dim, seq_len, latent_dim, ff_dim, num_layers, num_heads, dropout,
+                           use_ssl, use_genre, num_genres,
+                           channel_heads=channel_heads, space_heads=space_heads, joint_dim=joint_dim)
         _non_negative_ints(owner, music_layers=music_layers)
         if seq_len % channel_heads:
             raise ValueError(
@@ -247,8 +246,6 @@ class POPDGDenoiser(NullTokenDenoiser):
             )
         if joint_dim % space_heads:
             raise ValueError(f"{owner}: joint_dim ({joint_dim}) must be divisible by space_heads ({space_heads})")
-        self._setup_common(motion_dim, audio_dim, seq_len, latent_dim, num_heads, dropout,
-                           use_ssl, use_genre, num_genres)
         self.learned_variance = bool(learned_variance)
         self.rotary_theta = ROTARY_THETA
 

@@ -18,22 +18,8 @@ from mospa.config.validate import check_config
 from mospa.data.audio import feature_dims
 from mospa.data.datamodule import SAMDataModule, ensure_synthetic, train_motion_windows
 from mospa.media.callback import MediaCallback
-from mospa.runs import (
-    CheckpointStamp,
-    TrainingError,
-    build_loggers,
-    claim_run_dir,
-    finish_wandb,
-    git_commit,
-    is_child_process,
-    lock_run_dir,
-    open_run_dir,
-    progress_callbacks,
-    read_checkpoint,
-    resolve_run_dir,
-    resume_checkpoint,
-    trainer_kwargs,
-)
+from mospa import runs
+from mospa.runs import TrainingError
 from mospa.training.registry import build_module
 from mospa.utils.io import write_text_atomic
 
@@ -45,7 +31,7 @@ def check_checkpoint_compatible(ckpt_path: str, cfg: DictConfig, audio_dim: int,
     file already read).
 
     Returns the checkpoint's global step."""
-    ck = read_checkpoint(ckpt_path) if ck is None else ck
+    ck = runs.read_checkpoint(ckpt_path) if ck is None else ck
     hp = ck.get("hyper_parameters") or {}
     if "cfg" not in hp or "audio_dim" not in hp:
         raise TrainingError(f"{ckpt_path} is not a mospa training checkpoint (no saved config)")
@@ -84,8 +70,8 @@ def build_callbacks(cfg: DictConfig, run_dir: Path) -> list:
             auto_insert_metric_name=False,
         ),
         LearningRateMonitor(logging_interval="epoch"),
-        CheckpointStamp(),
-        *progress_callbacks(cfg),
+        runs.CheckpointStamp(),
+        *runs.progress_callbacks(cfg),
     ]
     if int(cfg.train.get("media_every_n_epochs") or 0) > 0:
         # Videos of a few fixed validation clips, in run_dir/media/ and in wandb (off by default).
@@ -102,8 +88,8 @@ def train(cfg: DictConfig, datamodule=None, callbacks: list | None = None) -> Pa
     process for the whole run (:func:`mospa.runs.lock_run_dir`)."""
 
     check_config(cfg)  # value ranges, before anything is read or written
-    run_dir = resolve_run_dir(cfg)
-    with lock_run_dir(run_dir, "train"):  # one process per run folder
+    run_dir = runs.resolve_run_dir(cfg)
+    with runs.lock_run_dir(run_dir, "train"):  # one process per run folder
         return _train(cfg, run_dir, datamodule, callbacks)
 
 
@@ -113,9 +99,9 @@ def _train(cfg: DictConfig, run_dir: Path, datamodule, callbacks) -> Path:
     import torch  # lazy: torch stays out of the light paths
 
 
-    overwrite = claim_run_dir(cfg, run_dir)
+    overwrite = runs.claim_run_dir(cfg, run_dir)
     # The checkpoint to resume is read (as data) and checked before the data is touched.
-    ckpt, ck = resume_checkpoint(cfg, run_dir)
+    ckpt, ck = runs.resume_checkpoint(cfg, run_dir)
     resume_step = (check_checkpoint_compatible(ckpt, cfg, feature_dims(list(cfg.data.feature_parts)), ck=ck)
                    if ckpt else None)
     del ck
@@ -124,7 +110,7 @@ def _train(cfg: DictConfig, run_dir: Path, datamodule, callbacks) -> Path:
         torch.set_float32_matmul_precision("high")
 
     dm = datamodule or SAMDataModule(cfg.data, cfg.body)
-    if not is_child_process():
+    if not runs.is_child_process():
         # The built-in synthetic data is made on first use, then the data is checked and its
         # features cached, all before the run folder exists (bad data leaves no folder behind).
         ensure_synthetic(cfg.data)
@@ -140,7 +126,7 @@ def _train(cfg: DictConfig, run_dir: Path, datamodule, callbacks) -> Path:
         # Baselines fit their normalisers on the training split (restored from the checkpoint
         # when resuming). Deterministic, so every DDP process computes the same.
         model.prepare_from_data(train_motion_windows(dm))
-    trainer_kw = trainer_kwargs(cfg)
+    trainer_kw = runs.trainer_kwargs(cfg)
     if not model.automatic_optimization:
         # Manual optimisation (multi-stage baselines): the module clips gradients itself.
         trainer_kw.pop("gradient_clip_val", None)
@@ -155,11 +141,11 @@ def _train(cfg: DictConfig, run_dir: Path, datamodule, callbacks) -> Path:
         strategy = trainer_kw.get("strategy")
         if strategy in ("ddp", "ddp_spawn", "ddp_fork", "ddp_notebook"):
             trainer_kw["strategy"] = f"{strategy}_find_unused_parameters_true"
-    open_run_dir(run_dir, overwrite)
+    runs.open_run_dir(run_dir, overwrite)
     run_name = cfg.run.name or run_dir.name
-    if not is_child_process():
+    if not runs.is_child_process():
         save_config(cfg, run_dir)
-    loggers = build_loggers(cfg, run_dir, run_name, resume_step)
+    loggers = runs.build_loggers(cfg, run_dir, run_name, resume_step)
     trainer = L.Trainer(
         default_root_dir=str(run_dir),
         logger=loggers or False,
@@ -175,7 +161,7 @@ def _train(cfg: DictConfig, run_dir: Path, datamodule, callbacks) -> Path:
     try:
         if trainer.is_global_zero:
             info = {
-                "git_commit": git_commit(),
+                "git_commit": runs.git_commit(),
                 "dataset_root": str(dm.root),
                 "dataset_fingerprint": dm.fingerprint,
                 "audio_dim": dm.audio_dim,
@@ -189,5 +175,5 @@ def _train(cfg: DictConfig, run_dir: Path, datamodule, callbacks) -> Path:
         # weights_only: Lightning's own load of the resumed file is a safe one too.
         trainer.fit(model, datamodule=dm, ckpt_path=ckpt, weights_only=True)
     finally:
-        finish_wandb()
+        runs.finish_wandb()
     return run_dir

@@ -37,22 +37,8 @@ from mospa.config.validate import check_config
 from mospa.data.datamodule import SAMDataModule
 from mospa.evaluation.evaluator.encoders import encoder_config
 from mospa.evaluation.evaluator.model import PROTOCOLS, RELEASE_WARNING, EvaluatorModule, data_meta, save_evaluator
-from mospa.runs import (
-    CheckpointStamp,
-    TrainingError,
-    build_loggers,
-    claim_run_dir,
-    finish_wandb,
-    git_commit,
-    is_child_process,
-    lock_run_dir,
-    open_run_dir,
-    progress_callbacks,
-    read_checkpoint,
-    resolve_run_dir,
-    resume_checkpoint,
-    trainer_kwargs,
-)
+from mospa import runs
+from mospa.runs import TrainingError
 from mospa.utils.io import write_text_atomic
 
 EVALUATOR_FILE = "evaluator.ckpt"
@@ -138,7 +124,7 @@ def evaluator_meta(cfg: DictConfig, dm, info: dict[str, Any]) -> dict[str, Any]:
             "seed": int(cfg.run.seed),
             **info,
         },
-        "git_commit": git_commit(),
+        "git_commit": runs.git_commit(),
     })
     return meta
 
@@ -171,7 +157,7 @@ def _check_resume_kind(ckpt_path: str, ck: dict) -> dict:
 
 def _check_resume(ckpt_path: str, meta: dict[str, Any]) -> int:
     """Refuse to resume from a checkpoint of another evaluator set-up; returns its global step."""
-    ck = read_checkpoint(ckpt_path)
+    ck = runs.read_checkpoint(ckpt_path)
     old = _check_resume_kind(ckpt_path, ck)
     for key in ("encoder", "audio_dim", "feature_parts", "fingerprint", "protocol"):
         if old.get(key) != meta.get(key):
@@ -197,7 +183,7 @@ def _callbacks(cfg: DictConfig, run_dir: Path) -> list:
     return [ModelCheckpoint(
         dirpath=str(run_dir / "checkpoints"), filename="epoch-{epoch:04d}", save_top_k=0, save_last=True,
         every_n_epochs=max(1, int(cfg.train.save_every_n_epochs)), auto_insert_metric_name=False,
-    ), CheckpointStamp(), *progress_callbacks(cfg)]
+    ), runs.CheckpointStamp(), *runs.progress_callbacks(cfg)]
 
 
 def train_evaluator(cfg: DictConfig, datamodule=None, callbacks: list | None = None) -> Path:
@@ -208,8 +194,8 @@ def train_evaluator(cfg: DictConfig, datamodule=None, callbacks: list | None = N
     if cfg.evaluator.protocol == "release":
         warnings.warn(RELEASE_WARNING, UserWarning, stacklevel=2)
 
-    run_dir = resolve_run_dir(cfg, "evaluator")
-    with lock_run_dir(run_dir, "train-evaluator"):  # one process per run folder
+    run_dir = runs.resolve_run_dir(cfg, "evaluator")
+    with runs.lock_run_dir(run_dir, "train-evaluator"):  # one process per run folder
         return _train_evaluator(cfg, run_dir, datamodule, callbacks)
 
 
@@ -219,9 +205,9 @@ def _train_evaluator(cfg: DictConfig, run_dir: Path, datamodule, callbacks) -> P
 
     ev = cfg.evaluator
     splits = protocol_splits(ev.protocol)
-    overwrite = claim_run_dir(cfg, run_dir)
+    overwrite = runs.claim_run_dir(cfg, run_dir)
     # The checkpoint to resume is read (as data) and must be an evaluator's before any feature is built.
-    ckpt, ck = resume_checkpoint(cfg, run_dir)
+    ckpt, ck = runs.resume_checkpoint(cfg, run_dir)
     if ckpt:
         _check_resume_kind(ckpt, ck)
     del ck
@@ -236,7 +222,7 @@ def _train_evaluator(cfg: DictConfig, run_dir: Path, datamodule, callbacks) -> P
             data_cfg = OmegaConf.merge(cfg.data, {"normalize_motion": False})
         datamodule = SAMDataModule(data_cfg, cfg.body)
     dm = datamodule
-    if not is_child_process():
+    if not runs.is_child_process():
         dm.prepare_data()
     dm.setup("fit")
     if dm.stats is not None:
@@ -254,11 +240,11 @@ def _train_evaluator(cfg: DictConfig, run_dir: Path, datamodule, callbacks) -> P
     if ev.normalize_audio:
         mean, std = audio_stats(dm.datasets, splits, set(info["holdout_sequences"]))
         model.audio.set_normalization(torch.from_numpy(mean), torch.from_numpy(std))
-    open_run_dir(run_dir, overwrite)
-    if not is_child_process():
+    runs.open_run_dir(run_dir, overwrite)
+    if not runs.is_child_process():
         save_config(cfg, run_dir)
-    loggers = build_loggers(cfg, run_dir, cfg.run.name or run_dir.name, resume_step)
-    kw = trainer_kwargs(cfg)
+    loggers = runs.build_loggers(cfg, run_dir, cfg.run.name or run_dir.name, resume_step)
+    kw = runs.trainer_kwargs(cfg)
     kw["max_epochs"] = int(ev.max_epochs)
     if hold_ds is None:
         kw["limit_val_batches"] = 0
@@ -299,7 +285,7 @@ def _train_evaluator(cfg: DictConfig, run_dir: Path, datamodule, callbacks) -> P
             save_evaluator(out, model.audio, model.motion, meta)
             print(f"evaluator ({meta['protocol']} protocol, splits {'+'.join(splits)}): {out}", flush=True)
     finally:
-        finish_wandb()
+        runs.finish_wandb()
     return out
 
 
