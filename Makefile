@@ -9,13 +9,18 @@ DEMO_OUT ?= outputs/demo
 
 .PHONY: venv chromium test test-fast bench demo clean
 
+# The packages are installed by uv (from PyPI, into the venv; a third of pip's time), and
+# byte-compiled at install as pip does; a local wheel folder that pip is pointed at
+# (PIP_FIND_LINKS, where torch's CPU wheel may sit) is handed to uv too. pip stays in the venv.
 # mospa.data.audio.warm compiles librosa's numba kernels once, in one process, before anything
 # runs in parallel (two processes compiling them at once can tear their cache).
+UV := $(BIN)/uv pip install --quiet --python $(BIN)/python --compile-bytecode \
+	$(if $(PIP_FIND_LINKS),--find-links $(PIP_FIND_LINKS))
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
-	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet torch==2.13.0
-	$(BIN)/pip install --quiet -e '.[dev,live,hrtf]'
+	$(BIN)/pip install --quiet uv==0.13.15
+	$(UV) torch==2.13.0
+	$(UV) -e '.[dev,live,hrtf]'
 	$(BIN)/python -m mospa.data.audio.warm
 	touch $(STAMP)
 

@@ -24,25 +24,26 @@ RUN apt-get update \
  && apt-get install -y --no-install-recommends git libsndfile1 libportaudio2 \
  && rm -rf /var/lib/apt/lists/*
 
-# The Makefile's venv target ($(STAMP)), step by step: a venv, pip upgraded, the pinned torch
-# first, then the package itself with its dev extra.
+# The Makefile's venv target ($(STAMP)), step by step: a venv, the pinned uv into it, then with
+# uv the pinned torch first and the package itself with its extras.
 RUN python -m venv /opt/venv
 ENV PATH=/opt/venv/bin:$PATH
-RUN pip install --quiet --upgrade pip
+RUN pip install --quiet uv==0.13.15
 
 # The one deliberate difference from the Makefile: which build the same torch pin resolves to.
 # The development machines' pip finds a CPU wheel of torch==2.13.0 on local disk; here it comes
 # from PyPI, whose Linux x86-64 wheel is the CUDA build. To pick another CUDA variant, build
 # with --build-arg TORCH_INDEX=https://download.pytorch.org/whl/<variant> (e.g. cu126).
 ARG TORCH_INDEX=""
-RUN pip install --quiet ${TORCH_INDEX:+--index-url "$TORCH_INDEX"} torch==2.13.0
+RUN uv pip install --quiet --python /opt/venv/bin/python --compile-bytecode \
+    ${TORCH_INDEX:+--index-url "$TORCH_INDEX"} torch==2.13.0
 
 # Editable, as in the Makefile: mospa reads its configs/ beside the package source.
 COPY . /opt/mospa
 WORKDIR /opt/mospa
 # librosa's numba kernels compiled once into the image (mospa.data.audio.warm: two processes
 # compiling them at once on a fresh install can tear their cache).
-RUN pip install --quiet -e '.[dev,live,hrtf]' \
+RUN uv pip install --quiet --python /opt/venv/bin/python --compile-bytecode -e '.[dev,live,hrtf]' \
  && python -m mospa.data.audio.warm \
  && git config --system --add safe.directory /opt/mospa
 

@@ -625,7 +625,8 @@ def test_a_search_trains_ranks_on_validation_and_scores_the_test_split_once(tmp_
 # ------------------------------------------------------------------ the Docker image
 def _makefile_install_steps() -> list[str]:
     text = (REPO / "Makefile").read_text()
-    recipe = text.split("$(STAMP): pyproject.toml", 1)[1].split("\n\n", 1)[0]
+    uv = re.search(r"^UV := (.*?)(?<!\\)$", text, re.S | re.M).group(1).replace("\\\n", " ")
+    recipe = text.split("$(STAMP): pyproject.toml", 1)[1].split("\n\n", 1)[0].replace("$(UV)", uv)
     return [ln.strip() for ln in recipe.splitlines() if "pip install" in ln]
 
 
@@ -649,7 +650,7 @@ def _install_targets(command: str) -> list[str]:
         if skip:
             skip = False
             continue
-        if w in ("--index-url", "--extra-index-url", "-i"):
+        if w in ("--index-url", "--extra-index-url", "-i", "--find-links", "-f", "--python"):
             skip = True
         elif w == "-e":
             out.append("-e")
@@ -667,7 +668,8 @@ def test_dockerfile_installs_what_the_makefile_venv_installs():
     instr = _dockerfile_instructions()
     runs = [rest for op, rest in instr if op == "RUN"]
     docker = [t for r in runs for part in r.split("&&") if "pip install" in part for t in _install_targets(part)]
-    assert make == ["pip", "torch==2.13.0", "-e .[dev,live,hrtf]"]
+    assert make[1:] == ["torch==2.13.0", "-e .[dev,live,hrtf]"] and re.fullmatch(r"uv==[\d.]+", make[0]), make
+    assert [s.split(" install", 1)[0].split("/")[-1] for s in _makefile_install_steps()] == ["pip", "uv pip", "uv pip"]
     assert docker == make  # same things, same order (torch pinned before the package)
     torch_make = re.search(r"torch==([\w.+]+)", " ".join(_makefile_install_steps())).group(1)
     assert re.findall(r"torch==([\w.+]+)", " ".join(runs)) == [torch_make]
