@@ -165,6 +165,11 @@ def main(argv=None) -> int:
     p.add_argument("--ears-only", action="store_true",
                    help="also train each model with the SSL input always dropped (diffusion.cond_drop.ssl=1, null "
                         "SSL at sampling) and score it in heard mode: do the ears alone localise?")
+    p.add_argument("--guidance", type=float, default=None,
+                   help="classifier-free guidance scale at sampling, every mode (default: the run's "
+                        "diffusion.guidance); with --reuse, one trained model scored at several scales")
+    p.add_argument("--hop", type=int, default=None,
+                   help="world / heard mode's hop in frames (default: the run's sample.hop)")
     args, extra = p.parse_known_args(argv)
     args.out = args.out.resolve()
     args.data = (args.data or args.out / f"data-{args.seed}-{args.sequences}").resolve()
@@ -201,6 +206,11 @@ def main(argv=None) -> int:
         phases[f"train {model}"] = time.perf_counter() - t
         module = load_checkpoint(run_dir / "checkpoints" / "last.ckpt")
         module.eval()
+        if args.guidance is not None:
+            module.cfg.diffusion.guidance = float(args.guidance)
+            module.guidance_keys(args.guidance)  # refuses a scale the run was not trained for, now
+        if args.hop is not None:
+            module.cfg.sample.hop = int(args.hop)
         steps_done = int(module.global_step) if hasattr(module, "global_step") else None
         for k, st in enumerate(sample_steps):
             if st > int(module.cfg.diffusion.steps):
@@ -254,7 +264,7 @@ def main(argv=None) -> int:
     print_table(results, args, phases)
     args.out.mkdir(parents=True, exist_ok=True)
     out = {"seed": args.seed, "sequences": args.sequences, "steps": args.steps, "minutes": args.minutes,
-           "overrides": extra, "phases_s": {k: round(v, 1) for k, v in phases.items()}, "results": results}
+           "overrides": extra, "guidance": args.guidance, "hop": args.hop, "phases_s": {k: round(v, 1) for k, v in phases.items()}, "results": results}
     (args.out / "learning.json").write_text(json.dumps(out, indent=2, default=str))
     print(f"\nJSON: {args.out / 'learning.json'}")
     return 0
