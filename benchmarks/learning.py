@@ -55,13 +55,18 @@ def _fmt(x, nd=2):
     return f"{x:.{nd}f}"
 
 
-def compose_for(model: str, args, extra: list[str]):
+def run_name(model: str, train_seed: int = 0) -> str:
+    """The run folder's name under --out: ``run_<model>``, ``run_<model>_seed<k>`` for k > 0."""
+    return f"run_{model}" + (f"_seed{train_seed}" if train_seed else "")
+
+
+def compose_for(model: str, args, extra: list[str], train_seed: int = 0):
     from mospa.config import compose
 
     over = ["experiment=demo"] + [o for o in extra if o.startswith("experiment=")]
     over += [f"model={model}", f"data.synth.dir={args.data}", f"data.synth.sequences={args.sequences}",
-             f"data.synth.seed={args.seed}", f"run.dir={args.out / ('run_' + model)}",
-             "logger.wandb.enabled=false", "train.sample_clips=0", "run.seed=0"]
+             f"data.synth.seed={args.seed}", f"run.dir={args.out / run_name(model, train_seed)}",
+             "logger.wandb.enabled=false", "train.sample_clips=0", f"run.seed={int(train_seed)}"]
     if args.minutes:
         over += ["trainer.max_steps=-1", "trainer.max_epochs=100000",
                  f"trainer.max_time={{minutes: {args.minutes}}}"]
@@ -124,13 +129,17 @@ def ssl_always_dropped(module):
     return module
 
 
-def spatial_extra(module, dm, motion: torch.Tensor, test: dict) -> dict:
-    """Approach/avoid agreement and APD against the real APD (FK joints)."""
+def spatial_extra(module, dm, motion: torch.Tensor, test: dict, situations: dict | None = None) -> dict:
+    """Approach/avoid agreement and APD against the real APD (FK joints), and with
+    ``situations`` ({axis: label per clip}) the reaction per situation (``situations`` key,
+    :func:`mospa.evaluation.metrics.reaction.reaction_by_situation`)."""
     from mospa.evaluation.behaviour import fk_joints
     from mospa.evaluation.metrics import APD, ApproachAgreement
+    from mospa.evaluation.metrics.reaction import reaction_by_situation
     from mospa.evaluation.metrics.spatial import ssl_to_world
 
     joints, gt = fk_joints(motion), fk_joints(test["motion"])
+    by = reaction_by_situation(joints, gt, test["ssl"], situations) if situations else None
     src = ssl_to_world(test["ssl"].double(), test["motion"].double())
     aa = ApproachAgreement()
     aa.update(joints, gt, src)
@@ -138,8 +147,88 @@ def spatial_extra(module, dm, motion: torch.Tensor, test: dict) -> dict:
     apd.update(joints)
     apd_real.update(gt)
     a, r = float(next(iter(apd.compute().values()))), float(next(iter(apd_real.compute().values())))
-    return {"approach_accuracy": float(aa.compute()["approach_accuracy"]), "apd": a, "apd_real": r,
-            "apd_ratio": a / r if r > 0 else math.nan}
+    out = {"approach_accuracy": float(aa.compute()["approach_accuracy"]), "apd": a, "apd_real": r,
+           "apd_ratio": a / r if r > 0 else math.nan}
+    if by is not None:
+        out["situations"] = by
+    return out
+
+
+def score_run(model: str, ts: int, args, extra: list[str], cfg0, dm, test: dict, sample_steps: list[int],
+              modes: list[str], phases: dict, shared: dict) -> list[dict]:
+    """Train (or with --reuse load) one model at training seed ``ts`` and score it: its rows.
+    ``shared`` keeps the evaluator, trained once for every run."""
+    from mospa.data.datamodule import SAMDataModule
+    from mospa.evaluation.behaviour import reaction_eval
+    from mospa.generation.sample import load_checkpoint
+    from mospa.training.run import train
+
+    name = model + (f" seed{ts}" if ts else "")
+    rows: list[dict] = []
+    cfg = compose_for(model, args, extra, ts)
+    t = time.perf_counter()
+    run_dir = Path(cfg.run.dir)
+    if not (args.reuse and (run_dir / "checkpoints" / "last.ckpt").is_file()):
+        run_dir = train(cfg, datamodule=SAMDataModule(cfg.data, cfg.body))
+    phases[f"train {name}"] = time.perf_counter() - t
+    module = load_checkpoint(run_dir / "checkpoints" / "last.ckpt")
+    module.eval()
+    if args.guidance is not None:
+        module.cfg.diffusion.guidance = float(args.guidance)
+        module.guidance_keys(args.guidance)  # refuses a scale the run was not trained for, now
+    if args.hop is not None:
+        module.cfg.sample.hop = int(args.hop)
+    for k, st in enumerate(sample_steps):
+        if st > int(module.cfg.diffusion.steps):
+            continue
+        t = time.perf_counter()
+        r = reaction_eval(module, dm, steps=st, seed=args.seed, test=test)
+        r.update(spatial_extra(module, dm, r.pop("motion"), test, args.situations))
+        phases[f"react {name} {st} steps"] = time.perf_counter() - t
+        row = {"model": model, "train_seed": ts, "ssl": "gt", "input": INPUTS["gt"], "hands": hands("gt"),
+               "sample_steps": st, "train_seconds": round(phases[f"train {name}"], 1), "run_dir": str(run_dir), **r}
+        if k == 0 and not args.no_eval:
+            t = time.perf_counter()
+            from mospa.evaluation.protocol import ensure_evaluator, evaluate
+
+            if "evaluator" not in shared:
+                shared["evaluator"], shared["edm"] = ensure_evaluator(cfg0, dm)
+                phases["evaluator"] = time.perf_counter() - t
+                t = time.perf_counter()
+            ecfg = module.cfg.copy()
+            ecfg.eval.repeats = args.repeats
+            ecfg.eval.reference_repeats = args.reference_repeats
+            ecfg.eval.steps = st
+            ecfg.eval.swap_test = False
+            ecfg.eval.held_out_real = True  # real motion disjoint from the test set: the val split
+            res = evaluate(module, dm, shared["evaluator"], ecfg, run_dir / f"eval-{st}", progress=False,
+                           evaluator_dm=shared["edm"])
+            row["eval"] = {r_["method"]: {m: v for m, v in r_["metrics"].items()
+                                          if m in ("FID", "R@1", "R@3", "Diversity", "APD")}
+                           for r_ in res["rows"]}
+            phases[f"eval {name} {st} steps"] = time.perf_counter() - t
+        rows.append(row)
+        if k == 0 and "world" in modes:
+            from mospa.generation.world import Hops
+
+            t = time.perf_counter()
+            w = reaction_eval(module, dm, steps=st, seed=args.seed, test=test, ssl="world",
+                              hops=Hops.from_cfg(module.cfg))
+            w.update(spatial_extra(module, dm, w.pop("motion"), test, args.situations))
+            phases[f"react {name} {st} steps world"] = time.perf_counter() - t
+            rows.append({"model": model, "train_seed": ts, "ssl": "world", "input": INPUTS["world"],
+                         "hands": hands("world"), "sample_steps": st, "run_dir": str(run_dir), **w})
+            print(f"[{name} {st} steps world] " + json.dumps(
+                {k2: v for k2, v in rows[-1].items() if k2 != "per_genre"}, default=str), flush=True)
+        if k == 0 and "heard" in modes:
+            rows.append(heard_row(module, dm, test, args, model, st, run_dir, phases, train_seed=ts))
+        if "gt" not in modes:
+            rows.remove(row)
+        print(f"[{name} {st} steps] " + json.dumps({k2: v for k2, v in row.items() if k2 not in ("eval", "per_genre")},
+                                                    default=str), flush=True)
+    if args.ears_only:
+        rows.append(ears_only_row(model, args, extra, dm, test, sample_steps, phases, ts))
+    return rows
 
 
 def main(argv=None) -> int:
@@ -165,6 +254,9 @@ def main(argv=None) -> int:
     p.add_argument("--ears-only", action="store_true",
                    help="also train each model with the SSL input always dropped (diffusion.cond_drop.ssl=1, null "
                         "SSL at sampling) and score it in heard mode: do the ears alone localise?")
+    p.add_argument("--train-seeds", default="0,1,2",
+                   help="comma-separated training seeds (run.seed): every row is trained once per seed and "
+                        "reported as the mean with its 95%% t-interval over them (issue 24's counting: 3)")
     p.add_argument("--guidance", type=float, default=None,
                    help="classifier-free guidance scale at sampling, every mode (default: the run's "
                         "diffusion.guidance); with --reuse, one trained model scored at several scales")
@@ -175,10 +267,8 @@ def main(argv=None) -> int:
     args.data = (args.data or args.out / f"data-{args.seed}-{args.sequences}").resolve()
     torch.set_num_threads(max(1, torch.get_num_threads()))
 
-    from mospa.evaluation.behaviour import reaction_eval, stack_test
     from mospa.data.datamodule import SAMDataModule, ensure_synthetic
-    from mospa.generation.sample import load_checkpoint
-    from mospa.training.run import train
+    from mospa.evaluation.behaviour import stack_test
 
     phases: dict[str, float] = {}
     results = []
@@ -196,143 +286,185 @@ def main(argv=None) -> int:
     dm.setup("test")
     phases["data"] = time.perf_counter() - t
     test = stack_test(dm)
-    evaluator = edm = None
+    try:  # per situation (static / moving source, genre, sound group): labelled on a synthetic set only
+        from mospa.synth.generate import situations
+
+        args.situations = situations(args.data, test["id"])
+    except ValueError as err:
+        print(f"no per-situation rows: {err}")
+        args.situations = None
+    shared: dict = {}
+    train_seeds = [int(x) for x in args.train_seeds.split(",") if x.strip()]
     for model in models:
-        cfg = compose_for(model, args, extra)
-        t = time.perf_counter()
-        run_dir = Path(cfg.run.dir)
-        if not (args.reuse and (run_dir / "checkpoints" / "last.ckpt").is_file()):
-            run_dir = train(cfg, datamodule=SAMDataModule(cfg.data, cfg.body))
-        phases[f"train {model}"] = time.perf_counter() - t
-        module = load_checkpoint(run_dir / "checkpoints" / "last.ckpt")
-        module.eval()
-        if args.guidance is not None:
-            module.cfg.diffusion.guidance = float(args.guidance)
-            module.guidance_keys(args.guidance)  # refuses a scale the run was not trained for, now
-        if args.hop is not None:
-            module.cfg.sample.hop = int(args.hop)
-        steps_done = int(module.global_step) if hasattr(module, "global_step") else None
-        for k, st in enumerate(sample_steps):
-            if st > int(module.cfg.diffusion.steps):
-                continue
-            t = time.perf_counter()
-            r = reaction_eval(module, dm, steps=st, seed=args.seed, test=test)
-            r.update(spatial_extra(module, dm, r.pop("motion"), test))
-            phases[f"react {model} {st} steps"] = time.perf_counter() - t
-            row = {"model": model, "ssl": "gt", "input": INPUTS["gt"], "hands": hands("gt"), "sample_steps": st,
-                   "train_seconds": round(phases[f"train {model}"], 1), "run_dir": str(run_dir),
-                   **{k2: v for k2, v in r.items()}}
-            if k == 0 and not args.no_eval:
-                t = time.perf_counter()
-                from mospa.evaluation.protocol import ensure_evaluator, evaluate
-
-                if evaluator is None:
-                    evaluator, edm = ensure_evaluator(cfg0, dm)
-                    phases["evaluator"] = time.perf_counter() - t
-                    t = time.perf_counter()
-                ecfg = module.cfg.copy()
-                ecfg.eval.repeats = args.repeats
-                ecfg.eval.reference_repeats = args.reference_repeats
-                ecfg.eval.steps = st
-                ecfg.eval.swap_test = False
-                res = evaluate(module, dm, evaluator, ecfg, run_dir / f"eval-{st}", progress=False, evaluator_dm=edm)
-                row["eval"] = {r_["method"]: {m: v for m, v in r_["metrics"].items()
-                                              if m in ("FID", "R@1", "R@3", "Diversity", "APD")}
-                               for r_ in res["rows"]}
-                phases[f"eval {model} {st} steps"] = time.perf_counter() - t
-            results.append(row)
-            if k == 0 and "world" in modes:
-                from mospa.generation.world import Hops
-
-                t = time.perf_counter()
-                w = reaction_eval(module, dm, steps=st, seed=args.seed, test=test, ssl="world",
-                                  hops=Hops.from_cfg(module.cfg))
-                w.update(spatial_extra(module, dm, w.pop("motion"), test))
-                phases[f"react {model} {st} steps world"] = time.perf_counter() - t
-                results.append({"model": model, "ssl": "world", "input": INPUTS["world"], "hands": hands("world"),
-                                "sample_steps": st, "run_dir": str(run_dir), **w})
-                print(f"[{model} {st} steps world] " + json.dumps(
-                    {k2: v for k2, v in results[-1].items() if k2 != "per_genre"}, default=str), flush=True)
-            if k == 0 and "heard" in modes:
-                results.append(heard_row(module, dm, test, args, model, st, run_dir, phases))
-            if "gt" not in modes:
-                results.remove(row)
-            print(f"[{model} {st} steps] " + json.dumps({k2: v for k2, v in row.items() if k2 not in ("eval", "per_genre")},
-                                                        default=str), flush=True)
-        if args.ears_only:
-            results.append(ears_only_row(model, args, extra, dm, test, sample_steps, phases))
-    print_table(results, args, phases)
+        for ts in train_seeds:
+            results += score_run(model, ts, args, extra, cfg0, dm, test, sample_steps, modes, phases, shared)
+    grouped = aggregate(results)
+    print_table(grouped, args, phases)
     args.out.mkdir(parents=True, exist_ok=True)
     out = {"seed": args.seed, "sequences": args.sequences, "steps": args.steps, "minutes": args.minutes,
-           "overrides": extra, "guidance": args.guidance, "hop": args.hop, "phases_s": {k: round(v, 1) for k, v in phases.items()}, "results": results}
+           "train_seeds": train_seeds, "test_clips": len(test["id"]), "overrides": extra, "guidance": args.guidance,
+           "hop": args.hop, "phases_s": {k: round(v, 1) for k, v in phases.items()}, "rows": grouped,
+           "results": results}
     (args.out / "learning.json").write_text(json.dumps(out, indent=2, default=str))
     print(f"\nJSON: {args.out / 'learning.json'}")
     return 0
 
 
 def heard_row(module, dm, test: dict, args, model: str, st: int, run_dir: Path, phases: dict,
-              ears_only: bool = False) -> dict:
-    """The heard-mode reaction row of one model at ``st`` sampler steps."""
+              ears_only: bool = False, train_seed: int = 0) -> dict:
+    """The heard-mode reaction row of one model (training seed ``train_seed``) at ``st`` sampler steps."""
     from mospa.evaluation.protocol import heard_reaction_eval
     from mospa.generation.world import Hops
 
-    name = f"{model}{' ears-only' if ears_only else ''} {st} steps heard"
+    name = f"{model}{' ears-only' if ears_only else ''}{f' seed{train_seed}' if train_seed else ''} {st} steps heard"
     t = time.perf_counter()
     h = heard_reaction_eval(module, dm, steps=st, seed=args.seed, test=test, hops=Hops.from_cfg(module.cfg))
-    h.update(spatial_extra(module, dm, h.pop("motion"), test))
+    h.update(spatial_extra(module, dm, h.pop("motion"), test, getattr(args, "situations", None)))
     phases[f"react {name}"] = time.perf_counter() - t
-    row = {"model": model + (" (ears only)" if ears_only else ""), "ssl": "heard",
+    row = {"model": model + (" (ears only)" if ears_only else ""), "train_seed": train_seed, "ssl": "heard",
            "input": INPUTS["ears-only" if ears_only else "heard"], "sample_steps": st, "run_dir": str(run_dir),
            **h, "hands": hands("heard", ears_only)}
     print(f"[{name}] " + json.dumps({k2: v for k2, v in row.items() if k2 != "per_genre"}, default=str), flush=True)
     return row
 
 
-def ears_only_row(model: str, args, extra: list[str], dm, test: dict, sample_steps: list[int], phases: dict) -> dict:
+def ears_only_row(model: str, args, extra: list[str], dm, test: dict, sample_steps: list[int], phases: dict,
+                  train_seed: int = 0) -> dict:
     """Train ``model``'s recipe with the SSL always dropped and score it in heard mode."""
     from mospa.data.datamodule import SAMDataModule
     from mospa.generation.sample import load_checkpoint
     from mospa.training.run import train
 
-    base = compose_for(model, args, extra)
-    over = extra + ears_only_overrides(base) + [f"run.dir={args.out / ('run_' + model + '_ears_only')}"]
-    cfg = compose_for(model, args, over)
+    base = compose_for(model, args, extra, train_seed)
+    folder = run_name(model + "_ears_only", train_seed)
+    cfg = compose_for(model, args, extra + ears_only_overrides(base) + [f"run.dir={args.out / folder}"], train_seed)
     t = time.perf_counter()
     run_dir = Path(cfg.run.dir)
     if not (args.reuse and (run_dir / "checkpoints" / "last.ckpt").is_file()):
         run_dir = train(cfg, datamodule=SAMDataModule(cfg.data, cfg.body))
-    phases[f"train {model} ears-only"] = time.perf_counter() - t
+    phases[f"train {folder} ears-only"] = time.perf_counter() - t
     module = ssl_always_dropped(load_checkpoint(run_dir / "checkpoints" / "last.ckpt").eval())
     st = next((s for s in sample_steps if s <= int(module.cfg.diffusion.steps)), int(module.cfg.diffusion.sample_steps))
-    row = heard_row(module, dm, test, args, model, st, run_dir, phases, ears_only=True)
-    row["train_seconds"] = round(phases[f"train {model} ears-only"], 1)
+    row = heard_row(module, dm, test, args, model, st, run_dir, phases, ears_only=True, train_seed=train_seed)
+    row["train_seconds"] = round(phases[f"train {folder} ears-only"], 1)
     row["overrides"] = ears_only_overrides(base)
     return row
 
 
-def print_table(results: list[dict], args, phases: dict) -> None:
+def seed_stats(values: list) -> dict:
+    """Mean and 95% t-interval (t_{0.975, n-1} std(ddof=1) / sqrt(n)) over the finite values of
+    one number across training seeds, with n and every value; ci is NaN below 2 values."""
+    from scipy import stats
+
+    vals = [float(v) for v in values]
+    fin = [v for v in vals if math.isfinite(v)]
+    n = len(fin)
+    mean = sum(fin) / n if n else math.nan
+    if n >= 2:
+        sd = math.sqrt(sum((v - mean) ** 2 for v in fin) / (n - 1))
+        ci = float(stats.t.ppf(0.975, n - 1)) * sd / math.sqrt(n)
+    else:
+        ci = math.nan
+    return {"mean": mean, "ci": ci, "n": n, "values": vals}
+
+
+def _merge(values: list):
+    """Numbers (bools count 0 / 1) -> :func:`seed_stats`; dicts -> their common keys merged;
+    anything else -> the first value (the same text in every seed's row)."""
+    if all(isinstance(v, dict) for v in values):
+        keys = [k for k in values[0] if all(k in v for v in values)]
+        return {k: _merge([v[k] for v in values]) for k in keys}
+    if all(isinstance(v, bool) for v in values):  # the share of seeds where it holds
+        return {**seed_stats(values), "ci": math.nan, "holds": sum(values)}
+    if all(isinstance(v, (int, float)) and v is not None for v in values):
+        return seed_stats(values)
+    return values[0]
+
+
+#: Keys of a row that name it: the same in every training seed's row of one group.
+ROW_KEYS = ("model", "ssl", "input", "hands", "sample_steps")
+
+
+def aggregate(results: list[dict]) -> list[dict]:
+    """The rows of every training seed grouped by (model, mode, sampler steps), in first-seen
+    order: each number becomes ``{"mean", "ci", "n", "values"}`` over the seeds (nested too: the
+    per-situation, per-genre and embedding numbers; an embedding row's ``mean`` is then the
+    seeds' means and ``ci`` their within-run intervals), booleans the share of seeds where they
+    hold. Each row also gets ``joint_speed_ratio`` and ``joint_accel_ratio`` (generated / ground
+    truth) before grouping."""
+    groups: dict[tuple, list[dict]] = {}
+    for r in results:
+        r = dict(r)
+        for key in ("joint_speed", "joint_accel"):
+            if key in r and r.get(f"gt_{key}"):
+                r[f"{key}_ratio"] = r[key] / r[f"gt_{key}"]
+        groups.setdefault(tuple(r.get(k) for k in ROW_KEYS), []).append(r)
+    out = []
+    for key, rows in groups.items():
+        merged = _merge([{k: v for k, v in r.items() if k not in ROW_KEYS + ("run_dir", "train_seed")} for r in rows])
+        out.append({**dict(zip(ROW_KEYS, key)), "train_seeds": [r.get("train_seed", 0) for r in rows],
+                    "run_dirs": [r.get("run_dir") for r in rows], **merged})
+    return out
+
+
+def cell(x, nd: int = 2) -> str:
+    """A grouped number as "mean ± ci" (the mean alone for one seed), anything else as _fmt."""
+    if isinstance(x, dict) and "holds" in x:
+        return f"{x['holds']}/{x['n']}" if x["n"] >= 2 else _fmt(bool(x["holds"]))
+    if isinstance(x, dict) and "mean" in x and "n" in x:
+        if x["n"] >= 2 and math.isfinite(x["ci"]):
+            return f"{_fmt(x['mean'], nd)} ± {_fmt(x['ci'], nd)}"
+        return _fmt(x["mean"], nd)
+    return _fmt(x, nd)
+
+
+def print_table(grouped: list[dict], args, phases: dict) -> None:
+    seeds = max((len(g["train_seeds"]) for g in grouped), default=0)
     print(f"\nLearning benchmark: synthetic seed {args.seed}, {args.sequences} sequences, "
-          f"{'%s min' % args.minutes if args.minutes else '%d steps' % args.steps} per model\n")
-    cols = ["model", "ssl", "input", "steps", "turn-toward", "GT", "agreement", "yaw ratio", "swap mirror", "approach acc",
-            "APD/real", "max root m/s", "speed order", "latency order"]
+          f"{'%s min' % args.minutes if args.minutes else '%d steps' % args.steps} per model, "
+          f"{seeds} training seed{'s' if seeds != 1 else ''} (mean ± 95% t-interval over them)\n")
+    cols = ["model", "ssl", "input", "steps", "seeds", "turn-toward", "GT", "agreement", "yaw ratio", "swap mirror",
+            "turning share", "GT share", "approach acc", "APD/real", "joint speed / GT", "joint accel / GT",
+            "max root m/s", "speed order", "latency order"]
     print("| " + " | ".join(cols) + " |")
     print("|" + "---|" * len(cols))
-    for r in results:
+    for g in grouped:
         print("| " + " | ".join([
-            r["model"], r.get("ssl", "gt"), r.get("input", INPUTS[r.get("ssl", "gt")]), str(r["sample_steps"]), _fmt(r["turn_toward"]), _fmt(r["gt_turn_toward"]),
-            _fmt(r.get("turn_agreement")), _fmt(r["yaw_ratio"]), _fmt(r.get("swap_mirror")), _fmt(r["approach_accuracy"]), _fmt(r["apd_ratio"]),
-            _fmt(r["max_root_speed_mps"], 1), _fmt(r.get("speed_ordered")), _fmt(r.get("latency_ordered")),
+            g["model"], g.get("ssl", "gt"), g.get("input") or INPUTS[g.get("ssl", "gt")], str(g["sample_steps"]),
+            str(len(g["train_seeds"])), cell(g.get("turn_toward")), cell(g.get("gt_turn_toward")),
+            cell(g.get("turn_agreement")), cell(g.get("yaw_ratio")), cell(g.get("swap_mirror")),
+            cell(g.get("turning_share")), cell(g.get("gt_turning_share")), cell(g.get("approach_accuracy")),
+            cell(g.get("apd_ratio")), cell(g.get("joint_speed_ratio")), cell(g.get("joint_accel_ratio")),
+            cell(g.get("max_root_speed_mps"), 1), cell(g.get("speed_ordered")), cell(g.get("latency_ordered")),
         ]) + " |")
-    evals = [r for r in results if "eval" in r]
+    if any("situations" in g for g in grouped):
+        print("\nPer situation (model / ground truth; turn-toward over the situation's turning clips)\n")
+        print("| model | ssl | steps | situation | clips | turning share | turn-toward | mean joint speed m/s |")
+        print("|---|---|---|---|---|---|---|---|")
+        for g in grouped:
+            for axis, labels in (g.get("situations") or {}).items():
+                for label, m in labels.items():
+                    pair = lambda k, nd=2: f"{cell(m.get(k), nd)} / {cell(m.get('gt_' + k), nd)}"  # noqa: E731
+                    print(f"| {g['model']} | {g['ssl']} | {g['sample_steps']} | {axis}: {label} | "
+                          f"{cell(m.get('clips'), 0)} | {pair('turning_share')} | {pair('turn_toward')} | "
+                          f"{pair('speed', 3)} |")
+    evals = [g for g in grouped if "eval" in g]
     if evals:
-        print("\nEmbedding metrics (mean ± 95% CI over repeats)\n")
+        print("\nEmbedding metrics (reference rows: mean ± 95% CI over their draws; the model: over its "
+              "repeats for one seed, else the mean over seeds ± the seeds' 95% t-interval)\n")
         print("| model | row | FID | R@1 | R@3 | Diversity |")
         print("|---|---|---|---|---|---|")
-        for r in evals:
-            for method, m in r["eval"].items():
-                cell = lambda k: (f"{m[k]['mean']:.3f} ± {m[k]['ci']:.3f}" if k in m else "-")  # noqa: E731
-                name = f"{r['model']} ({r['sample_steps']} steps)" if method == "model" else method
-                print(f"| {r['model']} | {name} | {cell('FID')} | {cell('R@1')} | {cell('R@3')} | {cell('Diversity')} |")
+        for g in evals:
+            for method, m in g["eval"].items():
+                def emb(k, m=m, method=method):
+                    if k not in m:
+                        return "-"
+                    mean, ci = m[k]["mean"], m[k]["ci"]
+                    if method == "model" and mean["n"] >= 2:
+                        return cell(mean, 3)
+                    return f"{mean['mean']:.3f} ± {ci['mean']:.3f}"
+                name = f"{g['model']} ({g['sample_steps']} steps)" if method == "model" else method
+                print(f"| {g['model']} | {name} | {emb('FID')} | {emb('R@1')} | {emb('R@3')} | {emb('Diversity')} |")
     print("\nInputs: " + "; ".join(f"{mode}: {hands(mode)}" for mode in SSL_MODES)
           + ("; ears only: " + hands("heard", True) if getattr(args, "ears_only", False) else "") + ".")
     print("\nPhases (s): " + ", ".join(f"{k} {v:.0f}" for k, v in phases.items()))

@@ -6,18 +6,17 @@ import json
 
 import numpy as np
 import pytest
-
 import torch
-
 from fakesam import write_fake_sam
+
 from mospa.body.joints import FOOT_JOINTS, JOINT_NAMES, NUM_JOINTS
 from mospa.body.rotations import axis_angle_to_matrix
 from mospa.body.skeleton import Skeleton
 from mospa.cli import main
 from mospa.config import compose
 from mospa.data.motion import vector_from_rotations
-from mospa.evaluation.protocol import EvaluationError, MetricSuite, evaluate
 from mospa.evaluation.metrics.stats import mean_ci
+from mospa.evaluation.protocol import EvaluationError, MetricSuite, evaluate
 
 TINY = [
     "experiment=demo", "model.latent_dim=32", "model.num_layers=1", "model.num_heads=2", "model.ff_dim=64",
@@ -254,9 +253,8 @@ def test_reference_rows_do_not_depend_on_the_model_scored(tmp_path, monkeypatch)
         _stub_eval(tmp_path / "d", "eval.reference_repeats=1")
 
 
-def test_reference_rows_equal_the_whole_suite_run_per_draw(tmp_path, monkeypatch):
-    """The Real motion row computes what does not draw with the seed once: every one of its
-    metrics but the bootstrap FID is the mean over draws of the whole suite run per draw."""
+def _spy_suites(monkeypatch) -> list:
+    """Every MetricSuite evaluate builds, appended to the returned list as it is made."""
     made = []
     init = MetricSuite.__init__
 
@@ -265,6 +263,13 @@ def test_reference_rows_equal_the_whole_suite_run_per_draw(tmp_path, monkeypatch
         made.append(self)
 
     monkeypatch.setattr(MetricSuite, "__init__", spy_init)
+    return made
+
+
+def test_reference_rows_equal_the_whole_suite_run_per_draw(tmp_path, monkeypatch):
+    """The Real motion row computes what does not draw with the seed once: every one of its
+    metrics but the bootstrap FID is the mean over draws of the whole suite run per draw."""
+    made = _spy_suites(monkeypatch)
     res = _stub_eval(tmp_path, "eval.repeats=2", "eval.reference_repeats=3", evaluator=SpyEvaluator())
     suite = made[0]
     real = res["rows"][0]
@@ -283,6 +288,53 @@ def test_reference_rows_equal_the_whole_suite_run_per_draw(tmp_path, monkeypatch
         assert real["metrics"][k]["n"] == 3, k
     # the seeded metrics do draw: Diversity differs between draws of the same motion
     assert len({d["Diversity"] for d in per_draw}) > 1
+
+
+class ValData(StubData):
+    """StubData with a validation split: windows of other sequences than the test clips."""
+
+    def __init__(self, root, data_cfg):
+        super().__init__(root, data_cfg)
+        self.datasets["val"] = [dict(it, motion=m[:T_CLIP], id=f"{i:03d}9") for i, (it, m) in
+                                enumerate(zip(self.datasets["train"], _sequences(3, 7)))]
+
+
+def test_held_out_real_row_draws_the_val_split_and_leaves_the_other_rows_alone(tmp_path, monkeypatch):
+    """eval.held_out_real adds "Real motion (val split)": per draw, for each test clip a random
+    val window (recomputed here from the draw's seed with the suite itself); the other rows keep
+    their numbers; without a val split it is refused by name."""
+    from mospa.evaluation.metrics.scoring import scored_motion
+    from mospa.evaluation.protocol import HELD_OUT_REAL
+
+    made = _spy_suites(monkeypatch)
+    monkeypatch.setattr(f"{__name__}.StubData", ValData)
+    over = ("eval.repeats=2", "eval.reference_repeats=3")
+    plain = _stub_eval(tmp_path / "a", *over, evaluator=SpyEvaluator())
+    held = _stub_eval(tmp_path / "b", *over, "eval.held_out_real=true", evaluator=SpyEvaluator())
+    assert [r["method"] for r in held["rows"]] == ["Real motion", HELD_OUT_REAL, "Random training motion", "Mean pose",
+                                                  "model"]
+    assert HELD_OUT_REAL not in [r["method"] for r in plain["rows"]]
+    others = [r for r in held["rows"] if r["method"] != HELD_OUT_REAL]
+    for a, b in zip(plain["rows"], others):
+        assert a["method"] == b["method"] and a["metrics"]["FID"] == b["metrics"]["FID"], a["method"]
+    suite, dm = made[-1], ValData(None, compose([]).data)
+    seed0, n, val = int(compose([]).eval.seed), len(suite.test["motion"]), dm.datasets["val"]
+    cfg = compose(["eval.repeats=2"])
+    per_draw = []
+    for r in range(3):
+        g = torch.Generator().manual_seed(seed0 + r)
+        torch.randint(0, n, (n,), generator=g)                      # the Real row's bootstrap
+        torch.randint(0, len(dm.datasets["train"]), (n,), generator=g)  # the Random row's picks
+        pick = torch.randint(0, len(val), (n,), generator=g).tolist()
+        motion = scored_motion(torch.stack([val[i]["motion"] for i in pick]), Skeleton.default(), cfg.eval.scoring)
+        per_draw.append(suite(motion, seed0 + r))
+    row = next(r["metrics"] for r in held["rows"] if r["method"] == HELD_OUT_REAL)
+    for k in ("FID", "MPJPE", "Diversity"):
+        assert row[k]["mean"] == pytest.approx(float(np.mean([d[k] for d in per_draw])), rel=1e-9), k
+        assert row[k]["n"] == 3
+    monkeypatch.undo()  # the plain StubData again: no val split
+    with pytest.raises(EvaluationError, match="eval.held_out_real=true needs the validation split"):
+        _stub_eval(tmp_path / "c", "eval.held_out_real=true")
 
 
 def test_the_table_names_protocol_scoring_checkpoint_and_the_ignore_list(tmp_path):

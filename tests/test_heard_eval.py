@@ -17,10 +17,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from omegaconf import OmegaConf
-
 from fakesam import write_fake_sam
 from helpers import one_thread  # noqa: F401  (autouse fixture)
+from omegaconf import OmegaConf
+
 from mospa.cli import main
 from mospa.config import compose
 
@@ -184,6 +184,74 @@ def test_learning_benchmark_takes_heard_and_ears_only(capsys):
     assert "ears alone" in lb.hands("heard", ears_only=True)
 
 
+def test_learning_benchmark_groups_training_seeds(capsys):
+    """Rows of three training seeds become one row: each number's mean and 95% t-interval
+    equal scipy's, nested numbers (per situation, embedding rows) too, booleans the share of
+    seeds, and the body ratios come from each seed's own pair; one seed prints no interval."""
+    from scipy import stats
+
+    lb = _learning()
+    rng = np.random.default_rng(3)
+
+    def row(ts, tt, fid):
+        return {"model": "mospa", "ssl": "heard", "input": "x", "hands": "y", "sample_steps": 4, "train_seed": ts,
+                "run_dir": f"r{ts}", "turn_toward": tt, "joint_speed": 0.1 * (ts + 1), "gt_joint_speed": 0.05,
+                "speed_ordered": ts != 1, "heard_source": "exact",
+                "situations": {"genre": {"dull": {"clips": 4, "turn_toward": tt / 2}}},
+                "eval": {"model": {"FID": {"mean": fid, "ci": 0.1}}}}
+
+    tts, fids = rng.uniform(0, 1, 3), rng.uniform(1, 5, 3)
+    rows = [row(k, tts[k], fids[k]) for k in range(3)] + [{**row(0, 0.5, 2.0), "ssl": "gt"}]
+    grouped = lb.aggregate(rows)
+    assert [g["ssl"] for g in grouped] == ["heard", "gt"] and grouped[0]["train_seeds"] == [0, 1, 2]
+    g = grouped[0]
+    tt = g["turn_toward"]
+    half = stats.t.ppf(0.975, 2) * np.std(tts, ddof=1) / np.sqrt(3)
+    assert tt["n"] == 3 and tt["mean"] == pytest.approx(tts.mean()) and tt["ci"] == pytest.approx(half)
+    assert tt["values"] == pytest.approx(list(tts))
+    lo, hi = stats.t.interval(0.95, 2, loc=tts.mean(), scale=stats.sem(tts))
+    assert (tt["mean"] - tt["ci"], tt["mean"] + tt["ci"]) == pytest.approx((lo, hi))
+    assert g["situations"]["genre"]["dull"]["turn_toward"]["mean"] == pytest.approx(tts.mean() / 2)
+    assert g["eval"]["model"]["FID"]["mean"]["mean"] == pytest.approx(fids.mean())
+    assert g["joint_speed_ratio"]["values"] == pytest.approx([2.0, 4.0, 6.0])
+    assert g["speed_ordered"]["mean"] == pytest.approx(2 / 3) and g["heard_source"] == "exact"
+    assert lb.cell(g["speed_ordered"]) == "2/3"
+    one = grouped[1]
+    assert one["turn_toward"]["n"] == 1 and math.isnan(one["turn_toward"]["ci"]) and lb.cell(one["turn_toward"]) == "0.50"
+    assert lb.cell(tt) == f"{tts.mean():.2f} ± {half:.2f}"
+    args = type("A", (), {"seed": 1, "sequences": 10, "minutes": None, "steps": 5})()
+    lb.print_table(grouped, args, {})
+    text = capsys.readouterr().out
+    assert "3 training seeds (mean ± 95% t-interval over them)" in text and "genre: dull" in text
+    assert f"{fids.mean():.3f} ± {stats.t.ppf(0.975, 2) * np.std(fids, ddof=1) / np.sqrt(3):.3f}" in text
+
+
+def test_situations_of_a_synthetic_set(tmp_path):
+    """The situations the benchmark reports apart, read from the set's own files; a set without
+    synthetic.json (real SAM) is refused by name."""
+    from mospa.synth.choreography import GENRE_PARAMS
+    from mospa.synth.generate import generate_dataset, situations, sound_group
+    from mospa.synth.sounds import SOUND_CLASSES
+
+    root = generate_dataset(tmp_path / "syn", sequences=6, seed=11, workers=1, progress=False)
+    meta = json.loads((root / "synthetic.json").read_text())
+    ids = [it["id"] for it in meta["items"]]
+    sit = situations(root, ids)
+    assert {k: len(v) for k, v in sit.items()} == {"source": 6, "genre": 6, "sound": 6}
+    heard = json.loads((root / "heard" / "heard.json").read_text())["items"]
+    for k, it in enumerate(meta["items"]):
+        assert sit["genre"][k] == GENRE_PARAMS[it["genre"]].name
+        assert sit["sound"][k] == sound_group(it["class"])
+        assert sit["source"][k] == ("moving" if heard[it["id"]]["moving"] else "static")
+    assert sound_group("explosion") == "sudden" and sound_group("siren") == "alarm"
+    assert sound_group("music_beat") == "music" and sound_group("typing") == "everyday"
+    assert {sound_group(c) for c in SOUND_CLASSES} <= {"sudden", "alarm", "music", "pleasant", "everyday"}
+    with pytest.raises(ValueError, match="no item for clip ids"):
+        situations(root, ["nope"])
+    with pytest.raises(ValueError, match=r"synthetic.json: missing or unreadable"):
+        situations(tmp_path, ids)
+
+
 def test_ssl_always_dropped_makes_the_samples_ignore_the_ssl():
     from mospa.data.audio import feature_dims
     from mospa.training.module import MotionDiffusionModule
@@ -208,8 +276,8 @@ def test_heard_reaction_eval_is_deterministic_and_is_reaction_eval_in_heard_mode
     """heard_reaction_eval scores the same numbers from the same seed (its samples bit-identical),
     and is mospa.evaluation.behaviour.reaction_eval(ssl="heard"): one reaction evaluation for
     every mode, which refuses a mode it does not know."""
-    from mospa.evaluation.behaviour import reaction_eval
     from mospa.data.datamodule import SAMDataModule
+    from mospa.evaluation.behaviour import reaction_eval
     from mospa.evaluation.protocol import heard_reaction_eval
     from mospa.generation.sample import load_checkpoint
 

@@ -13,6 +13,7 @@ from mospa.evaluation.metrics.reaction import (
     body_motion_about_root,
     mean_joint_speed,
     mirrored_turn,
+    reaction_by_situation,
     reaction_latency_s,
     reaction_summary,
     same_turn,
@@ -143,3 +144,29 @@ def test_turning_share_genre_gap_and_the_body_columns_against_numpy():
     assert np.allclose(accel.numpy(), np.linalg.norm(acc, axis=-1).mean(axis=(1, 2)))
     sp = mean_joint_speed(joints).mean(dim=1).numpy()
     assert math.isclose(r["genre_speed_gap"], sp[2:].mean() - sp[0], rel_tol=1e-9)
+
+
+def test_reaction_by_situation_counts_each_situation_by_hand():
+    """Per situation: the turning share, the turn-toward rate over that situation's turning clips
+    and the mean joint speed, model and ground truth, counted here from the known turns."""
+    gt = _clips([60.0, -60.0, 45.0, 5.0, -50.0, 0.0])       # turning: 0, 1, 2, 4
+    model = _clips([50.0, 30.0, 0.0, 0.0, -40.0, 25.0])     # toward, away, none, none, toward, turns
+    ssl = torch.tensor([[1.0, 0, 1], [-1.0, 0, 1], [1.0, 0, 0.2], [0.0, 0, 1], [-1.0, 0, 1], [1.0, 0, 1]],
+                       dtype=torch.float64)
+    sit = {"genre": ["dull", "dull", "sensitive", "sensitive", "sensitive", "dull"], "source": ["static"] * 6}
+    out = reaction_by_situation(model, gt, ssl, sit)
+    dull, sens = out["genre"]["dull"], out["genre"]["sensitive"]
+    assert (dull["clips"], dull["turning_clips"], sens["clips"], sens["turning_clips"]) == (3, 2, 3, 2)
+    # dull: clips 0 (toward), 1 (away), 5 (the model turns 25 deg, the ground truth stands)
+    assert dull["turn_toward"] == pytest.approx(0.5) and dull["gt_turn_toward"] == pytest.approx(1.0)
+    assert dull["turning_share"] == pytest.approx(1.0) and dull["gt_turning_share"] == pytest.approx(2 / 3)
+    # sensitive: clip 2 (none), 3 (still, not turning), 4 (toward)
+    assert sens["turn_toward"] == pytest.approx(0.5) and sens["turning_share"] == pytest.approx(1 / 3)
+    speed = mean_joint_speed(model).mean(dim=1).numpy()
+    gt_speed = mean_joint_speed(gt).mean(dim=1).numpy()
+    assert dull["speed"] == pytest.approx(speed[[0, 1, 5]].mean()) and sens["gt_speed"] == pytest.approx(gt_speed[[2, 3, 4]].mean())
+    everything = out["source"]["static"]
+    whole = reaction_summary(model, gt, ssl)
+    assert everything["turn_toward"] == pytest.approx(whole["turn_toward"]) and everything["clips"] == 6
+    with pytest.raises(ValueError, match=r"situations\['genre'\]: 2 labels for 6 clips"):
+        reaction_by_situation(model, gt, ssl, {"genre": ["dull", "dull"]})

@@ -473,6 +473,10 @@ class EvalConfig:
     # every model scored on one set gets the same reference rows.
     reference_rows: bool = True
     reference_repeats: Optional[int] = None
+    # Also a "Real motion (val split)" reference row: for each test clip a random window of the
+    # validation split, real motion disjoint from the test set it is scored against (the Real
+    # motion row resamples the test set itself). Needs the val split.
+    held_out_real: bool = False
     # Left/right swap test (one extra generation with ears swapped and SSL mirrored).
     swap_test: bool = True
     # Evaluate only the first N test clips (null: all).

@@ -98,6 +98,9 @@ LOWER_IS_BETTER = {"FID", "FID_pooled", "MPJPE", "MPJPE_root", "PA_MPJPE", "M_MP
                    "swap_yaw_diff_deg"}
 
 
+#: The reference row of real motion from the validation split (eval.held_out_real).
+HELD_OUT_REAL = "Real motion (val split)"
+
 def _scalar_dict(d: dict[str, Tensor]) -> dict[str, float]:
     return {k: float(v) for k, v in d.items() if torch.is_tensor(v) and v.dim() == 0}
 
@@ -458,6 +461,22 @@ def evaluate(module, dm, evaluator, cfg, out: Path, progress: bool = True, evalu
 
     train_ds = dm.datasets["train"]
     rows: dict[str, list[dict[str, float]]] = {"Real motion": [], "Random training motion": [], "Mean pose": [], "model": []}
+    val_ds = None
+    if e.get("held_out_real", False) and e.reference_rows:
+        val_ds = dm.datasets.get("val")
+        if val_ds is None or len(val_ds) == 0:
+            raise EvaluationError("eval.held_out_real=true needs the validation split's windows, and the data module "
+                                  "has none: set up its 'fit' stage (or a data split with val clips), or set "
+                                  "eval.held_out_real=false")
+        rows[HELD_OUT_REAL] = []
+
+    def random_windows(ds, count: int, g: torch.Generator) -> Tensor:
+        """``count`` windows of ``ds`` drawn with replacement, scored (as the data holds them,
+        not as augmented)."""
+        pick = torch.randint(0, len(ds), (count,), generator=g).tolist()
+        if hasattr(ds, "motion_window"):
+            return score(torch.stack([torch.from_numpy(ds.motion_window(i)) for i in pick]))
+        return score(metres(torch.stack([ds[i]["motion"] for i in pick])))
     pooled_emb = []
     mean_frame = torch.from_numpy(np.concatenate([s.motion for s in dm.splits["train"]]).mean(0)).float()
     mean_pose = score(mean_frame.expand(1, test["motion"].shape[1], -1)).expand(n, -1, -1).clone()
@@ -526,17 +545,14 @@ def evaluate(module, dm, evaluator, cfg, out: Path, progress: bool = True, evalu
             fid.update(real_emb[idx], real=False)
             row["FID"] = next(iter(_scalar_dict(fid.compute()).values()))
         rows["Real motion"].append(row)
-        pick = torch.randint(0, len(train_ds), (n,), generator=g).tolist()
-        if hasattr(train_ds, "motion_window"):  # as the data holds it, not as augmented
-            rand_motion = score(torch.stack([torch.from_numpy(train_ds.motion_window(i)) for i in pick]))
-        else:
-            rand_motion = score(metres(torch.stack([train_ds[i]["motion"] for i in pick])))
-        rows["Random training motion"].append(suite(rand_motion, seed))
+        rows["Random training motion"].append(suite(random_windows(train_ds, n, g), seed))
+        if val_ds is not None:  # drawn after the rows above, which keep their numbers
+            rows[HELD_OUT_REAL].append(suite(random_windows(val_ds, n, g), seed))
         rows["Mean pose"].append({**mean_fixed, **suite.seeded(mean_emb, seed)})
     timings["metrics"] += time.perf_counter() - t0
     result_rows = []
-    for name in ("Real motion", "Random training motion", "Mean pose", "model"):
-        if not rows[name]:
+    for name in ("Real motion", HELD_OUT_REAL, "Random training motion", "Mean pose", "model"):
+        if not rows.get(name):
             continue
         metrics = summarize_repeats(rows[name])
         if name == "model":

@@ -333,6 +333,43 @@ def read_meta(root: str | Path) -> dict | None:
     return meta if isinstance(meta, dict) else None
 
 
+def sound_group(class_name: str) -> str:
+    """The reaction group of a sound class, from its tags: ``sudden`` (loud_sudden), ``alarm``,
+    ``music`` (rhythmic), ``pleasant`` (birdsong and the like) or ``everyday`` (the rest)."""
+    sc = sounds.SOUND_CLASSES[class_name]
+    for tag, group in (("loud_sudden", "sudden"), ("alarming", "alarm"), ("rhythmic", "music"), ("pleasant", "pleasant")):
+        if getattr(sc, tag):
+            return group
+    return "everyday"
+
+
+def situations(root: str | Path, ids) -> dict[str, list[str]]:
+    """Per clip id of a synthetic set, the situations the learning benchmark reports apart:
+    ``source`` (``static`` / ``moving``: the heard/ manifest's flag, else the class's tag),
+    ``genre`` (its name) and ``sound`` (:func:`sound_group`). Raises ValueError naming
+    synthetic.json when the set has none or lacks an id (real SAM has no such labels)."""
+    meta = read_meta(root)
+    path = Path(root) / "synthetic.json"
+    if meta is None or not isinstance(meta.get("items"), list):
+        raise ValueError(f"{path}: missing or unreadable; situations are labelled only for a built-in synthetic set")
+    items = {str(it["id"]): it for it in meta["items"]}
+    try:
+        heard = json.loads((Path(root) / HEARD_DIR / HEARD_MANIFEST).read_text()).get("items", {})
+    except (OSError, ValueError):
+        heard = {}
+    missing = [i for i in ids if str(i) not in items]
+    if missing:
+        raise ValueError(f"{path}: no item for clip ids {missing[:5]}{' ...' if len(missing) > 5 else ''}")
+    out: dict[str, list[str]] = {"source": [], "genre": [], "sound": []}
+    for i in ids:
+        it = items[str(i)]
+        moving = heard[str(i)].get("moving") if str(i) in heard else sounds.SOUND_CLASSES[it["class"]].moving
+        out["source"].append("moving" if moving else "static")
+        out["genre"].append(choreography.GENRE_PARAMS[int(it["genre"])].name)
+        out["sound"].append(sound_group(it["class"]))
+    return out
+
+
 def heard_complete(root: str | Path, ids) -> bool:
     """Whether ``heard/`` has its README, manifest and both files of every id."""
     d = Path(root) / HEARD_DIR

@@ -216,3 +216,41 @@ __all__ = [
     "reaction_latency_s",
     "reaction_summary",
 ]
+
+
+def reaction_by_situation(
+    joints: Tensor,
+    gt_joints: Tensor,
+    ssl_local: Tensor,
+    situations: Mapping[str, Sequence[str]],
+    *,
+    turn_deg: float = TURN_DEG,
+    fps: float = MOTION_FPS,
+) -> dict[str, dict[str, dict[str, float]]]:
+    """The reaction numbers of each situation, model next to ground truth.
+
+    ``situations``: {axis: one label per clip} (e.g. ``{"source": ["static", "moving", ...],
+    "genre": [...]}``). Returns {axis: {label: {clips, turning_clips, turning_share,
+    gt_turning_share, turn_toward, gt_turn_toward, speed, gt_speed}}}: the numbers of
+    :func:`reaction_summary` on that label's clips alone (turn-toward over the label's turning
+    clips, NaN where it has none), and the mean joint speed (m/s, :func:`mean_joint_speed`).
+    """
+    n = int(_joints(joints, "joints").shape[0])
+    out: dict[str, dict[str, dict[str, float]]] = {}
+    speed = mean_joint_speed(joints, fps).mean(dim=1)
+    gt_speed = mean_joint_speed(gt_joints, fps).mean(dim=1)
+    for axis, labels in situations.items():
+        labels = list(labels)
+        if len(labels) != n:
+            raise ValueError(f"situations[{axis!r}]: {len(labels)} labels for {n} clips")
+        out[axis] = {}
+        for label in sorted(set(labels)):
+            sel = torch.tensor([lab == label for lab in labels])
+            s = reaction_summary(joints[sel], gt_joints[sel], ssl_local[sel], turn_deg=turn_deg, fps=fps)
+            out[axis][label] = {
+                "clips": int(sel.sum()), "turning_clips": s["turning_clips"],
+                "turning_share": s["turning_share"], "gt_turning_share": s["gt_turning_share"],
+                "turn_toward": s["turn_toward"], "gt_turn_toward": s["gt_turn_toward"],
+                "speed": float(speed[sel].mean()), "gt_speed": float(gt_speed[sel].mean()),
+            }
+    return out
