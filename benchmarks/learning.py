@@ -43,6 +43,10 @@ import time
 from pathlib import Path
 
 import torch
+import yaml
+from omegaconf import OmegaConf
+
+_MISSING = object()
 
 
 def _fmt(x, nd=2):
@@ -178,6 +182,11 @@ def score_run(model: str, ts: int, args, extra: list[str], cfg0, dm, test: dict,
         module.guidance_keys(args.guidance)  # refuses a scale the run was not trained for, now
     if args.hop is not None:
         module.cfg.sample.hop = int(args.hop)
+    for item in args.at_sampling:
+        key, sep, value = item.partition("=")
+        if not sep or OmegaConf.select(module.cfg, key, default=_MISSING) is _MISSING:
+            raise SystemExit(f"--at-sampling {item!r}: give KEY=VALUE with a key the run's config has")
+        OmegaConf.update(module.cfg, key, yaml.safe_load(value), merge=False)
     for k, st in enumerate(sample_steps):
         if st > int(module.cfg.diffusion.steps):
             continue
@@ -262,6 +271,9 @@ def main(argv=None) -> int:
                         "diffusion.guidance); with --reuse, one trained model scored at several scales")
     p.add_argument("--hop", type=int, default=None,
                    help="world / heard mode's hop in frames (default: the run's sample.hop)")
+    p.add_argument("--at-sampling", action="append", default=[], metavar="KEY=VALUE",
+                   help="set a key of the loaded run's config before sampling (repeatable), e.g. "
+                        "diffusion.sampler=ddim: one trained run scored under another sampler")
     args, extra = p.parse_known_args(argv)
     args.out = args.out.resolve()
     args.data = (args.data or args.out / f"data-{args.seed}-{args.sequences}").resolve()
@@ -303,7 +315,7 @@ def main(argv=None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     out = {"seed": args.seed, "sequences": args.sequences, "steps": args.steps, "minutes": args.minutes,
            "train_seeds": train_seeds, "test_clips": len(test["id"]), "overrides": extra, "guidance": args.guidance,
-           "hop": args.hop, "phases_s": {k: round(v, 1) for k, v in phases.items()}, "rows": grouped,
+           "hop": args.hop, "at_sampling": args.at_sampling, "phases_s": {k: round(v, 1) for k, v in phases.items()}, "rows": grouped,
            "results": results}
     (args.out / "learning.json").write_text(json.dumps(out, indent=2, default=str))
     print(f"\nJSON: {args.out / 'learning.json'}")
