@@ -205,7 +205,7 @@ def test_gradients_finite():
     for p0 in (_motion(seed=1, dtype=torch.float32), t.clone()):
         p = p0.clone().requires_grad_(True)
         out = L.compute_losses(p, t, SK)
-        L.total_loss(out, {**L.PAPER_LOSS_WEIGHTS, "root": 1.0}).backward()
+        L.total_loss(out, {**L.PAPER_LOSS_WEIGHTS, "root": 1.0, "accel": 1.0}).backward()
         assert torch.isfinite(p.grad).all()
     assert p.grad.abs().sum() == 0  # at pred == target every term is at its minimum
     p = _motion(seed=1, dtype=torch.float32).requires_grad_(True)
@@ -288,3 +288,21 @@ def test_root_term_is_the_mse_of_the_root_dims_with_delta():
     np.testing.assert_allclose(float(L.compute_losses(q, t, None, ("root",))["root"]), expect, rtol=1e-12)
     # not one of the paper's weights
     assert "root" not in L.PAPER_LOSS_WEIGHTS
+
+
+def test_accel_term_is_the_fk_joints_second_difference_against_numpy():
+    """accel: MSE of the FK joints' second difference over frames, prediction against target
+    (numpy on the same FK joints), masked like the others; not one of the paper's weights; a
+    smooth prediction of a jittery target (or the reverse) costs, the target itself does not."""
+    p, t = _motion(seed=1), _motion(seed=0)
+    pj, tj = (L.fk_joints(x, SK).numpy() for x in (p, t))
+    expect = ((np.diff(pj, n=2, axis=-3) - np.diff(tj, n=2, axis=-3)) ** 2).mean()
+    out = L.compute_losses(p, t, SK, ("accel",))
+    np.testing.assert_allclose(float(out["accel"]), expect, rtol=1e-9)
+    assert float(L.compute_losses(t, t, SK, ("accel",))["accel"]) == 0.0
+    m = torch.tensor([True, False])
+    sub = L.compute_losses(p[:1], t[:1], SK, ("accel",))["accel"]
+    np.testing.assert_allclose(float(L.compute_losses(p, t, SK, ("accel",), mask=m)["accel"]), float(sub), rtol=1e-9)
+    assert "accel" not in L.PAPER_LOSS_WEIGHTS and "accel" in L.FK_TERMS
+    with pytest.raises(ValueError, match="T >= 3"):
+        L.accel_loss_from_joints(torch.zeros(1, 2, 25, 3), torch.zeros(1, 2, 25, 3))

@@ -126,12 +126,10 @@ class StageConfig:
 
 
 @dataclass
-class EdgeConfig:
-    """EDGE (CVPR 2023); also the denoiser of LODGE's two stages."""
+class FootContactConfig:
+    """The foot-contact settings every EDGE-family baseline has (EDGE, POPDG, LODGE), first in
+    each of their sections."""
 
-    # Self-attention layers of the condition encoder (over audio, SSL and genre tokens).
-    cond_layers: int = 2
-    rotary_theta: float = 10000.0
     # A frame's foot joint counts as in contact when its FK speed is below this (m per frame).
     contact_speed: float = 0.01
     # Foot-skate term: the model's own predicted contact above this marks a planted foot.
@@ -139,7 +137,16 @@ class EdgeConfig:
 
 
 @dataclass
-class PopdgConfig:
+class EdgeConfig(FootContactConfig):
+    """EDGE (CVPR 2023); also the denoiser of LODGE's two stages."""
+
+    # Self-attention layers of the condition encoder (over audio, SSL and genre tokens).
+    cond_layers: int = 2
+    rotary_theta: float = 10000.0
+
+
+@dataclass
+class PopdgConfig(FootContactConfig):
     """POPDG (CVPR 2024)."""
 
     music_layers: int = 2
@@ -149,12 +156,10 @@ class PopdgConfig:
     space_heads: int = 4
     joint_dim: int = 32
     learned_variance: bool = True
-    contact_speed: float = 0.01
-    contact_threshold: float = 0.95
 
 
 @dataclass
-class LodgeConfig:
+class LodgeConfig(FootContactConfig):
     """LODGE (CVPR 2024): global primitives at motion beats, then local inpainting."""
 
     primitive_frames: int = 8
@@ -173,8 +178,6 @@ class LodgeConfig:
     discriminator: bool = False
     disc_layers: int = 2
     cond_layers: int = 2
-    contact_speed: float = 0.01
-    contact_threshold: float = 0.95
 
 
 @dataclass

@@ -17,6 +17,11 @@ x[..., 1:, :] - x[..., :-1, :].
         velocity 225:228) plus delta. Not in the release (the paper's five terms above); a
         demo-recipe option: in the 300-d mean the turn is 6 of 300 dims, and at high noise the
         many unpredictable ones drown its gradient.
+- accel: the FK joints' acceleration, the second difference over frames in metres per
+        30-fps frame squared, against the ground truth's (MSE). Not in the release either; a
+        recipe option against jitter (issue 24: sampled limbs accelerated 9-17x as hard as
+        the data's). Its entries are small (the data's mean |accel| is about 1e-3 m/frame^2),
+        so its weight is large (hundreds to thousands) where it is used.
 
 Normalised motion: if the network works on motion normalised by dataset statistics, pass
 `denormalize` (e.g. `MotionStats.denormalize`, which maps tensors to tensors) to
@@ -48,13 +53,13 @@ from mospa.data.motion import MOTION_DIM, ROOT_POS, ROOT_ROT, ROT, VEL, rot6d_fr
 ROOT_DIMS: tuple[int, ...] = tuple(range(ROOT_POS.start, ROOT_POS.stop)) + tuple(
     range(ROOT_ROT.start, ROOT_ROT.stop)) + tuple(range(VEL.start, VEL.start + 3))
 
-LOSS_TERMS: tuple[str, ...] = ("data", "geo", "foot", "traj", "rot", "root")
-FK_TERMS: tuple[str, ...] = ("geo", "foot")
+LOSS_TERMS: tuple[str, ...] = ("data", "geo", "foot", "traj", "rot", "root", "accel")
+FK_TERMS: tuple[str, ...] = ("geo", "foot", "accel")
 FOOT_THRESHOLD = 0.01
 
 # The paper's recipe (REFERENCE 6): total = data + geo + foot + w (traj + rot), w = 1 raised
 # to 3 from epoch 5000 (of 6000).
-PAPER_LOSS_WEIGHTS: dict[str, float] = {name: 1.0 for name in LOSS_TERMS if name != "root"}
+PAPER_LOSS_WEIGHTS: dict[str, float] = {name: 1.0 for name in LOSS_TERMS if name not in ("root", "accel")}
 PAPER_LOSS_SCHEDULE: list[dict[str, Any]] = [{"epoch": 5000, "weights": {"traj": 3.0, "rot": 3.0}}]
 
 _EPS = 1e-12
@@ -154,6 +159,16 @@ def geo_loss_from_joints(
     return _mse_with_delta(pred_joints, target_joints, mask, frame_dim=-3)
 
 
+def accel_loss_from_joints(
+    pred_joints: Tensor, target_joints: Tensor, mask: Tensor | None = None
+) -> Tensor:
+    """FK joints (..., T, 25, 3), T >= 3: MSE of their second difference over frames
+    (acceleration, metres per frame squared) against the ground truth's."""
+    if pred_joints.shape[-3] < 3:
+        raise ValueError(f"accel loss: needs T >= 3 frames, got {pred_joints.shape[-3]}")
+    return weighted_mse(delta(delta(pred_joints, -3), -3), delta(delta(target_joints, -3), -3), mask)
+
+
 def foot_contact(target_joints: Tensor, threshold: float = FOOT_THRESHOLD) -> Tensor:
     """(..., T, 25, 3) ground-truth FK joints -> (..., T - 1, len(FOOT_JOINTS)) bool contact:
     foot speed |p[t + 1] - p[t]| (metres per frame) <= threshold."""
@@ -239,6 +254,8 @@ def compute_losses(
             out[name] = geo_loss_from_joints(joints[0], joints[1], w)
         elif name == "foot":
             out[name] = foot_loss_from_joints(joints[0], joints[1], foot_threshold, w)
+        elif name == "accel":
+            out[name] = accel_loss_from_joints(joints[0], joints[1], w)
     return out
 
 
