@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import soundfile as sf
@@ -238,14 +240,24 @@ def test_config_defaults_and_heard_demo():
     check_config(compose(["data.ears_hold=0.5", "data.window=120", "data.ears_hold_frames=[0,90]"]))
     demo, heard = compose(["experiment=demo"]), compose(["experiment=heard_demo"])
     check_config(heard)
-    assert demo.data.ears_hold == 0.0 and heard.data.ears_hold == 0.5 and heard.data.ssl_hold == 0.0
+    assert demo.data.ears_hold == 0.0 and heard.data.ears_hold == 1.0 and heard.data.ssl_hold == 0.0
     from omegaconf import OmegaConf
 
     a, b = OmegaConf.to_container(demo), OmegaConf.to_container(heard)
+    changed = {  # heard_demo is the demo recipe plus these, each marked "heard:" in its file
+        ("data", "ears_hold"): 1.0, ("data", "ears_hold_frames"): [0], ("sample", "hop"): 240,
+        ("diffusion", "cond_drop"): {"audio": 0.1, "ssl": 0.25, "genre": 0.0}, ("diffusion", "guidance"): 2.5,
+        ("loss", "terms"): ["data", "geo", "foot", "traj", "rot", "accel"],
+        ("loss", "weights"): {**a["loss"]["weights"], "accel": 2000.0},
+    }
+    for (section, key), value in changed.items():
+        assert b[section][key] == value and a[section][key] != value, (section, key)
+        b[section][key] = a[section][key]
     for c in (a, b):
         c.pop("choices")
-        c["data"]["ears_hold"] = 0.0
-    assert a == b  # heard_demo is the demo recipe plus ears_hold
+    assert a == b
+    text = (Path(__file__).resolve().parents[1] / "configs" / "experiment" / "heard_demo.yaml").read_text()
+    assert text.count("# heard:") == 4
 
 
 @pytest.mark.slow

@@ -1,6 +1,10 @@
 # experiment=demo trained for heard mode (mospa.generation.heard, issue 24: the ears rendered from the
 # generated head). An experiment cannot pick another, so the demo recipe is repeated here
-# (keep the two in step); the only changes are the data.ears_hold block at the end of data.
+# (keep the two in step); the changes, each marked "heard:", are the held ears, the one-hop
+# heard mode, the SSL dropout with guidance and the acceleration loss: the best recipe of
+# docs/heard.md's "Recipes tried" (heard mode, seed-4242 set, one run: turn-toward 0.76 of the
+# turning clips, swap mirror 0.62, APD / real 0.52; joint speed about the root 2.0x the data's,
+# acceleration 7.9x). It does not meet issue 24's targets yet.
 # Needs the built-in synthetic set (its heard/ dry mono sources; real SAM has none).
 defaults:
   - evaluator: demo
@@ -12,18 +16,20 @@ data:
   feature_parts: [mfcc, mfcc_delta, chroma_stft, onset, beats, rms, active]
   synth:
     sequences: 300
-  # Half the training windows are served with HELD EARS: re-rendered from the dry mono with the
-  # ground-truth head before a hold frame k and frame k's head from k on, and the SSL held from
-  # the same k: both inputs heard mode feeds for frames not generated yet. Mirroring applies on
-  # top (after holding). Precomputed once in prepare_data (train split, beside the feature cache).
-  ears_hold: 0.5
-  # k = 0: heard mode's first hop; 210: its steady-state hop (sample.hop 30, sample.context 210).
-  ears_hold_frames: [0, 60, 120, 180, 210]
-  # No SSL-only hold: a held-ear window already holds its SSL from its own k, and a held SSL
-  # over the ground-truth ears (which carry the turn) is an input heard mode never feeds. The
-  # other half of the windows keep the ground-truth ears and SSL, as the release trains.
+  # heard: every training window is served with HELD EARS from its first frame: re-rendered
+  # from the dry mono with the window's first head pose, and the SSL held from the same pose:
+  # a listener that has not turned yet, what heard mode feeds in its one hop (sample.hop
+  # below). Mirroring applies on top (after holding). Precomputed once in prepare_data (train
+  # split, beside the feature cache). Half the windows held from k in {0, 60, 120, 180, 210}
+  # turned on 0.19; every 30th frame with the 30-frame hop on 0.24 (docs/heard.md).
+  ears_hold: 1.0
+  ears_hold_frames: [0]
+  # No SSL-only hold: a held-ear window already holds its SSL.
   ssl_hold: 0.0
   ssl_hold_start: 0.0
+# heard: heard mode in one hop of the whole 240-frame window, from the initial pose.
+sample:
+  hop: 240
 model:
   latent_dim: 128
   num_layers: 2
@@ -40,8 +46,16 @@ model:
 diffusion:
   steps: 1000
   sample_steps: 4
+  # heard: the SSL dropped on a quarter of the windows, and classifier-free guidance 2.5 at
+  # sampling (its unconditional pass drops the audio and the SSL): 0.43 -> 0.67 turn-toward.
+  cond_drop: {audio: 0.1, ssl: 0.25, genre: 0.0}
+  guidance: 2.5
 loss:
   root_weight: 10.0
+  # heard: the FK joints' acceleration against the data's (mospa.training.losses), against the
+  # jitter guidance brings (joint acceleration 17x -> 7.9x the data's; 10000 lost the turn).
+  terms: [data, geo, foot, traj, rot, accel]
+  weights: {accel: 2000.0}
 optim:
   lr: 3.0e-3
   lr_min: 1.0e-4
