@@ -27,7 +27,8 @@
    ``--repeats``; the reference rows over ``--reference-repeats`` draws, default 30: they cost
    no sampling, and at 10 draws the Random row's interval was 3.91 +/- 1.81 on the seed-4242
    set, about as wide as the gap to a model's FID), with an evaluator trained once on this
-   set's train + val splits.
+   set's train + val splits; plus the Real motion (val split) row, and the model's samples in
+   heard mode when ``--ssl`` has it (``--eval-ssl``; gt otherwise).
 
 One table is printed (a row per model and sampler setting), the same as JSON in
 ``--out/learning.json``, and the time of every phase.
@@ -210,8 +211,10 @@ def score_run(model: str, ts: int, args, extra: list[str], cfg0, dm, test: dict,
             ecfg.eval.steps = st
             ecfg.eval.swap_test = False
             ecfg.eval.held_out_real = True  # real motion disjoint from the test set: the val split
+            ecfg.eval.ssl = args.eval_ssl or ("heard" if "heard" in modes else "gt")
             res = evaluate(module, dm, shared["evaluator"], ecfg, run_dir / f"eval-{st}", progress=False,
                            evaluator_dm=shared["edm"])
+            row["eval_ssl"] = str(ecfg.eval.ssl)
             row["eval"] = {r_["method"]: {m: v for m, v in r_["metrics"].items()
                                           if m in ("FID", "R@1", "R@3", "Diversity", "APD")}
                            for r_ in res["rows"]}
@@ -266,6 +269,9 @@ def main(argv=None) -> int:
     p.add_argument("--train-seeds", default="0,1,2",
                    help="comma-separated training seeds (run.seed): every row is trained once per seed and "
                         "reported as the mean with its 95%% t-interval over them (issue 24's counting: 3)")
+    p.add_argument("--eval-ssl", choices=SSL_MODES, default=None,
+                   help="the mode of the embedding metrics' samples (FID, R-precision, Diversity); default heard "
+                        "when --ssl has it, else gt")
     p.add_argument("--guidance", type=float, default=None,
                    help="classifier-free guidance scale at sampling, every mode (default: the run's "
                         "diffusion.guidance); with --reuse, one trained model scored at several scales")
@@ -475,7 +481,8 @@ def print_table(grouped: list[dict], args, phases: dict) -> None:
                     if method == "model" and mean["n"] >= 2:
                         return cell(mean, 3)
                     return f"{mean['mean']:.3f} ± {ci['mean']:.3f}"
-                name = f"{g['model']} ({g['sample_steps']} steps)" if method == "model" else method
+                name = (f"{g['model']} ({g['sample_steps']} steps, {g.get('eval_ssl', 'gt')} mode)"
+                        if method == "model" else method)
                 print(f"| {g['model']} | {name} | {emb('FID')} | {emb('R@1')} | {emb('R@3')} | {emb('Diversity')} |")
     print("\nInputs: " + "; ".join(f"{mode}: {hands(mode)}" for mode in SSL_MODES)
           + ("; ears only: " + hands("heard", True) if getattr(args, "ears_only", False) else "") + ".")
