@@ -436,6 +436,11 @@ def cell(x, nd: int = 2) -> str:
     return _fmt(x, nd)
 
 
+def _clips(x) -> str:
+    """A situation's clip count: the same in every seed's rows (one test set), so one number."""
+    return str(int(x["mean"])) if isinstance(x, dict) and "mean" in x else _fmt(x, 0)
+
+
 def print_table(grouped: list[dict], args, phases: dict) -> None:
     seeds = max((len(g["train_seeds"]) for g in grouped), default=0)
     print(f"\nLearning benchmark: synthetic seed {args.seed}, {args.sequences} sequences, "
@@ -464,7 +469,7 @@ def print_table(grouped: list[dict], args, phases: dict) -> None:
                 for label, m in labels.items():
                     pair = lambda k, nd=2: f"{cell(m.get(k), nd)} / {cell(m.get('gt_' + k), nd)}"  # noqa: E731
                     print(f"| {g['model']} | {g['ssl']} | {g['sample_steps']} | {axis}: {label} | "
-                          f"{cell(m.get('clips'), 0)} | {pair('turning_share')} | {pair('turn_toward')} | "
+                          f"{_clips(m.get('clips'))} | {pair('turning_share')} | {pair('turn_toward')} | "
                           f"{pair('speed', 3)} |")
     evals = [g for g in grouped if "eval" in g]
     if evals:

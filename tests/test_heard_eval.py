@@ -222,7 +222,7 @@ def test_learning_benchmark_groups_training_seeds(capsys):
     args = type("A", (), {"seed": 1, "sequences": 10, "minutes": None, "steps": 5})()
     lb.print_table(grouped, args, {})
     text = capsys.readouterr().out
-    assert "3 training seeds (mean ± 95% t-interval over them)" in text and "genre: dull" in text
+    assert "3 training seeds (mean ± 95% t-interval over them)" in text and "| genre: dull | 4 |" in text
     assert f"{fids.mean():.3f} ± {stats.t.ppf(0.975, 2) * np.std(fids, ddof=1) / np.sqrt(3):.3f}" in text
 
 

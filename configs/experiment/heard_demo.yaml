@@ -2,9 +2,9 @@
 # generated head). An experiment cannot pick another, so the demo recipe is repeated here
 # (keep the two in step); the changes, each marked "heard:", are the held ears, the one-hop
 # heard mode, the SSL dropout with guidance and the acceleration loss: the best recipe of
-# docs/heard.md's "Recipes tried" (heard mode, seed-4242 set, one run: turn-toward 0.76 of the
-# turning clips, swap mirror 0.62, APD / real 0.52; joint speed about the root 2.0x the data's,
-# acceleration 7.9x). It does not meet issue 24's targets yet.
+# docs/heard.md's "Recipes tried" (heard mode, seed-4242 set, 3 training seeds: turn-toward
+# 0.76, 0.67 and 0.24 of the turning clips, swap mirror 0.62, 0.57, 0.05, APD / real about 0.5;
+# joint acceleration about the root 5-8x the data's). It does not meet issue 24's targets yet.
 # Needs the built-in synthetic set (its heard/ dry mono sources; real SAM has none).
 defaults:
   - evaluator: demo
