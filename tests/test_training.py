@@ -48,7 +48,7 @@ def read_metrics(run_dir: Path) -> list[dict]:
 def test_loss_weights_follow_the_paper_schedule(sam):
     cfg = compose([*TINY, f"data.root={sam}", "loss=paper", "loss.root_weight=0"])
     m = MotionDiffusionModule(cfg, audio_dim=10)
-    assert m.loss_weights(0) == {"data": 1, "geo": 1, "foot": 1, "traj": 1, "rot": 1, "root": 0}
+    assert m.loss_weights(0) == {"data": 1, "geo": 1, "foot": 1, "traj": 1, "rot": 1, "root": 0, "accel": 0}
     # loss_weights takes Lightning's 0-based epoch; loss.schedule counts epochs from 1, as the
     # release's `if self.epoch >= 5000` (epoch = index + 1): the raise starts at index 4999.
     assert m.loss_weights(4998)["traj"] == 1 and m.loss_weights(4999)["traj"] == 3
