@@ -370,20 +370,15 @@ def ears_only_row(model: str, args, extra: list[str], dm, test: dict, sample_ste
 
 
 def seed_stats(values: list) -> dict:
-    """Mean and 95% t-interval (t_{0.975, n-1} std(ddof=1) / sqrt(n)) over the finite values of
-    one number across training seeds, with n and every value; ci is NaN below 2 values."""
-    from scipy import stats
+    """Mean and 95% t-interval (:func:`mospa.evaluation.metrics.stats.mean_ci`) over the finite
+    values of one number across training seeds, with n and every value; ci is NaN below 2
+    values."""
+    from mospa.evaluation.metrics.stats import mean_ci
 
     vals = [float(v) for v in values]
     fin = [v for v in vals if math.isfinite(v)]
-    n = len(fin)
-    mean = sum(fin) / n if n else math.nan
-    if n >= 2:
-        sd = math.sqrt(sum((v - mean) ** 2 for v in fin) / (n - 1))
-        ci = float(stats.t.ppf(0.975, n - 1)) * sd / math.sqrt(n)
-    else:
-        ci = math.nan
-    return {"mean": mean, "ci": ci, "n": n, "values": vals}
+    mean, ci = mean_ci(fin) if fin else (math.nan, math.nan)
+    return {"mean": mean, "ci": ci, "n": len(fin), "values": vals}
 
 
 def _merge(values: list):

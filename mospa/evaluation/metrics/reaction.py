@@ -204,19 +204,6 @@ def reaction_summary(
     return out
 
 
-__all__ = [
-    "TURN_DEG",
-    "body_motion_about_root",
-    "REACT_SPEED",
-    "yaw_change_deg",
-    "source_azimuth_deg",
-    "turns_toward",
-    "mirrored_turn",
-    "mean_joint_speed",
-    "reaction_latency_s",
-    "reaction_summary",
-]
-
 
 def reaction_by_situation(
     joints: Tensor,
@@ -254,3 +241,18 @@ def reaction_by_situation(
                 "speed": float(speed[sel].mean()), "gt_speed": float(gt_speed[sel].mean()),
             }
     return out
+
+
+__all__ = [
+    "TURN_DEG",
+    "body_motion_about_root",
+    "REACT_SPEED",
+    "yaw_change_deg",
+    "source_azimuth_deg",
+    "turns_toward",
+    "mirrored_turn",
+    "mean_joint_speed",
+    "reaction_latency_s",
+    "reaction_summary",
+    "reaction_by_situation",
+]
