@@ -57,6 +57,25 @@ def test_frames_must_divide_by_channel_heads_and_match_seq_len():
         m(**{**_inputs(), "ssl": torch.randn(3, T, 4)})
 
 
+@pytest.mark.parametrize("cls", ["edge", "popdg"])
+def test_shared_trunk_sizes_default_once_and_a_misspelt_one_is_refused(cls):
+    """EDGE and POPDG take the shared sizes as keywords with one set of defaults
+    (TRUNK_DEFAULTS); a misspelt size is a TypeError naming it, not a silently ignored key."""
+    from mospa.models.edge import TRUNK_DEFAULTS, EDGEDenoiser
+
+    kind = POPDGDenoiser if cls == "popdg" else EDGEDenoiser
+    own = TINY if cls == "popdg" else {k: v for k, v in TINY.items()
+                                       if k not in ("music_layers", "channel_heads", "space_heads", "joint_dim")}
+    m = kind(**{k: v for k, v in own.items() if k != "dropout"})
+    assert m.num_genres == TRUNK_DEFAULTS["num_genres"] == 3
+    assert m.dropout_p == TRUNK_DEFAULTS["dropout"] == 0.1
+    assert (m.use_ssl, m.use_genre) == (True, True)
+    assert (m.latent_dim, m.num_layers, m.seq_len) == (32, 2, T)
+    assert len(m.layers) == 2
+    with pytest.raises(TypeError, match=r"(EDGE|POPDG)Denoiser: unexpected argument\(s\) \['laten_dim'\]"):
+        kind(**own, laten_dim=64)
+
+
 def test_variance_is_clamped():
     m = _model().eval()
     with torch.no_grad():

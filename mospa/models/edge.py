@@ -71,7 +71,7 @@ breaks the relative property); SSL and genre tokens are mospa's addition.
 
 from __future__ import annotations
 
-from typing import Mapping
+from typing import Any, Mapping
 
 import torch
 import torch.nn.functional as F
@@ -307,21 +307,33 @@ def group_attention_mask(groups: Tensor, dropped: Tensor) -> Tensor:
 
 
 # ---------------------------------------------------------------------- the network
+# The sizes EDGE's and POPDG's denoisers share, with their defaults (EDGE's paper sizes, which
+# POPDG keeps); each network takes them as keywords beside its own.
+TRUNK_DEFAULTS: dict[str, Any] = dict(seq_len=240, latent_dim=512, ff_dim=1024, num_layers=8, num_heads=8,
+                                      dropout=0.1, use_ssl=True, use_genre=True, num_genres=3)
+
+
 class NullTokenDenoiser(ConditionedDenoiser):
     """What EDGE and POPDG share around their different cores: the checks of their common
     sizes, the SSL and genre embedders with their learned null tokens, the pooled vector (with
     its null, for a dropped audio), the memory norm and the motion input projection."""
 
-    def _setup_common(self, motion_dim: int, audio_dim: int, seq_len: int, latent_dim: int, ff_dim: int,
-                      num_layers: int, num_heads: int, dropout: float, use_ssl: bool, use_genre: bool,
-                      num_genres: int, **more_sizes: int) -> None:
-        """Check the shared sizes (and `more_sizes`, the network's own, all positive integers),
-        keep them, and build the timestep path and the audio projection (the first modules of
-        both networks)."""
+    def _setup_common(self, motion_dim: int, audio_dim: int, trunk: Mapping[str, Any], **more_sizes: int) -> None:
+        """Check the shared sizes (`trunk`: any of TRUNK_DEFAULTS' keys, the rest from it; and
+        `more_sizes`, the network's own, all positive integers), keep them as attributes, and
+        build the timestep path and the audio projection (the first modules of both networks)."""
         owner = self.error_owner
-        _positive_ints(owner, motion_dim=motion_dim, audio_dim=audio_dim, seq_len=seq_len,
-                       latent_dim=latent_dim, ff_dim=ff_dim, num_layers=num_layers,
-                       num_heads=num_heads, num_genres=num_genres, **more_sizes)
+        unknown = sorted(set(trunk) - set(TRUNK_DEFAULTS))
+        if unknown:
+            raise TypeError(
+                f"{owner}: unexpected argument(s) {unknown}; besides its own, it takes "
+                f"motion_dim, audio_dim and {sorted(TRUNK_DEFAULTS)}"
+            )
+        sizes = {**TRUNK_DEFAULTS, **trunk}
+        _positive_ints(owner, motion_dim=motion_dim, audio_dim=audio_dim, **more_sizes,
+                       **{k: sizes[k] for k in ("seq_len", "latent_dim", "ff_dim", "num_layers", "num_heads",
+                                                "num_genres")})
+        latent_dim, num_heads, dropout = sizes["latent_dim"], sizes["num_heads"], sizes["dropout"]
         if latent_dim % num_heads or (latent_dim // num_heads) % 2:
             raise ValueError(
                 f"{owner}: latent_dim ({latent_dim}) must be divisible by num_heads ({num_heads}) "
@@ -331,11 +343,11 @@ class NullTokenDenoiser(ConditionedDenoiser):
             raise ValueError(f"{owner}: dropout must be in [0, 1), got {dropout}")
         self.motion_dim = motion_dim
         self.audio_dim = audio_dim
-        self.seq_len = seq_len
-        self.latent_dim = latent_dim
-        self.use_ssl = bool(use_ssl)
-        self.use_genre = bool(use_genre)
-        self.num_genres = num_genres
+        for name in ("seq_len", "latent_dim", "ff_dim", "num_layers", "num_heads", "num_genres"):
+            setattr(self, name, int(sizes[name]))
+        self.dropout_p = float(dropout)
+        self.use_ssl = bool(sizes["use_ssl"])
+        self.use_genre = bool(sizes["use_genre"])
         self.time = TimestepPath(latent_dim)
         self.audio_proj = nn.Linear(audio_dim, latent_dim)
 
@@ -386,34 +398,28 @@ class EDGEDenoiser(NullTokenDenoiser):
         self,
         motion_dim: int,
         audio_dim: int,
-        seq_len: int = 240,
-        latent_dim: int = 512,
-        ff_dim: int = 1024,
-        num_layers: int = 8,
-        num_heads: int = 8,
-        dropout: float = 0.1,
+        *,
         cond_layers: int = 2,
-        use_ssl: bool = True,
-        use_genre: bool = True,
-        num_genres: int = 3,
         rotary_theta: float = 10000.0,
         out_dim: int | None = None,
         extra_memory_tokens: int = 0,
+        **trunk: Any,
     ) -> None:
+        """trunk: the sizes EDGE and POPDG share (seq_len, latent_dim, ff_dim, num_layers,
+        num_heads, dropout, use_ssl, use_genre, num_genres), defaults TRUNK_DEFAULTS."""
         super().__init__()
         owner = self.error_owner
-        self._setup_common(motion_dim, audio_dim, seq_len, latent_dim, ff_dim, num_layers, num_heads, dropout,
-                           use_ssl, use_genre, num_genres, **({} if out_dim is None else {"out_dim": out_dim}))
+        self._setup_common(motion_dim, audio_dim, trunk, **({} if out_dim is None else {"out_dim": out_dim}))
         _non_negative_ints(owner, cond_layers=cond_layers, extra_memory_tokens=extra_memory_tokens)
         if not rotary_theta > 0:
             raise ValueError(f"{owner}: rotary_theta must be > 0, got {rotary_theta}")
-        self.num_layers = num_layers
-        self.num_heads = num_heads
         self.rotary_theta = float(rotary_theta)
         self.out_dim = motion_dim if out_dim is None else out_dim
         self.extra_memory_tokens = extra_memory_tokens
+        seq_len, num_layers, num_heads, ff_dim, dropout = (
+            self.seq_len, self.num_layers, self.num_heads, self.ff_dim, self.dropout_p)
 
-        d = latent_dim
+        d = self.latent_dim
         self._add_ssl_genre(d)
         self.cond_encoder = nn.ModuleList(
             EncoderLayer(d, num_heads, ff_dim, dropout, self.rotary_theta) for _ in range(cond_layers)
@@ -515,6 +521,7 @@ class EDGEDenoiser(NullTokenDenoiser):
 
 __all__ = [
     "ROTARY_THETA",
+    "TRUNK_DEFAULTS",
     "EDGEDenoiser",
     "EDGEDecoderLayer",
     "EncoderLayer",

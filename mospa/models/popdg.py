@@ -73,6 +73,7 @@ mixes the conditions before the replacement here, so no encoder mask is needed.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import torch
 from torch import Tensor, nn
@@ -218,27 +219,23 @@ class POPDGDenoiser(NullTokenDenoiser):
         self,
         motion_dim: int,
         audio_dim: int,
-        seq_len: int = 240,
-        latent_dim: int = 512,
-        ff_dim: int = 1024,
-        num_layers: int = 8,
-        num_heads: int = 8,
-        dropout: float = 0.1,
+        *,
         music_layers: int = 2,
         channel_heads: int = 5,
         space_heads: int = 4,
         joint_dim: int = 32,
-        use_ssl: bool = True,
-        use_genre: bool = True,
-        num_genres: int = 3,
         learned_variance: bool = True,
+        **trunk: Any,
     ) -> None:
+        """trunk: the sizes EDGE and POPDG share (seq_len, latent_dim, ff_dim, num_layers,
+        num_heads, dropout, use_ssl, use_genre, num_genres), defaults TRUNK_DEFAULTS."""
         super().__init__()
         owner = self.error_owner
-        self._setup_common(motion_dim, audio_dim, seq_len, latent_dim, ff_dim, num_layers, num_heads, dropout,
-                           use_ssl, use_genre, num_genres,
+        self._setup_common(motion_dim, audio_dim, trunk,
                            channel_heads=channel_heads, space_heads=space_heads, joint_dim=joint_dim)
         _non_negative_ints(owner, music_layers=music_layers)
+        seq_len, num_layers, num_heads, ff_dim, dropout = (
+            self.seq_len, self.num_layers, self.num_heads, self.ff_dim, self.dropout_p)
         if seq_len % channel_heads:
             raise ValueError(
                 f"{owner}: seq_len ({seq_len}) must be divisible by channel_heads ({channel_heads}): "
@@ -249,7 +246,7 @@ class POPDGDenoiser(NullTokenDenoiser):
         self.learned_variance = bool(learned_variance)
         self.rotary_theta = ROTARY_THETA
 
-        d = latent_dim
+        d = self.latent_dim
         self.music_encoder = nn.ModuleList(
             MusicEncoderLayer(d, seq_len, num_heads, channel_heads, ff_dim, dropout, ROTARY_THETA)
             for _ in range(music_layers)
