@@ -213,6 +213,35 @@ def test_mask_genre_keeps_the_token_and_gives_every_clip_genre_0(sam):
         MotionDiffusionModule(compose([*TINY, "model=edge", "model.mask_genre=true"]), audio_dim=4)
 
 
+def test_smooth_frames_is_scipys_gaussian_filter_and_every_sample_gets_it(sam):
+    """diffusion.smooth_frames: scipy.ndimage.gaussian_filter1d (mode nearest) over frames, applied
+    to what generate returns (the same start noise, then the filter); a negative width is refused."""
+    from scipy.ndimage import gaussian_filter1d
+
+    from mospa.config import ConfigError
+    from mospa.config.validate import check_config
+    from mospa.diffusion.samplers import smooth_frames
+
+    x = torch.randn(2, 50, 7, generator=torch.Generator().manual_seed(3), dtype=torch.float64)
+    for sigma in (0.7, 2.0, 9.0):
+        ref = gaussian_filter1d(x.numpy(), sigma, axis=1, mode="nearest", truncate=4.0)
+        assert np.allclose(smooth_frames(x, sigma).numpy(), ref, atol=1e-12), sigma
+    assert smooth_frames(x, 0.0) is x
+    jitter = torch.randn(1, 240, 3, generator=torch.Generator().manual_seed(4))
+    acc = lambda m: (m[:, 2:] - 2 * m[:, 1:-1] + m[:, :-2]).abs().mean()  # noqa: E731
+    assert acc(smooth_frames(jitter, 2.0)) < 0.05 * acc(jitter)
+    base = [*TINY, f"data.root={sam}", "optim.use_ema=false"]
+    plain = MotionDiffusionModule(compose(base), audio_dim=4).eval()
+    smooth = MotionDiffusionModule(compose([*base, "diffusion.smooth_frames=2.0"]), audio_dim=4).eval()
+    smooth.load_state_dict(plain.state_dict())
+    a = plain.generate(_batch(), generator=torch.Generator().manual_seed(5), steps=2)
+    b = smooth.generate(_batch(), generator=torch.Generator().manual_seed(5), steps=2)
+    assert not torch.allclose(a, b)
+    assert torch.allclose(b, smooth_frames(a, 2.0), atol=1e-5)
+    with pytest.raises(ConfigError, match="diffusion.smooth_frames"):
+        check_config(compose(["diffusion.smooth_frames=-1"]))
+
+
 def test_guidance_drops_only_what_training_dropped(sam):
     # the release drops audio only (p = 0.1): the unconditional pass drops audio, not SSL or genre
     m = MotionDiffusionModule(compose([*TINY, f"data.root={sam}", "optim.use_ema=false"]), audio_dim=4)

@@ -22,7 +22,7 @@ from torch import Tensor
 
 from mospa.baselines.base import BaselineModule
 from mospa.baselines.representation import EDGE_TERMS, MinMaxNormalizer, Representation, edge_losses
-from mospa.diffusion.samplers import sample
+from mospa.diffusion.samplers import sample, smooth_frames
 from mospa.models.edge import EDGEDenoiser
 from mospa.models.popdg import POPDGDenoiser
 
@@ -96,7 +96,7 @@ class EDGEModule(NormalizedLayoutMixin, BaselineModule):
             generator=generator, noise=noise, step_callback=step_callback, x0_callback=x0_callback,
             device=audio.device, **self.sample_kwargs(steps, guidance, sampler),
         )
-        return self.from_model_space(x)
+        return smooth_frames(self.from_model_space(x), float(self.cfg.diffusion.get("smooth_frames", 0.0) or 0.0))
 
 
 class POPDGModule(EDGEModule):

@@ -69,7 +69,7 @@ from torch import Tensor, nn
 from mospa.body.joints import MIRROR, NUM_JOINTS
 from mospa.data.motion import POS
 from mospa.diffusion.gaussian import randn_like_with
-from mospa.diffusion.samplers import Inpaint, sample
+from mospa.diffusion.samplers import Inpaint, sample, smooth_frames
 from mospa.diffusion.schedule import clip_generators
 from mospa.models.edge import EDGEDenoiser
 from mospa.training.optim import build_optimizer
@@ -534,7 +534,7 @@ class LODGEModule(NormalizedLayoutMixin, BaselineModule):
         fn = self.cond_model_fn(self.sampling_nets()["local"], extra_memory=style)
         x = sample(self.diffusion, fn, (b, n, self.rep.dim), cond=self.cond_of(cond_batch), generator=generator,
                    noise=noise, step_callback=cb, device=audio.device, **self.sample_kwargs(steps, guidance, sampler))
-        return self.from_model_space(x)
+        return smooth_frames(self.from_model_space(x), float(self.cfg.diffusion.get("smooth_frames", 0.0) or 0.0))
 
 
 class _Constant:

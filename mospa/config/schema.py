@@ -275,6 +275,9 @@ class DiffusionConfig:
     guidance: float = 1.0
     # Clamp predicted x0 to [-clip, clip] while sampling; null = no clipping (the release).
     clip: Optional[float] = None
+    # A Gaussian low-pass over the frames of every sampled motion, sigma in frames (0 = off, the
+    # release): mospa.diffusion.samplers.smooth_frames, a recipe option against the limbs' jitter.
+    smooth_frames: float = 0.0
     # Per-condition dropout probability in training (the release drops audio only, p = 0.1).
     cond_drop: Dict[str, float] = field(default_factory=lambda: {"audio": 0.1, "ssl": 0.0, "genre": 0.0})
     # Drop all conditions of a sample together (one draw at cond_drop.audio's probability):

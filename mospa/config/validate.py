@@ -204,6 +204,8 @@ def check_config(cfg: DictConfig | dict) -> None:
                 f"must be 1..diffusion.steps={steps} (sampling respaces the trained steps)")
     _number(cfg, "diffusion.ddim_eta", 0.0)
     _number(cfg, "diffusion.guidance", 0.0, what="must be a finite number >= 0 (1.0 = no guidance)")
+    _number(cfg, "diffusion.smooth_frames", 0.0,
+            what="must be a finite number >= 0 (a Gaussian sigma in frames; 0 = off)")
     _number(cfg, "diffusion.clip", 0.0, above=True, optional=True)
     _values(cfg, "diffusion.cond_drop", lambda k, v: _prob(cfg, k))
 

@@ -20,7 +20,7 @@ from torch import Tensor, nn
 from mospa.body.skeleton import Skeleton
 from mospa.data.motion import ROOT_POS, VEL, positions_from_vector
 from mospa.diffusion import GaussianDiffusion
-from mospa.diffusion.samplers import group_dropout_masks, guidance_conditions
+from mospa.diffusion.samplers import group_dropout_masks, guidance_conditions, smooth_frames
 from mospa.diffusion.schedule import draw_t_noise
 from mospa.evaluation.evaluator import load_evaluator
 from mospa.evaluation.metrics import FrechetDistance, RPrecision
@@ -362,7 +362,7 @@ class MotionDiffusionModule(L.LightningModule):
             x0_callback=x0_callback,
             device=audio.device,
         )
-        return self.from_model_space(x)
+        return smooth_frames(self.from_model_space(x), float(d.get("smooth_frames", 0.0) or 0.0))
 
     def from_model_space(self, x: Tensor) -> Tensor:
         """The sampling space -> 300-d motion in metres (the inverse of :meth:`to_model_space`)."""
