@@ -3,9 +3,13 @@
 1. generate a small synthetic SAM-like set (skipped if it is already there);
 2. extract and cache the audio features, then validate the folder (``mospa data check``);
 3. write a preview image per genre: skeleton frames of one clip with its source marked;
-4. train the demo-size model (``experiment=demo``);
+4. train the demo-size model (``experiment=heard_demo``: the demo recipe trained for heard mode,
+   the best heard-mode recipe so far, docs/heard.md);
 5. sample a few test clips with the trained model (SAM-style npz plus a preview each);
-6. train a small evaluator (cached per dataset) and print the evaluation table;
+6. train a small evaluator (cached per dataset) and print the evaluation table, scored in heard
+   mode (the clip's mono source heard through the generated head: nothing of the answer), its
+   headline first; then the reaction with the ground truth's ears and SSL track (they carry
+   the turn) and with the source placed in the world;
 7. render videos of two sample clips (generated next to the ground truth, with the sound source
    and the clip's audio) and write ``report.html``, one self-contained page of it all
    (``mospa report``).
@@ -27,7 +31,7 @@ from mospa.config.schema import GENRES
 from mospa.data.datamodule import SAMDataModule, build_skeleton, ensure_synthetic
 from mospa.data.layout import check_command, index_dataset, load_motion, read_audio_labels
 from mospa.data.motion import vector_to_sam
-from mospa.evaluation.behaviour import reaction_eval, reaction_lines_from_eval
+from mospa.evaluation.behaviour import headline_from_eval, reaction_eval
 from mospa.evaluation.protocol import _table_markdown, ensure_evaluator, evaluate
 from mospa.generation.sample import load_checkpoint, write_motion_npz
 from mospa.generation.world import Hops
@@ -39,7 +43,7 @@ from mospa.models.conditions import BATCH_KEYS
 from mospa.training.run import train
 from mospa.utils.io import write_text_atomic
 
-DEMO_OVERRIDES = ["experiment=demo"]
+DEMO_OVERRIDES = ["experiment=heard_demo"]
 
 
 def demo_config(out: Path, overrides: list[str]):
@@ -166,7 +170,7 @@ def demo_command(out: str | Path, overrides: list[str] | None = None) -> int:
     for p in previews:
         print(f"   {p}")
 
-    t = _step(4, "train the demo model (experiment=demo)")
+    t = _step(4, f"train the demo model ({DEMO_OVERRIDES[0]}: the best heard-mode recipe so far, docs/heard.md)")
     run_dir = train(cfg, datamodule=dm)
     print(f"   {time.perf_counter() - t:.1f} s; run folder {run_dir}")
 
@@ -178,7 +182,7 @@ def demo_command(out: str | Path, overrides: list[str] | None = None) -> int:
         print(f"   {p}")
     print(f"   {time.perf_counter() - t:.1f} s")
 
-    t = _step(6, "evaluator (experiment=demo: evaluator=demo) and evaluation table")
+    t = _step(6, f"evaluator (evaluator=demo) and evaluation table, in {cfg.eval.ssl} mode")
 
     evaluator, edm = ensure_evaluator(cfg, dm)
     ckpt = run_dir / "checkpoints" / "last.ckpt"
@@ -187,11 +191,9 @@ def demo_command(out: str | Path, overrides: list[str] | None = None) -> int:
                       checkpoint={"path": str(ckpt), "reason": "last (the demo scores its last checkpoint)"})
     print(_table_markdown(result))
 
-    reaction = reaction_lines_from_eval(result)
-    for line in reaction:
-        print(f"   {line}")
+    reaction = [headline_from_eval(result), *gt_reaction_lines(module, dm)]
     world = world_reaction_lines(module, dm)
-    for line in world:
+    for line in reaction + world:
         print(f"   {line}")
     print(f"   {time.perf_counter() - t:.1f} s")
 
@@ -218,17 +220,29 @@ def demo_command(out: str | Path, overrides: list[str] | None = None) -> int:
     return 0
 
 
+def _reaction_line(label: str, r: dict) -> str:
+    f = lambda v: "-" if v != v else f"{v:.2f}"  # noqa: E731
+    return (f"{label}: turn toward {f(r['turn_toward'])} (ground truth {f(r['gt_turn_toward'])}), turns the way the "
+            f"ground truth turns {f(r['turn_agreement'])}, yaw ratio {f(r['yaw_ratio'])}, "
+            f"swap mirror {f(r['swap_mirror'])}")
+
+
+def gt_reaction_lines(module, dm) -> list[str]:
+    """The reaction with the clip's ground-truth ears and local SSL track (the paper's protocol;
+    both carry the ground-truth turn, so a model can read the answer off them)."""
+    r = reaction_eval(module, dm, ssl="gt", seed=int(module.cfg.eval.seed))
+    return [_reaction_line("with the ground truth's ears and SSL track (gt mode: they carry the turn)", r)]
+
+
 def world_reaction_lines(module, dm) -> list[str]:
     """The reaction with each test clip's source placed in the world and the loop closed by the
     model (`mospa.generation.world`: no ground-truth track given; the mirror gets the mirrored source)."""
 
     hops = Hops.from_cfg(module.cfg)
     r = reaction_eval(module, dm, ssl="world", hops=hops, seed=int(module.cfg.eval.seed))
-    f = lambda v: "-" if v != v else f"{v:.2f}"  # noqa: E731
     return [
-        f"with the source placed in the world (the model closes the loop, hops of {hops.resolved(module.seq_len)[0]} "
-        f"frames): turn toward {f(r['turn_toward'])} (ground truth {f(r['gt_turn_toward'])}), turns the way the "
-        f"ground truth turns {f(r['turn_agreement'])}, yaw ratio {f(r['yaw_ratio'])}, swap mirror {f(r['swap_mirror'])}",
-        "  (a model trained on the full ground-truth track copies the turn off it and turns little here; "
-        "data.ssl_hold=1 data.ssl_hold_start=0.5 trains for the closed loop: docs/world.md)",
+        _reaction_line(f"with the source placed in the world (the model closes the loop, hops of "
+                       f"{hops.resolved(module.seq_len)[0]} frames; the ground truth's ears)", r),
+        "  (world mode hands the ground truth's ears, rendered from its moving head; heard mode, the first "
+        "line, hands nothing of the answer: docs/heard.md, docs/world.md)",
     ]

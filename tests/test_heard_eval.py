@@ -297,3 +297,28 @@ def test_heard_reaction_eval_is_deterministic_and_is_reaction_eval_in_heard_mode
     assert all(a[k] == c[k] or (math.isnan(a[k]) and math.isnan(c[k])) for k in numeric)
     with pytest.raises(ValueError, match="ssl must be one of gt, world, heard"):
         reaction_eval(module, dm, steps=2, ssl="local")
+
+
+def test_headline_reads_the_mode_the_model_row_and_the_reference_rows():
+    """The demo's first line: numbers from an evaluate() result of known values, the body
+    columns as model / Real motion ratios, '-' for a missing number."""
+    from mospa.evaluation.behaviour import headline_from_eval
+
+    def m(**kv):
+        return {k: {"mean": v, "ci": 0.1, "n": 3} for k, v in kv.items()}
+
+    result = {"ssl_mode": "heard", "rows": [
+        {"method": "Real motion", "metrics": m(turn_toward=0.95, turning_share=0.7, FID=1.2, joint_speed=0.05,
+                                               joint_accel=0.5)},
+        {"method": "Random training motion", "metrics": m(FID=4.8)},
+        {"method": "model", "metrics": m(turn_toward=0.76, swap_mirror=0.62, turning_share=0.6, FID=2.4,
+                                         joint_speed=0.1, joint_accel=1.5)},
+    ]}
+    line = headline_from_eval(result)
+    assert line == ("heard mode: turn toward 0.76 (ground truth 0.95), swap mirror 0.62, turning share 0.60 "
+                    "(ground truth 0.70), FID 2.40 (Random training motion 4.80), joint speed 2.00x and "
+                    "acceleration 3.00x the data's (about the root)")
+    del result["rows"][2]["metrics"]["swap_mirror"]
+    result["rows"][2]["metrics"]["FID"]["mean"] = math.nan
+    line = headline_from_eval({**result, "ssl_mode": "gt"})
+    assert line.startswith("gt mode: ") and "swap mirror -," in line and "FID - (Random" in line

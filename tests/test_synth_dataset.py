@@ -149,6 +149,13 @@ def test_demo_end_to_end_small(tmp_path, capsys):
     assert samples and np.load(samples[0])["motion"].shape == (240, 300)
     assert (out / "config.yaml").is_file()
     assert "| model |" in text and (out / "eval" / "eval.json").is_file()
-    # the reaction, with the ground-truth track and with the source placed in the world
-    assert "turn toward the source:" in text and "turns the way the ground truth turns:" in text
-    assert "with the source placed in the world (the model closes the loop, hops of 30 frames): turn toward" in text
+    # the reaction: heard mode first (scored by the evaluation), then with the ground truth's
+    # ears and track, then with the source placed in the world (the heard recipe's one hop)
+    table = text.index("| model |")
+    heard = text.index("heard mode: turn toward", table)
+    gt = text.index("with the ground truth's ears and SSL track (gt mode: they carry the turn): turn toward", heard)
+    world = text.index("with the source placed in the world (the model closes the loop, hops of 240 frames; "
+                       "the ground truth's ears): turn toward", gt)
+    assert table < heard < gt < world
+    assert "FID " in text[heard:gt] and "the data's (about the root)" in text[heard:gt]
+    assert json.loads((out / "eval" / "eval.json").read_text())["ssl_mode"] == "heard"

@@ -71,3 +71,6 @@ train:
 eval:
   repeats: 3
   batch_size: 16
+  # heard: scored in heard mode by default (mospa eval, mospa demo): the mode that hands the
+  # model nothing of the ground truth's motion (eval.ssl=gt for the paper's protocol).
+  ssl: heard

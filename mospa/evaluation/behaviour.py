@@ -258,6 +258,34 @@ def reaction_lines_from_eval(result: dict[str, Any]) -> list[str]:
     return lines
 
 
-__all__ = ["SSL_HANDS", "active_frames", "fk_joints", "generate_batched", "heard_generate_batched", "heard_inputs",
-           "heard_reaction_eval", "reaction_eval", "reaction_lines_from_eval", "stack_split", "stack_test",
+def headline_from_eval(result: dict[str, Any]) -> str:
+    """One line of an `evaluate` result: the mode it was scored in, then the model row's
+    turn-toward, swap mirror and turning share (the Real motion row's beside them), FID against
+    the Random training motion row's, and the body columns (joint speed and acceleration about
+    the root, model / Real motion). Means over repeats; '-' where a number is missing."""
+    rows = {r["method"]: r["metrics"] for r in result.get("rows", [])}
+    model, real, rnd = rows.get("model", {}), rows.get("Real motion", {}), rows.get("Random training motion", {})
+
+    def mean(row, key):
+        v = row.get(key, {}).get("mean")
+        return None if v is None or v != v else float(v)
+
+    def f(v, unit=""):
+        return "-" if v is None else f"{v:.2f}{unit}"
+
+    def ratio(key):
+        m, r = mean(model, key), mean(real, key)
+        return None if m is None or not r else m / r
+
+    mode = str(result.get("ssl_mode", "gt"))
+    return (f"{mode} mode: turn toward {f(mean(model, 'turn_toward'))} (ground truth {f(mean(real, 'turn_toward'))}), "
+            f"swap mirror {f(mean(model, 'swap_mirror'))}, turning share {f(mean(model, 'turning_share'))} "
+            f"(ground truth {f(mean(real, 'turning_share'))}), FID {f(mean(model, 'FID'))} "
+            f"(Random training motion {f(mean(rnd, 'FID'))}), joint speed {f(ratio('joint_speed'), 'x')} and "
+            f"acceleration {f(ratio('joint_accel'), 'x')} the data's (about the root)")
+
+
+__all__ = ["SSL_HANDS", "active_frames", "fk_joints", "generate_batched", "headline_from_eval",
+           "heard_generate_batched", "heard_inputs", "heard_reaction_eval", "reaction_eval",
+           "reaction_lines_from_eval", "stack_split", "stack_test",
            "window_starts"]
