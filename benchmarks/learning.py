@@ -45,7 +45,7 @@ from pathlib import Path
 
 import torch
 import yaml
-from omegaconf import OmegaConf
+from omegaconf import OmegaConf, open_dict
 
 _MISSING = object()
 
@@ -159,6 +159,19 @@ def spatial_extra(module, dm, motion: torch.Tensor, test: dict, situations: dict
     return out
 
 
+def apply_at_sampling(run_cfg, today_cfg, items: list[str]) -> None:
+    """--at-sampling KEY=VALUE (YAML value) into the loaded run's config: a key the run's config
+    has, or one today's schema has gained since the run was trained (an old run scored with a new
+    sampling option); any other key is refused, naming it."""
+    for item in items:
+        key, sep, value = item.partition("=")
+        known = sep and any(OmegaConf.select(c, key, default=_MISSING) is not _MISSING for c in (run_cfg, today_cfg))
+        if not known:
+            raise SystemExit(f"--at-sampling {item!r}: give KEY=VALUE with a key the run's config (or today's) has")
+        with open_dict(run_cfg):
+            OmegaConf.update(run_cfg, key, yaml.safe_load(value), merge=False, force_add=True)
+
+
 def score_run(model: str, ts: int, args, extra: list[str], cfg0, dm, test: dict, sample_steps: list[int],
               modes: list[str], phases: dict, shared: dict) -> list[dict]:
     """Train (or with --reuse load) one model at training seed ``ts`` and score it: its rows.
@@ -183,11 +196,7 @@ def score_run(model: str, ts: int, args, extra: list[str], cfg0, dm, test: dict,
         module.guidance_keys(args.guidance)  # refuses a scale the run was not trained for, now
     if args.hop is not None:
         module.cfg.sample.hop = int(args.hop)
-    for item in args.at_sampling:
-        key, sep, value = item.partition("=")
-        if not sep or OmegaConf.select(module.cfg, key, default=_MISSING) is _MISSING:
-            raise SystemExit(f"--at-sampling {item!r}: give KEY=VALUE with a key the run's config has")
-        OmegaConf.update(module.cfg, key, yaml.safe_load(value), merge=False)
+    apply_at_sampling(module.cfg, cfg0, args.at_sampling)
     for k, st in enumerate(sample_steps):
         if st > int(module.cfg.diffusion.steps):
             continue

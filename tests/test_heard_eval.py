@@ -322,3 +322,20 @@ def test_headline_reads_the_mode_the_model_row_and_the_reference_rows():
     result["rows"][2]["metrics"]["FID"]["mean"] = math.nan
     line = headline_from_eval({**result, "ssl_mode": "gt"})
     assert line.startswith("gt mode: ") and "swap mirror -," in line and "FID - (Random" in line
+
+
+def test_learning_benchmark_at_sampling_sets_old_and_new_keys_and_refuses_unknown_ones():
+    """--at-sampling on a loaded run: a key of the run's config, or one today's schema gained
+    after the run was trained (diffusion.smooth_frames on an old run); a typo is refused."""
+    lb = _learning()
+    today = compose(["experiment=heard_demo"])
+    old = OmegaConf.to_container(today)
+    del old["diffusion"]["smooth_frames"]  # a run trained before the key existed
+    run = OmegaConf.create(old)
+    OmegaConf.set_struct(run, True)
+    lb.apply_at_sampling(run, today, ["diffusion.sampler=ddim", "diffusion.smooth_frames=2", "sample.hop=120"])
+    assert (run.diffusion.sampler, run.diffusion.smooth_frames, run.sample.hop) == ("ddim", 2, 120)
+    with pytest.raises(SystemExit, match="diffusion.smoth_frames"):
+        lb.apply_at_sampling(run, today, ["diffusion.smoth_frames=2"])
+    with pytest.raises(SystemExit, match="KEY=VALUE"):
+        lb.apply_at_sampling(run, today, ["diffusion.sampler"])
