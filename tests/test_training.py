@@ -226,7 +226,7 @@ def test_smooth_frames_is_scipys_gaussian_filter_and_every_sample_gets_it(sam):
     for sigma in (0.7, 2.0, 9.0):
         ref = gaussian_filter1d(x.numpy(), sigma, axis=1, mode="nearest", truncate=4.0)
         assert np.allclose(smooth_frames(x, sigma).numpy(), ref, atol=1e-12), sigma
-    assert smooth_frames(x, 0.0) is x
+    assert smooth_frames(x, 0.0) is x and smooth_frames(x, None) is x
     jitter = torch.randn(1, 240, 3, generator=torch.Generator().manual_seed(4))
     acc = lambda m: (m[:, 2:] - 2 * m[:, 1:-1] + m[:, :-2]).abs().mean()  # noqa: E731
     assert acc(smooth_frames(jitter, 2.0)) < 0.05 * acc(jitter)

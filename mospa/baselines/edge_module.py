@@ -96,7 +96,7 @@ class EDGEModule(NormalizedLayoutMixin, BaselineModule):
             generator=generator, noise=noise, step_callback=step_callback, x0_callback=x0_callback,
             device=audio.device, **self.sample_kwargs(steps, guidance, sampler),
         )
-        return smooth_frames(self.from_model_space(x), float(self.cfg.diffusion.get("smooth_frames", 0.0) or 0.0))
+        return smooth_frames(self.from_model_space(x), self.cfg.diffusion.get("smooth_frames"))
 
 
 class POPDGModule(EDGEModule):

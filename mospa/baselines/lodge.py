@@ -534,7 +534,7 @@ class LODGEModule(NormalizedLayoutMixin, BaselineModule):
         fn = self.cond_model_fn(self.sampling_nets()["local"], extra_memory=style)
         x = sample(self.diffusion, fn, (b, n, self.rep.dim), cond=self.cond_of(cond_batch), generator=generator,
                    noise=noise, step_callback=cb, device=audio.device, **self.sample_kwargs(steps, guidance, sampler))
-        return smooth_frames(self.from_model_space(x), float(self.cfg.diffusion.get("smooth_frames", 0.0) or 0.0))
+        return smooth_frames(self.from_model_space(x), self.cfg.diffusion.get("smooth_frames"))
 
 
 class _Constant:

@@ -318,13 +318,13 @@ def _ddim_step(
     return out.to(x.dtype)
 
 
-def smooth_frames(x: Tensor, sigma: float, truncate: float = 4.0) -> Tensor:
+def smooth_frames(x: Tensor, sigma: float | None, truncate: float = 4.0) -> Tensor:
     """A Gaussian low-pass over frames: x (B, T, D) filtered along T with a kernel of standard
     deviation ``sigma`` frames, radius int(truncate * sigma + 0.5), the ends held (each clip's
-    first and last frame repeated: scipy.ndimage.gaussian_filter1d's mode="nearest"). sigma 0:
-    x itself. ``diffusion.smooth_frames`` applies it to every sampled motion (a recipe option
+    first and last frame repeated: scipy.ndimage.gaussian_filter1d's mode="nearest"). sigma 0
+    or None (a config from before the key): x itself. ``diffusion.smooth_frames`` applies it to every sampled motion (a recipe option
     against high-frequency jitter, issue 24; off by default)."""
-    sigma = float(sigma)
+    sigma = float(sigma or 0.0)
     if sigma < 0:
         raise ValueError(f"diffusion.smooth_frames must be >= 0 (a kernel width in frames), got {sigma}")
     if sigma == 0 or x.shape[1] < 2:

@@ -362,7 +362,7 @@ class MotionDiffusionModule(L.LightningModule):
             x0_callback=x0_callback,
             device=audio.device,
         )
-        return smooth_frames(self.from_model_space(x), float(d.get("smooth_frames", 0.0) or 0.0))
+        return smooth_frames(self.from_model_space(x), d.get("smooth_frames"))
 
     def from_model_space(self, x: Tensor) -> Tensor:
         """The sampling space -> 300-d motion in metres (the inverse of :meth:`to_model_space`)."""
