@@ -1,7 +1,7 @@
 """Learning benchmark: does a model trained here turn toward the sound on clips it never saw?
 
     python benchmarks/learning.py [--seed 4242] [--sequences 300] [--steps 495 | --minutes M]
-        [--models mospa,edge] [--sample-steps 4,50] [--ssl gt,world,heard] [--ears-only] [--repeats 3]
+        [--models mospa,edge] [--sample-steps 4,50] [--ssl gt,world,heard] [--ears-only] [--kemar] [--repeats 3]
         [--reference-repeats 30] [--out DIR] [key=value ...]
 
 1. **data**: a synthetic set made with ``--seed`` (default 4242, a seed no test uses) of
@@ -22,6 +22,11 @@
    dropped (``diffusion.cond_drop.ssl=1``, and at sampling the SSL replaced by the model's null
    condition in every pass, :func:`ssl_always_dropped`), scored in heard mode: do the ears alone
    localise?
+3c. **a measured head** (``--kemar``): at the first setting, heard mode through the MIT KEMAR
+   HRTF (``mospa[hrtf]``) of three sounds no synthetic class contains (slab-made stand-ins for
+   speech, a phone and a blast, not recordings) at +-60 and +-120 degrees, 2 m, every genre
+   (`mospa.evaluation.measured_head`): the turn-toward and turn-away rates, the mean |yaw change|,
+   per sound and per |azimuth|, beside the turn share the synthetic data's own rules give;
 4. **eval**: at the first sampler setting, `mospa eval`'s table with the Real motion, Random
    training motion and Mean pose rows (FID, R-precision, Diversity with 95% intervals over
    ``--repeats``; the reference rows over ``--reference-repeats`` draws, default 30: they cost
@@ -243,6 +248,8 @@ def score_run(model: str, ts: int, args, extra: list[str], cfg0, dm, test: dict,
                 {k2: v for k2, v in rows[-1].items() if k2 != "per_genre"}, default=str), flush=True)
         if k == 0 and "heard" in modes:
             rows.append(heard_row(module, dm, test, args, model, st, run_dir, phases, train_seed=ts))
+        if k == 0 and getattr(args, "kemar", False):
+            rows.append(kemar_row(module, args, model, st, run_dir, phases, shared, train_seed=ts))
         if "gt" not in modes:
             rows.remove(row)
         print(f"[{name} {st} steps] " + json.dumps({k2: v for k2, v in row.items() if k2 not in ("eval", "per_genre")},
@@ -275,6 +282,9 @@ def main(argv=None) -> int:
     p.add_argument("--ears-only", action="store_true",
                    help="also train each model with the SSL input always dropped (diffusion.cond_drop.ssl=1, null "
                         "SSL at sampling) and score it in heard mode: do the ears alone localise?")
+    p.add_argument("--kemar", action="store_true",
+                   help="also score each model in heard mode through the measured KEMAR head on sounds the "
+                        "synthetic classes do not contain (needs pip install 'mospa[hrtf]')")
     p.add_argument("--train-seeds", default="0,1,2",
                    help="comma-separated training seeds (run.seed): every row is trained once per seed and "
                         "reported as the mean with its 95%% t-interval over them (issue 24's counting: 3)")
@@ -355,6 +365,29 @@ def heard_row(module, dm, test: dict, args, model: str, st: int, run_dir: Path, 
     return row
 
 
+KEMAR_HANDS = ("the mono of a slab-made stand-in (speech, a phone, a blast) at a static world point, rendered "
+               "through the MIT KEMAR HRTF at the generated head, SSL closed-loop; there is no ground truth")
+
+
+def kemar_row(module, args, model: str, st: int, run_dir: Path, phases: dict, shared: dict,
+              train_seed: int = 0) -> dict:
+    """The measured-head row (mospa.evaluation.measured_head) of one model at ``st`` sampler steps;
+    the clips are made once (from ``--seed``) and shared by every run."""
+    from mospa.evaluation.measured_head import LABEL, measured_head_clips, measured_head_row
+
+    name = f"{model}{f' seed{train_seed}' if train_seed else ''} {st} steps kemar"
+    t = time.perf_counter()
+    if "kemar_clips" not in shared:
+        shared["kemar_clips"] = measured_head_clips(seed=args.seed)
+    r = measured_head_row(module, shared["kemar_clips"], steps=st, seed=args.seed)
+    phases[f"react {name}"] = time.perf_counter() - t
+    r.pop("label")
+    row = {"model": model, "train_seed": train_seed, "ssl": "kemar", "input": LABEL, "hands": KEMAR_HANDS,
+           "sample_steps": st, "run_dir": str(run_dir), **r}
+    print(f"[{name}] " + json.dumps({k: v for k, v in row.items() if k != "yaw_deg"}, default=str), flush=True)
+    return row
+
+
 def ears_only_row(model: str, args, extra: list[str], dm, test: dict, sample_steps: list[int], phases: dict,
                   train_seed: int = 0) -> dict:
     """Train ``model``'s recipe with the SSL always dropped and score it in heard mode."""
@@ -423,7 +456,8 @@ def aggregate(results: list[dict]) -> list[dict]:
         groups.setdefault(tuple(r.get(k) for k in ROW_KEYS), []).append(r)
     out = []
     for key, rows in groups.items():
-        merged = _merge([{k: v for k, v in r.items() if k not in ROW_KEYS + ("run_dir", "train_seed")} for r in rows])
+        merged = _merge([{k: v for k, v in r.items() if k not in ROW_KEYS + ("run_dir", "train_seed", "yaw_deg")}
+                         for r in rows])
         out.append({**dict(zip(ROW_KEYS, key)), "train_seeds": [r.get("train_seed", 0) for r in rows],
                     "run_dirs": [r.get("run_dir") for r in rows], **merged})
     return out
@@ -455,7 +489,7 @@ def print_table(grouped: list[dict], args, phases: dict) -> None:
             "max root m/s", "speed order", "latency order"]
     print("| " + " | ".join(cols) + " |")
     print("|" + "---|" * len(cols))
-    for g in grouped:
+    for g in (g for g in grouped if g.get("ssl") != "kemar"):
         print("| " + " | ".join([
             g["model"], g.get("ssl", "gt"), g.get("input") or INPUTS[g.get("ssl", "gt")], str(g["sample_steps"]),
             str(len(g["train_seeds"])), cell(g.get("turn_toward")), cell(g.get("gt_turn_toward")),
@@ -475,6 +509,20 @@ def print_table(grouped: list[dict], args, phases: dict) -> None:
                     print(f"| {g['model']} | {g['ssl']} | {g['sample_steps']} | {axis}: {label} | "
                           f"{_clips(m.get('clips'))} | {pair('turning_share')} | {pair('turn_toward')} | "
                           f"{pair('speed', 3)} |")
+    kemar = [g for g in grouped if g.get("ssl") == "kemar"]
+    if kemar:
+        print("\nHeard through a measured head (KEMAR HRTF; slab-made stand-ins, not recordings; static at "
+              "2 m; turn-toward over every clip; data's rule: the turn share the synthetic reaction table "
+              "gives that situation)\n")
+        print("| model | steps | seeds | clips | turn-toward | turn-away | mean abs yaw (deg) | data's rule |")
+        print("|---|---|---|---|---|---|---|---|")
+        for g in kemar:
+            parts = [("all", g)] + [(f"{s}", m) for s, m in (g.get("by_sound") or {}).items()] \
+                + [(f"+-{a} deg", m) for a, m in (g.get("by_azimuth") or {}).items()]
+            for label, m in parts:
+                print(f"| {g['model']} {label} | {g['sample_steps']} | {len(g['train_seeds'])} | "
+                      f"{_clips(m.get('clips'))} | {cell(m.get('turn_toward'))} | {cell(m.get('turn_away'))} | "
+                      f"{cell(m.get('mean_abs_yaw_deg'), 1)} | {cell(m.get('data_turn_share'))} |")
     evals = [g for g in grouped if "eval" in g]
     if evals:
         print("\nEmbedding metrics (reference rows: mean ± 95% CI over their draws; the model: over its "
@@ -494,7 +542,8 @@ def print_table(grouped: list[dict], args, phases: dict) -> None:
                         if method == "model" else method)
                 print(f"| {g['model']} | {name} | {emb('FID')} | {emb('R@1')} | {emb('R@3')} | {emb('Diversity')} |")
     print("\nInputs: " + "; ".join(f"{mode}: {hands(mode)}" for mode in SSL_MODES)
-          + ("; ears only: " + hands("heard", True) if getattr(args, "ears_only", False) else "") + ".")
+          + ("; ears only: " + hands("heard", True) if getattr(args, "ears_only", False) else "")
+          + ("; kemar: " + KEMAR_HANDS if getattr(args, "kemar", False) else "") + ".")
     print("\nPhases (s): " + ", ".join(f"{k} {v:.0f}" for k, v in phases.items()))
 
 

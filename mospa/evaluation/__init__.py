@@ -6,7 +6,9 @@
 - :mod:`mospa.evaluation.protocol` -- ``mospa eval`` / ``mospa run``: every metric of a
   checkpoint on the test split, with intervals, in gt, world or heard mode;
 - :mod:`mospa.evaluation.behaviour` -- does a model react to where the sound is: the reaction
-  numbers of gt, world and heard mode, model beside ground truth.
+  numbers of gt, world and heard mode, model beside ground truth;
+- :mod:`mospa.evaluation.measured_head` -- heard mode through the measured KEMAR head, on
+  sounds no synthetic class contains: does the model still turn toward them?
 
 Before the wings, ``mospa.evaluation`` was the module that is now ``protocol``; its names are
 still found here, with a DeprecationWarning (CHANGELOG.md, 0.9).
