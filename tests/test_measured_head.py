@@ -117,6 +117,9 @@ def test_scoring_counts_turns_toward_the_source_away_from_it_and_too_small():
     want = np.mean([turn("anything else")] * 2 + [turn("loud_sudden from behind")] * 2)
     assert toward["data_turn_share"] == pytest.approx(want)
     assert toward["by_sound"]["blast"]["data_turn_share"] == pytest.approx(turn("loud_sudden from behind"))
+    clips.azimuth_deg = np.array([60.0, -60.0, 120.0, 120.0])  # the last source sits at -120
+    with pytest.raises(ValueError, match="clip 3: its source sits at azimuth -120.0 degrees .* not the 120.0"):
+        M.score_measured_head(_turning(np.zeros(4)), clips)
 
 
 TINY = ["experiment=demo", "model.latent_dim=16", "model.num_layers=1", "model.num_heads=2", "model.ff_dim=32",

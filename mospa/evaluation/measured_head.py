@@ -196,8 +196,12 @@ def score_measured_head(joints: torch.Tensor, clips: MeasuredHeadClips, turn_deg
     local = source_frame.to_body(torch.as_tensor(clips.source_world, dtype=torch.float64),
                                  torch.eye(3, dtype=torch.float64), torch.tensor([0.0, INITIAL_HEAD_HEIGHT, 0.0],
                                                                                  dtype=torch.float64))
-    if not torch.allclose(source_frame.azimuth_deg(local), az, atol=1e-6):
-        raise AssertionError("measured-head clips: a source is not at its stated azimuth")
+    seen = source_frame.azimuth_deg(local)
+    wrong = (seen - az).abs() > 1e-6
+    if bool(wrong.any()):
+        i = int(wrong.nonzero()[0, 0])
+        raise ValueError(f"measured-head clip {i}: its source sits at azimuth {float(seen[i]):.1f} degrees from the "
+                         f"initial head, not the {float(az[i]):.1f} it is labelled with")
     toward = turns_toward(yaw, az, turn_deg)
     away = turns_toward(-yaw, az, turn_deg)
     share = [data_turn_share(s, a, clips.distance, clips.peak_dbfs) for s, a in zip(clips.sound, clips.azimuth_deg)]
