@@ -248,7 +248,8 @@ def test_config_defaults_and_heard_demo():
         ("data", "ears_hold"): 1.0, ("data", "ears_hold_frames"): [0], ("sample", "hop"): 240,
         ("diffusion", "cond_drop"): {"audio": 0.1, "ssl": 0.25, "genre": 0.0}, ("diffusion", "guidance"): 2.5,
         ("loss", "terms"): ["data", "geo", "foot", "traj", "rot", "accel"],
-        ("loss", "weights"): {**a["loss"]["weights"], "accel": 2000.0}, ("eval", "ssl"): "heard",
+        ("loss", "weights"): {**a["loss"]["weights"], "accel": 0.0}, ("eval", "ssl"): "heard",
+        ("loss", "schedule"): [{"epoch": 23, "weights": {"accel": 2000.0}}],
     }
     for (section, key), value in changed.items():
         assert b[section][key] == value and a[section][key] != value, (section, key)

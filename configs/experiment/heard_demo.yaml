@@ -1,10 +1,11 @@
 # experiment=demo trained for heard mode (mospa.generation.heard, issue 24: the ears rendered from the
 # generated head). An experiment cannot pick another, so the demo recipe is repeated here
 # (keep the two in step); the changes, each marked "heard:", are the held ears, the one-hop
-# heard mode, the SSL dropout with guidance and the acceleration loss: the best recipe of
-# docs/heard.md's "Recipes tried" (heard mode, seed-4242 set, 3 training seeds: turn-toward
-# 0.76, 0.67 and 0.24 of the turning clips, swap mirror 0.62, 0.57, 0.05, APD / real about 0.5;
-# joint acceleration about the root 5-8x the data's). It does not meet issue 24's targets yet.
+# heard mode, the SSL dropout with guidance and the acceleration loss switched on late: the
+# best recipe of docs/heard.md's "Recipes tried" (heard mode, seed-4242 set, 3 training seeds:
+# turn-toward 0.81, 0.71 and 0.81 of the turning clips, swap mirror 0.67, 0.71, 0.71, turning
+# share 0.70, 0.60, 0.70 against the data's 0.70; APD / real about 0.3, joint acceleration about
+# the root 7-10x the data's). It does not meet issue 24's body targets yet.
 # Needs the built-in synthetic set (its heard/ dry mono sources; real SAM has none).
 defaults:
   - evaluator: demo
@@ -53,9 +54,13 @@ diffusion:
 loss:
   root_weight: 10.0
   # heard: the FK joints' acceleration against the data's (mospa.training.losses), against the
-  # jitter guidance brings (joint acceleration 17x -> 7.9x the data's; 10000 lost the turn).
+  # jitter guidance brings, SWITCHED ON LATE: off for the first two thirds, weight 2000 from
+  # epoch 23 of 33 (on from the start it rewards stillness: the turn of one seed in three
+  # collapsed; switched on late, 3 of 3 seeds turn toward the source in heard mode, 0.71-0.81).
   terms: [data, geo, foot, traj, rot, accel]
-  weights: {accel: 2000.0}
+  weights: {accel: 0.0}
+  schedule:
+    - {epoch: 23, weights: {accel: 2000.0}}
 optim:
   lr: 3.0e-3
   lr_min: 1.0e-4
