@@ -90,3 +90,14 @@ def wandb_records(path: Path) -> list:
         rec.ParseFromString(r)
         out.append(rec)
     return out
+
+
+def kemar_available() -> bool:
+    """Whether the KEMAR HRTF loads here (mospa[hrtf] and the PortAudio library; make test installs both)."""
+    from mospa.synth import binaural
+
+    try:
+        binaural._kemar_table(30720)
+    except ImportError:
+        return False
+    return True

@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 import soundfile as sf
 import torch
-
 from fakesam import write_fake_sam
+from helpers import kemar_available
+
 from mospa.body.rotations import axis_angle_to_matrix, sixd_to_matrix
 from mospa.body.skeleton import Skeleton
 from mospa.config import compose
@@ -58,14 +59,6 @@ def _rerender(root, seq_id, render=B.render_binaural):
     path = np.load(root / "heard" / f"{seq_id}_source.npy")
     head_pos, head_rot, _, _ = _head_pose(root / "motion" / f"{seq_id}.npz")
     return render(mono, sr, B.to_local(path, head_pos, head_rot), fps=G.MOTION_FPS)
-
-
-def _kemar_available() -> bool:
-    try:
-        B._kemar_table(SR)
-    except ImportError:
-        return False
-    return True
 
 
 # ------------------------------------------------------------------ the side folder
@@ -294,7 +287,7 @@ def test_kemar_without_slab_explains_how_to_install(tmp_path, monkeypatch):
         B._kemar_table.cache_clear()
 
 
-@pytest.mark.skipif(not _kemar_available(), reason="needs mospa[hrtf] (slab) and PortAudio (libportaudio2)")
+@pytest.mark.skipif(not kemar_available(), reason="needs mospa[hrtf] (slab) and PortAudio (libportaudio2)")
 def test_kemar_set_differs_and_is_not_reused_for_spherical(synth, tmp_path):
     from mospa.cli import main
     from mospa.data.datamodule import ensure_synthetic

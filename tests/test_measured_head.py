@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from helpers import one_thread  # noqa: F401  (autouse fixture)
+from helpers import kemar_available, one_thread  # noqa: F401  (autouse fixture)
 from omegaconf import OmegaConf
 
 from mospa.body.rotations import rotation_about_y
@@ -27,15 +27,8 @@ from mospa.synth.choreography import REACTION_TABLE
 SR = 30720
 
 
-def _kemar_available() -> bool:
-    try:
-        binaural._kemar_table(SR)
-    except ImportError:
-        return False
-    return True
-
-
-kemar = pytest.mark.skipif(not _kemar_available(), reason="needs mospa[hrtf] and PortAudio (make test installs both)")
+kemar = pytest.mark.skipif(not kemar_available(), reason="needs the KEMAR HRTF: pip install 'mospa[hrtf]' and "
+                           "the PortAudio library (make test installs both)")
 
 
 @kemar

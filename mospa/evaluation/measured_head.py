@@ -43,7 +43,7 @@ from mospa.body import source_frame
 from mospa.data.layout import GENRES
 from mospa.evaluation.behaviour import fk_joints
 from mospa.evaluation.metrics.reaction import TURN_DEG, turns_toward, yaw_change_deg
-from mospa.generation.heard import INITIAL_HEAD_HEIGHT, SAMPLE_RATE, SAMPLES_PER_FRAME, generate_heard
+from mospa.generation.heard import SAMPLE_RATE, SAMPLES_PER_FRAME, generate_heard, initial_pose
 from mospa.synth import binaural
 from mospa.synth.choreography import describe_situation, reaction_rule
 
@@ -144,8 +144,8 @@ def stand_in(name: str, rng: np.random.Generator, seconds: float, *, onset_s: fl
 def source_at(azimuth_deg: float, distance: float) -> np.ndarray:
     """(3,) world position ``distance`` m from the initial head at ``azimuth_deg`` (the initial
     body frame: identity rotation, head at (0, 1.61, 0)), at the head's height."""
-    a = math.radians(float(azimuth_deg))
-    return np.array([distance * math.sin(a), INITIAL_HEAD_HEIGHT, distance * math.cos(a)])
+    head, rot = initial_pose()
+    return source_frame.to_world(binaural.local_position(math.radians(float(azimuth_deg)), 0.0, distance), rot, head)
 
 
 @dataclass
@@ -193,10 +193,8 @@ def score_measured_head(joints: torch.Tensor, clips: MeasuredHeadClips, turn_deg
     yaw = yaw_change_deg(joints)
     az = torch.as_tensor(clips.azimuth_deg, dtype=torch.float64)
     # the azimuth as the initial body sees it (the same frame the clips were placed in)
-    local = source_frame.to_body(torch.as_tensor(clips.source_world, dtype=torch.float64),
-                                 torch.eye(3, dtype=torch.float64), torch.tensor([0.0, INITIAL_HEAD_HEIGHT, 0.0],
-                                                                                 dtype=torch.float64))
-    seen = source_frame.azimuth_deg(local)
+    head, rot = initial_pose()
+    seen = torch.as_tensor(source_frame.azimuth_deg(source_frame.to_body(clips.source_world, rot, head)))
     wrong = (seen - az).abs() > 1e-6
     if bool(wrong.any()):
         i = int(wrong.nonzero()[0, 0])
