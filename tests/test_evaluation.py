@@ -491,3 +491,25 @@ def test_the_cached_evaluator_is_keyed_by_the_feature_recipe():
     assert evaluator_cache_key(compose(["data.features.causal=true"])) != base
     assert evaluator_cache_key(compose(["data.feature_parts=[mfcc]"])) != base
     assert evaluator_cache_key(compose(["evaluator.max_epochs=3"])) != base
+
+
+class GenreWalker(Disagreeing):
+    """Stands still at the clip's first frame and walks along x at 0.3 m/s per genre index: its
+    genre alone sets its speed."""
+
+    def generate(self, batch, generator=None, **kw):
+        m = batch["motion"][:, :1].repeat(1, batch["motion"].shape[1], 1).clone()
+        t = torch.arange(m.shape[1], dtype=m.dtype)
+        m[..., 0] += batch["genre"].to(m.dtype)[:, None] * 0.01 * t
+        return m
+
+
+def test_the_genre_swap_scores_each_clip_as_dull_and_as_sensitive(tmp_path):
+    walker = _model(_stub_eval(tmp_path / "w", model=GenreWalker()))
+    # sensitive (genre 2) walks 0.6 m/s, dull (genre 0) stands: every joint, every clip
+    assert walker["genre_swap_gap"]["mean"] == pytest.approx(0.6, rel=1e-4)
+    assert walker["genre_swap_faster"]["mean"] == 1.0
+    deaf = _model(_stub_eval(tmp_path / "d"))  # Disagreeing ignores its genre
+    assert deaf["genre_swap_gap"]["mean"] == 0.0 and deaf["genre_swap_faster"]["mean"] == 0.0
+    off = _model(_stub_eval(tmp_path / "o", "eval.genre_swap_test=false", model=GenreWalker()))
+    assert "genre_swap_gap" not in off

@@ -11,6 +11,7 @@ import torch
 from mospa.body.skeleton import Skeleton
 from mospa.evaluation.metrics.reaction import (
     body_motion_about_root,
+    genre_swap,
     mean_joint_speed,
     mirrored_turn,
     reaction_by_situation,
@@ -170,3 +171,22 @@ def test_reaction_by_situation_counts_each_situation_by_hand():
     assert everything["turn_toward"] == pytest.approx(whole["turn_toward"]) and everything["clips"] == 6
     with pytest.raises(ValueError, match=r"situations\['genre'\]: 2 labels for 6 clips"):
         reaction_by_situation(model, gt, ssl, {"genre": ["dull", "dull"]})
+
+
+def test_genre_swap_compares_each_clip_with_itself_against_numpy():
+    rng = np.random.default_rng(5)
+    lo = torch.from_numpy(rng.normal(size=(4, 20, 25, 3)) * 0.01)
+    hi = lo.clone()
+    hi[1:, :, :, 0] += torch.arange(20, dtype=torch.float64)[:, None] * 0.02  # clips 1-3 walk 0.6 m/s along x
+    r = genre_swap(lo, hi)
+
+    def speed(j):  # per clip: mean over frames and joints of |frame-to-frame step| x 30 fps
+        return (np.linalg.norm(np.diff(j, axis=1), axis=-1) * 30).mean(axis=(1, 2))
+
+    diff = speed(hi.numpy()) - speed(lo.numpy())
+    assert r["genre_swap_gap"] == pytest.approx(diff.mean(), rel=1e-9)
+    assert r["genre_swap_faster"] == pytest.approx(0.75)  # clip 0 is the same both times: not faster
+    same = genre_swap(lo, lo)  # a model that ignores its genre
+    assert same == {"genre_swap_gap": 0.0, "genre_swap_faster": 0.0}
+    with pytest.raises(ValueError, match="low_joints and high_joints"):
+        genre_swap(lo, hi[:, :10])

@@ -497,8 +497,9 @@ def test_report_directions_agree_with_the_evaluation():
     from mospa.sweeps.summary import metric_goal
 
     assert {m: metric_goal(m) for m in LOWER_IS_BETTER} == {m: "min" for m in LOWER_IS_BETTER}
-    names = ("R@1", "R@3", "approach_accuracy", "swap_opposite_fraction", "Diversity", "APD", "FID", "facing_error_last_deg")
-    assert [metric_goal(m) for m in names] == ["max", "max", "max", "max", "real", "real", "min", "min"]
+    names = ("R@1", "R@3", "approach_accuracy", "swap_opposite_fraction", "Diversity", "APD", "FID", "facing_error_last_deg",
+             "genre_swap_gap", "genre_swap_faster")
+    assert [metric_goal(m) for m in names] == ["max", "max", "max", "max", "real", "real", "min", "min", "max", "max"]
 
 
 def test_report_lists_missing_runs_and_ablation_rows(tmp_path, capsys):

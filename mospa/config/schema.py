@@ -485,6 +485,9 @@ class EvalConfig:
     held_out_real: bool = False
     # Left/right swap test (one extra generation with ears swapped and SSL mirrored).
     swap_test: bool = True
+    # Genre swap test (two extra generations: every test clip as dull and as sensitive, the same
+    # noise): genre_swap_gap, the sensitive minus dull joint speed on the same clip, m/s.
+    genre_swap_test: bool = True
     # Evaluate only the first N test clips (null: all).
     max_clips: Optional[int] = None
     # What the metrics and the evaluator judge (mospa.evaluation.metrics.scoring): fk = every motion rebuilt

@@ -53,7 +53,7 @@ from mospa.config import compose, save_config
 from mospa.config.schema import SSL_MODES  # noqa: F401  (the one list of eval.ssl values)
 from mospa.data.audio import normalize_parts, recipe_options
 from mospa.data.datamodule import SAMDataModule, cache_dir
-from mospa.data.layout import SPLITS, read_id_list, split_file
+from mospa.data.layout import GENRES, SPLITS, read_id_list, split_file
 from mospa.data.motion import positions_from_vector
 from mospa.evaluation.behaviour import (  # noqa: F401  (HEARD_*, SSL_HANDS, heard_reaction_eval: re-exported)
     HEARD_APPROXIMATION,
@@ -81,7 +81,7 @@ from mospa.evaluation.metrics import (
     SwapConsistency,
     estimate_floor,
 )
-from mospa.evaluation.metrics.reaction import reaction_summary
+from mospa.evaluation.metrics.reaction import genre_swap, reaction_summary
 from mospa.evaluation.metrics.scoring import DESCRIPTIONS, check_scoring, scored_motion
 from mospa.evaluation.metrics.spatial import mirror_audio_features, mirror_ssl, ssl_to_world
 from mospa.evaluation.metrics.stats import mean_ci
@@ -484,7 +484,7 @@ def evaluate(module, dm, evaluator, cfg, out: Path, progress: bool = True, evalu
     if progress:
 
         iterator = track(iterator, description=f"evaluating ({e.repeats} repeats)")
-    swap = None
+    swap = genre_effect = None
     for r in iterator:
         seed = int(e.seed) + r
         g = torch.Generator().manual_seed(seed)
@@ -521,6 +521,18 @@ def evaluate(module, dm, evaluator, cfg, out: Path, progress: bool = True, evalu
             swap["swap_mirror"] = reaction_summary(
                 positions_from_vector(motion.double()), positions_from_vector(test["motion"].double()), test["ssl"],
                 mirrored_joints=positions_from_vector(flipped.double()))["swap_mirror"]
+        if r == 0 and e.genre_swap_test:
+            # Every clip once as dull and once as sensitive, the same start noise as this
+            # repeat's samples: the genre's effect on each clip against itself.
+            t0 = time.perf_counter()
+            inputs = _model_inputs(test, ssl_mode)
+            as_genre = []
+            for k in (0, len(GENRES) - 1):
+                gk = torch.Generator().manual_seed(seed)
+                batch = {**inputs, "genre": torch.full_like(torch.as_tensor(inputs["genre"]), k)}
+                as_genre.append(positions_from_vector(_batched(lambda b: generate(b, gk), batch, e.batch_size).double()))
+            timings["sampling"] += time.perf_counter() - t0
+            genre_effect = genre_swap(*as_genre)
     t0 = time.perf_counter()
     draws = reference_repeats(e) if e.reference_rows else 0
     if draws:
@@ -566,6 +578,8 @@ def evaluate(module, dm, evaluator, cfg, out: Path, progress: bool = True, evalu
                                              "values": [row["FID"] for row in rows["model"]]}
             for k, v in (swap or {}).items():
                 metrics[k if k.startswith("swap_") else f"swap_{k}"] = {"mean": v, "ci": float("nan"), "n": 1}
+            for k, v in (genre_effect or {}).items():
+                metrics[k] = {"mean": v, "ci": float("nan"), "n": 1}
         row = {"method": name if name != "model" else "model", "metrics": metrics}
         if name == "model":  # which eval.ssl mode, and what it handed the model
             row.update({"ssl": ssl_mode, "hands": SSL_HANDS[ssl_mode]})

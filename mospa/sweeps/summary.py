@@ -35,8 +35,8 @@ fewer) gets no interval and no mark, and the report says so. Plots take their er
 seed intervals and show every seed.
 
 Which value is best: lower for FID, MPJPE, foot skating, PFC, penetration, floating and
-facing error; higher for R@k, approach accuracy (agreement) and the swap test's opposite-turn
-fraction; for Diversity and APD the one closest to the
+facing error; higher for R@k, approach accuracy (agreement), the swap test's opposite-turn
+fraction and the genre swap (how much faster the same clip moves as sensitive than as dull); for Diversity and APD the one closest to the
 real-motion row when there is one (higher otherwise). Metrics of unknown direction are shown
 but not marked.
 """
@@ -92,7 +92,7 @@ PAPER_FID_BY_SETTING = {"ablation": PAPER_ABLATION_FID, "model": PAPER_TABLE2_FI
 
 _REAL_LIKE = ("diversity", "apd", "multimodality")
 _HIGHER = ("r@", "r_precision", "r-precision", "top", "agree", "accuracy", "opposite", "toward", "mirror",
-           "ordered")
+           "ordered", "genre_swap")
 _LOWER = ("fid", "mpjpe", "skat", "pfc", "penetr", "float", "facing", "error", "dist", "diff")
 
 

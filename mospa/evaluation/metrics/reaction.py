@@ -205,6 +205,23 @@ def reaction_summary(
 
 
 
+def genre_swap(low_joints: Tensor, high_joints: Tensor, fps: float = MOTION_FPS) -> dict[str, float]:
+    """The genre's effect on the same clips, a paired counterfactual (like the swap mirror for
+    direction): every test clip generated twice with the same start noise and inputs, once as the
+    first genre (dull) and once as the last (sensitive). Returns ``genre_swap_gap``, the mean over
+    clips of the sensitive minus the dull generation's mean joint speed (m/s,
+    :func:`mean_joint_speed`), and ``genre_swap_faster``, the share of clips whose sensitive
+    generation moves faster. A model that ignores its genre gives exactly 0 and 0. The ordering
+    across clips (``speed_ordered``, ``genre_speed_gap``) compares different clips, whose sounds
+    and sources move them more than their genre does; this compares each clip with itself."""
+    lo = _joints(low_joints, "low_joints")
+    hi = _joints(high_joints, "high_joints")
+    if lo.shape != hi.shape:
+        raise ValueError(f"low_joints and high_joints: {tuple(lo.shape)} vs {tuple(hi.shape)}")
+    diff = mean_joint_speed(hi, fps).mean(dim=1) - mean_joint_speed(lo, fps).mean(dim=1)
+    return {"genre_swap_gap": float(diff.mean()), "genre_swap_faster": float((diff > 0).double().mean())}
+
+
 def reaction_by_situation(
     joints: Tensor,
     gt_joints: Tensor,
@@ -252,6 +269,7 @@ __all__ = [
     "turns_toward",
     "mirrored_turn",
     "mean_joint_speed",
+    "genre_swap",
     "reaction_latency_s",
     "reaction_summary",
     "reaction_by_situation",
