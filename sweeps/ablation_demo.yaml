@@ -31,14 +31,14 @@
 # One evaluator for every row and seed (FID, R-precision and Diversity in one embedding space;
 # the demo_no_mfcc row has other features, so the cached per-feature-set evaluator would differ).
 # Train it once first, from the folder the sweep starts in:
-#   mospa train-evaluator experiment=demo run.dir=runs/evaluator-demo
+#   mospa train-evaluator experiment=heard_demo run.dir=runs/evaluator-demo
 # Offline (a few minutes a run on CPU):
 #   mospa sweep run sweeps/ablation_demo.yaml --dry-run                  # the 21 runs, nothing started
 #   mospa sweep run sweeps/ablation_demo.yaml --workers 2 --out runs/sweeps
 #   mospa sweep report runs/sweeps/ablation_demo                         # reference row: full
 # wandb: wandb sweep sweeps/ablation_demo.yaml, then wandb agent ENTITY/PROJECT/SWEEP_ID.
 name: ablation_demo
-description: demo-size ablation in heard mode (eval.ssl=heard), 7 rows x 3 seeds, rows compared with full
+description: demo-size ablation of experiment=heard_demo in heard mode (eval.ssl=heard), 7 rows x 3 seeds, rows compared with full
 program: mospa
 command:
   - mospa
@@ -50,8 +50,14 @@ metric:
   name: val/loss_unweighted
   goal: minimize
 parameters:
+  # The demo recipe trained for heard mode (make demo's): experiment=demo, trained on the
+  # full ground-truth SSL track, does not turn in heard mode at all (docs/heard.md).
   experiment:
-    value: demo
+    value: heard_demo
+  # The last checkpoint, as make demo and the learning benchmark score it (the acceleration
+  # term switches on at epoch 23 of 33, so the best validation loss is often an earlier one).
+  run.score_checkpoint:
+    value: last
   # A wandb agent's runs must report to the server; `mospa sweep run` replaces this with
   # offline (or with $WANDB_MODE when that is online).
   logger.wandb.mode:

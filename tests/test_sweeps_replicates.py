@@ -182,7 +182,8 @@ def test_the_demo_ablation_file(tmp_path):
     runs = expand(sweep)
     rows = ["full", "demo_no_ssl", "no_genre", "demo_no_mfcc", "steps4", "latent256", "control"]
     assert [r.name for r in runs] == [f"{row}/seed{k}" for row in rows for k in range(3)]
-    assert all(r.params["experiment"] == "demo" and r.params["eval.ssl"] == "heard" for r in runs)
+    assert all(r.params["experiment"] == "heard_demo" and r.params["eval.ssl"] == "heard" for r in runs)
+    assert all(r.params["run.score_checkpoint"] == "last" for r in runs)  # as make demo scores it
     assert "heard mode (eval.ssl=heard)" in (SWEEPS / "ablation_demo.yaml").read_text().splitlines()[0].lower()
     assert len({r.params["evaluator.path"] for r in runs}) == 1  # one evaluator for every row and seed
 
