@@ -159,3 +159,42 @@ def test_demo_end_to_end_small(tmp_path, capsys):
     assert table < heard < gt < world
     assert "FID " in text[heard:gt] and "the data's (about the root)" in text[heard:gt]
     assert json.loads((out / "eval" / "eval.json").read_text())["ssl_mode"] == "heard"
+
+
+def test_test_sequences_sets_the_test_split_and_keeps_the_default():
+    for n in (3, 30, 300, 380):
+        specs, _ = plan_dataset(n, 5)
+        counts = {k: sum(s.split == k for s in specs) for k in ("train", "val", "test")}
+        assert counts["test"] == counts["val"] == max(1, round(n * 0.1))  # the 8:1:1 split as before
+        assert sum(counts.values()) == n
+    specs, _ = plan_dataset(380, 5, test_sequences=100)
+    counts = {k: sum(s.split == k for s in specs) for k in ("train", "val", "test")}
+    assert counts == {"train": 242, "val": 38, "test": 100}
+    # the same sequences, only the split differs
+    assert [(s.id, s.class_name) for s in specs] == [(s.id, s.class_name) for s in plan_dataset(380, 5)[0]]
+    for bad in (0, 342):
+        with pytest.raises(ValueError, match=r"data.synth.test_sequences=\d+: give 1 .. 341 for 380 sequences"):
+            plan_dataset(380, 5, test_sequences=bad)
+
+
+def test_a_set_of_other_sequences_or_seed_is_regenerated_not_reused(tmp_path, capsys):
+    from mospa.data.datamodule import ensure_synthetic
+
+    root = tmp_path / "syn"
+    generate_dataset(root, sequences=3, seed=1, workers=1, progress=False)
+
+    def ensure(*over):
+        cfg = compose([f"data.synth.dir={root}", "data.synth.workers=1", *over])
+        ensure_synthetic(cfg.data)
+        return json.loads((root / "synthetic.json").read_text())
+
+    stamp = (root / "synthetic.json").stat().st_mtime_ns
+    assert ensure("data.synth.sequences=3", "data.synth.seed=1")["sequences"] == 3  # the same set: reused
+    assert (root / "synthetic.json").stat().st_mtime_ns == stamp
+    meta = ensure("data.synth.sequences=5", "data.synth.seed=1", "data.synth.test_sequences=2")
+    assert (meta["sequences"], meta["seed"], meta["test_sequences"]) == (5, 1, 2)
+    assert len((root / "splits" / "crossmodal_test.txt").read_text().split()) == 2
+    assert "holds a synthetic set of sequences 3, test_sequences None" in capsys.readouterr().err
+    meta = ensure("data.synth.sequences=5", "data.synth.seed=2", "data.synth.test_sequences=2")
+    assert meta["seed"] == 2  # 5 - 1 val - 2 test: 2 train
+    assert len((root / "splits" / "crossmodal_train.txt").read_text().split()) == 2

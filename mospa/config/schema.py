@@ -33,6 +33,10 @@ class SynthConfig:
     # (render_binaural_hrtf, the MIT KEMAR HRTF; needs pip install 'mospa[hrtf]'). Part of the
     # set's identity: a set made with one is regenerated when the other is asked for.
     renderer: str = "spherical"
+    # How many sequences the test split gets (null: a tenth, the 8:1:1 split). A larger test
+    # split for the same training set size, e.g. sequences 380 and test_sequences 100: 100
+    # test clips, 38 val, 242 train. Part of the set's identity, like sequences and seed.
+    test_sequences: Optional[int] = None
 
 
 @dataclass

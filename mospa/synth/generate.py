@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
@@ -82,10 +83,16 @@ class SeqSpec:
     subject: int
 
 
-def plan_dataset(sequences: int, seed: int) -> tuple[list[SeqSpec], dict[int, str]]:
-    """Which clip, location and genre each sequence gets, and the 8:1:1 split."""
+def plan_dataset(sequences: int, seed: int, test_sequences: int | None = None) -> tuple[list[SeqSpec], dict[int, str]]:
+    """Which clip, location and genre each sequence gets, and the 8:1:1 split (``test_sequences``
+    test sequences instead of a tenth when given; val keeps its tenth, train the rest)."""
     if sequences < 3:
         raise ValueError("--sequences must be at least 3 (one per split)")
+    n_val = max(1, round(sequences * 0.1))
+    n_test = max(1, round(sequences * 0.1)) if test_sequences is None else int(test_sequences)
+    if not 1 <= n_test <= sequences - n_val - 1:
+        raise ValueError(f"data.synth.test_sequences={test_sequences}: give 1 .. {sequences - n_val - 1} for "
+                         f"{sequences} sequences ({n_val} go to val and at least one to train), or null for a tenth")
     per_clip = 48 if sequences >= 48 * len(sounds.CLASS_NAMES) else max(3, min(48, 3 * math.ceil(sequences / (3 * 2 * len(sounds.CLASS_NAMES)))))
     n_clips = math.ceil(sequences / per_clip)
     if n_clips > 999:
@@ -103,8 +110,6 @@ def plan_dataset(sequences: int, seed: int) -> tuple[list[SeqSpec], dict[int, st
         sid = f"{clip:03d}{location:02d}{GENRE_DIGITS[genre]}"
         specs.append(SeqSpec(i, sid, clip, clips[clip], location, genre, "", int(rng.integers(1, 13))))
     order = rng.permutation(sequences)
-    n_val = max(1, round(sequences * 0.1))
-    n_test = max(1, round(sequences * 0.1))
     split_of = {}
     for rank, i in enumerate(order):
         split_of[int(i)] = "test" if rank < n_test else "val" if rank < n_test + n_val else "train"
@@ -291,7 +296,7 @@ def _finish_heard(root: Path, seed: int, sequences: int, renderer: str, heard: d
 
 
 def generate_dataset(out: str | Path, sequences: int = 60, seed: int = 0, workers: int = 2, progress: bool = True,
-                     renderer: str = "spherical") -> Path:
+                     renderer: str = "spherical", test_sequences: int | None = None) -> Path:
     """Write the dataset to ``out``; deterministic for a seed whatever the worker count.
 
     ``renderer``: ``spherical`` or ``kemar`` (needs ``pip install 'mospa[hrtf]'``). Writes the
@@ -303,7 +308,7 @@ def generate_dataset(out: str | Path, sequences: int = 60, seed: int = 0, worker
     (root / "motion").mkdir(parents=True, exist_ok=True)
     (root / "splits").mkdir(parents=True, exist_ok=True)
     (root / HEARD_DIR).mkdir(parents=True, exist_ok=True)
-    specs, clips = plan_dataset(sequences, seed)
+    specs, clips = plan_dataset(sequences, seed, test_sequences)
     jobs = [(str(root), s, seed, renderer, True) for s in specs]
     results = _run_jobs(jobs, workers, progress, "synthesising")
     heard = {r["id"]: r.pop("heard") for r in results}
@@ -318,7 +323,7 @@ def generate_dataset(out: str | Path, sequences: int = 60, seed: int = 0, worker
     save_npy_atomic(root / "ssl.npy", ssl)
     write_text_atomic(root / "synthetic.json", json.dumps(
         {"generator": "mospa.synth", "version": SYNTH_VERSION, "renderer": renderer, "sequences": sequences,
-         "seed": seed, "sample_rate": SAMPLE_RATE, "motion_fps": MOTION_FPS, "seconds": SECONDS,
+         "seed": seed, "test_sequences": test_sequences, "sample_rate": SAMPLE_RATE, "motion_fps": MOTION_FPS, "seconds": SECONDS,
          "heard": HEARD_DIR, "items": results}, indent=1))
     return root
 
@@ -389,7 +394,7 @@ def complete_heard(root: str | Path, workers: int = 2, progress: bool = True) ->
         return False
     seed, sequences = int(meta["seed"]), int(meta["sequences"])
     renderer = check_renderer(str(meta.get("renderer", "spherical")))
-    specs, _ = plan_dataset(sequences, seed)
+    specs, _ = plan_dataset(sequences, seed, meta.get("test_sequences"))
     (root / HEARD_DIR).mkdir(parents=True, exist_ok=True)
     jobs = [(str(root), s, seed, renderer, False) for s in specs]
     results = _run_jobs(jobs, workers, progress, "writing heard/")
@@ -408,16 +413,27 @@ def complete_heard(root: str | Path, workers: int = 2, progress: bool = True) ->
 def ensure_synthetic_set(root: str | Path, synth_cfg, progress: bool = True) -> Path:
     """The built-in set at ``root``, made or completed as needed (what ``ensure_synthetic`` runs).
 
-    Reused when it is complete: this version, the configured renderer (``data.synth.renderer``,
-    part of the set's identity) and every ``heard/`` file present. A set of an older version
-    with the same renderer gets only its side folder written (the SAM files, and so the feature
-    cache, stay valid); any other set is regenerated from ``data.synth``.
+    Reused when it is complete and the one asked for: this version, the configured renderer,
+    sequences, seed and test_sequences (``data.synth``: the set's identity) and every ``heard/``
+    file present. A set of an older version with the same identity gets only its side folder
+    written (the SAM files, and so the feature cache, stay valid); any other set is regenerated
+    from ``data.synth``, with a line saying which setting differed.
     """
     root = Path(root)
     renderer = str(getattr(synth_cfg, "renderer", "spherical") or "spherical")
+    test_sequences = getattr(synth_cfg, "test_sequences", None)
     meta = read_meta(root)
     if (root / "splits" / "crossmodal_test.txt").is_file() and meta is not None:
-        same_renderer = str(meta.get("renderer", "spherical")) == renderer
+        asked = {"renderer": renderer, "sequences": int(synth_cfg.sequences), "seed": int(synth_cfg.seed),
+                 "test_sequences": None if test_sequences is None else int(test_sequences)}
+        held = {"renderer": str(meta.get("renderer", "spherical")), "sequences": meta.get("sequences"),
+                "seed": meta.get("seed"), "test_sequences": meta.get("test_sequences")}
+        differ = [k for k in asked if held[k] != asked[k]]
+        if differ:
+            print(f"{root}: holds a synthetic set of {', '.join(f'{k} {held[k]}' for k in differ)}; data.synth asks for "
+                  f"{', '.join(f'{k} {asked[k]}' for k in differ)}: regenerating it (set data.synth.dir to keep both)",
+                  file=sys.stderr)
+        same_renderer = not differ
         ids = [str(it["id"]) for it in meta.get("items", []) if "id" in it]
         if same_renderer and int(meta.get("version", 1)) >= SYNTH_VERSION and heard_complete(root, ids):
             return root
@@ -425,7 +441,7 @@ def ensure_synthetic_set(root: str | Path, synth_cfg, progress: bool = True) -> 
                 root, workers=int(synth_cfg.workers), progress=progress):
             return root
     generate_dataset(root, sequences=int(synth_cfg.sequences), seed=int(synth_cfg.seed),
-                     workers=int(synth_cfg.workers), progress=progress, renderer=renderer)
+                     workers=int(synth_cfg.workers), progress=progress, renderer=renderer, test_sequences=test_sequences)
     return root
 
 
@@ -433,7 +449,7 @@ def synth_command(cfg) -> int:
     s = cfg.data.synth
     t0 = time.perf_counter()
     root = generate_dataset(s.dir, sequences=s.sequences, seed=s.seed, workers=s.workers,
-                            renderer=str(s.get("renderer", "spherical")))
+                            renderer=str(s.get("renderer", "spherical")), test_sequences=s.get("test_sequences"))
     save_config(cfg, root / "config.yaml")
     print(f"wrote {s.sequences} synthetic sequences ({s.get('renderer', 'spherical')} ears, heard/ side folder) "
           f"to {root} in {time.perf_counter() - t0:.1f} s")
