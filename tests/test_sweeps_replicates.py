@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import signal
 import subprocess
 import sys
@@ -143,6 +144,23 @@ def test_holm_turns_a_borderline_mark_off(tmp_path):
     w = welch(border, base)
     ci = stats.ttest_ind(border, base, equal_var=False).confidence_interval(0.95)
     assert (w.diff - w.half, w.diff + w.half) == pytest.approx((ci.low, ci.high))
+
+
+
+def test_rows_without_spread_over_seeds_are_not_tested(tmp_path):
+    """0, 0, 0 against 1, 1, 1: Welch's test is undefined (no variance); the row gets no p and no
+    mark and leaves Holm's family, so the other rows' correction does not count it."""
+    assert math.isnan(welch([1.0, 1.0, 1.0], [0.0, 0.0, 0.0]).p)
+    assert welch([1.0, 1.0, 1.0], [1.0, 1.0, 1.0]).p == 1.0
+    base = [1.0, 1.0, 1.0]  # the reference has no spread either
+    shifted = [4.0, 4.2, 3.9]
+    d = fake_folder(tmp_path / "z", {"full": base, "flat": [5.0, 5.0, 5.0], "shifted": shifted})
+    assert sweep_report_command(d) == 0
+    rows, _ = csv_rows(d)
+    assert rows["flat"]["FID_significant"] == "false" and rows["flat"]["FID_p_holm"] in ("", "nan")
+    p = stats.ttest_ind(shifted, base, equal_var=False).pvalue
+    assert float(rows["shifted"]["FID_p_holm"]) == pytest.approx(p)  # a family of one, not two
+    assert "no spread over seeds: not tested" in (d / "report.md").read_text()
 
 
 # ------------------------------------------------------------------ the replicate axis

@@ -384,7 +384,9 @@ def seed_interval(values: Sequence[float], confidence: float = CONFIDENCE) -> tu
 def welch(a: Sequence[float], b: Sequence[float], confidence: float = CONFIDENCE) -> Diff:
     """mean(a) - mean(b) with its Welch interval, and Welch's two-sided t-test of equal means (the
     p-value of ``scipy.stats.ttest_ind(a, b, equal_var=False)``). Both need 2 values or more. With
-    no spread in either (every seed the same), a difference of 0 has p = 1 and any other p = 0."""
+    no spread in either (every seed the same), a difference of 0 has p = 1; any other difference
+    has p = NaN: the test is undefined (it would give p = 0 to 0, 0, 0 against 1, 1, 1, which a
+    permutation test of 3 against 3 puts at 0.1), and the row is neither tested nor marked."""
     x, y = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
     if x.size < 2 or y.size < 2:
         raise ValueError("welch: each side needs at least 2 values")
@@ -392,7 +394,7 @@ def welch(a: Sequence[float], b: Sequence[float], confidence: float = CONFIDENCE
     va, vb = float(x.var(ddof=1)) / x.size, float(y.var(ddof=1)) / y.size
     se = math.sqrt(va + vb)
     if se == 0.0:
-        return Diff(diff=diff, half=0.0, df=float(x.size + y.size - 2), p=1.0 if diff == 0.0 else 0.0)
+        return Diff(diff=diff, half=0.0, df=float(x.size + y.size - 2), p=1.0 if diff == 0.0 else math.nan)
     df = (va + vb) ** 2 / (va ** 2 / (x.size - 1) + vb ** 2 / (y.size - 1))
     t = diff / se
     p = float(2.0 * stats.t.sf(abs(t), df))
@@ -460,7 +462,8 @@ def _group(report: Report) -> None:
                 if g is ref or st is None or st.n < 2:
                     continue
                 g.diffs[m] = welch(st.values, rs.values)
-                tested[g.row] = g.diffs[m].p
+                if not math.isnan(g.diffs[m].p):  # an undefined test is no member of Holm's family
+                    tested[g.row] = g.diffs[m].p
             for row, p_adj in holm(tested).items():
                 dm = groups[row].diffs[m]
                 dm.p_holm = p_adj
@@ -574,6 +577,8 @@ def _seed_cell(st: SeedStat | None) -> str:
 
 
 def _p_text(p: float) -> str:
+    if math.isnan(p):
+        return "no spread over seeds: not tested"
     return "p < 0.001" if p < 0.001 else f"p {p:.3f}"
 
 
@@ -971,7 +976,7 @@ def write_plots(report: Report) -> list[Path]:
                 ax.legend(fontsize=7)
         goal = metric_goal(m)
         fig.suptitle(f"{report.name}: {m}" + (f" ({words[goal]})" if goal else "")
-                     + (f"; error bars: 95% t-interval over {report.axis}" if report.grouped else ""), fontsize=10)
+                     + (f"\nerror bars: 95% t-interval over {report.axis}" if report.grouped else ""), fontsize=10)
         fig.tight_layout()
         path = out_dir / f"{_plot_name(m)}.png"
         fig.savefig(path, dpi=110)
