@@ -2,14 +2,20 @@
 # generated head and closes the SSL loop itself; nothing of the ground truth's answer is handed to
 # it (docs/heard.md). The numbers are heard-mode numbers, not the paper's protocol (eval.ssl=gt).
 #
-# The ablation at demo size, with seeds as replicates: the full demo model (experiment=demo, on the
-# built-in synthetic set) and one change at a time, each row trained 3 times (run.seed 0, 1, 2: the
-# replicate axis), 21 runs. Three seeds of one config gave FID 2.00, 0.52 and 0.06: a row's
-# difference means something only against the spread of its seeds, so `mospa sweep report` groups
-# each row's seeds (mean ± 95% t-interval over seeds) and marks the rows that differ from `full`
-# (Welch's t-test at 0.05, Holm-corrected over the rows of each metric; docs/sweeps.md).
+# The ablation at demo size, with seeds as replicates: the demo recipe trained for heard mode
+# (experiment=heard_demo, make demo's, on the built-in synthetic set: 300 sequences, 30 test
+# clips) and one change at a time, each row trained 3 times (run.seed 0, 1, 2: the replicate
+# axis), 21 runs. Three seeds of one config gave FID 2.00, 0.52 and 0.06: a row's difference
+# means something only against the spread of its seeds, so `mospa sweep report` groups each
+# row's seeds (mean ± 95% t-interval over seeds) and marks the rows that differ from `full`
+# (Welch's t-test at 0.05, Holm-corrected over the rows of each metric; docs/sweeps.md). The
+# report of a clean run, and what it says: docs/ablation_demo.md.
 #
-#   row           change of experiment=demo                          file
+# MEASURED TIME: 1 h 53 min 34 s wall for the 21 runs, --workers 2 on a 2-core CPU (54.5 GFLOP/s,
+# torch matmul, 1 thread, 1024^2), with other jobs on one core for about 35 of those minutes;
+# the runs sum to 3 h 47 min of worker time (docs/ablation_demo.md, "How it was made").
+#
+#   row           change of experiment=heard_demo                    file
 #   full          -                                                  configs/ablation/full.yaml
 #   demo_no_ssl   no SSL input at all, in training and sampling:      configs/ablation/demo_no_ssl.yaml
 #                 model.use_ssl=false (so add_to_motion loses ssl)
@@ -22,11 +28,13 @@
 #                 a change that cannot matter (and another run name);
 #                 a mark here is a false positive
 #
-# (heads4 is no row here: experiment=demo already has 4 heads.)
+# (heads4 is no row here: experiment=heard_demo already has 4 heads.)
 #
 # Reported beside FID / R-precision / Diversity / APD: the reaction metrics eval.json holds
-# (turn_toward, turn_agreement, yaw_ratio, swap_mirror; turning share and per-genre speed
-# ordering where the evaluation writes them): every metric of the model's row is a column.
+# (turn_toward, turn_agreement, yaw_ratio, swap_mirror, turning_share, the per-genre
+# speed_ordered and genre_speed_gap, and the genre swap: genre_swap_gap, genre_swap_faster,
+# each clip generated as dull and as sensitive from the same noise): every metric of the model's
+# row is a column.
 #
 # One evaluator for every row and seed (FID, R-precision and Diversity in one embedding space;
 # the demo_no_mfcc row has other features, so the cached per-feature-set evaluator would differ).
