@@ -468,13 +468,15 @@ def test_eval_ssl_world_closes_the_loop_and_the_table_names_the_mode(tmp_path):
 
     ones, mirrored = torch.ones(N_TEST, T_CLIP, 3), torch.tensor([-1.0, 1.0, 1.0]).expand(N_TEST, T_CLIP, 3)
     res, fed = spied("eval.ssl=gt")
-    assert res["ssl"].startswith("gt") and len(fed) == 3  # repeat 0, its swap test, repeat 1
-    assert torch.equal(fed[0], ones) and torch.equal(fed[1], mirrored) and torch.equal(fed[2], ones)
+    # repeat 0, its swap test, the genre swap's dull and sensitive passes, repeat 1
+    assert res["ssl"].startswith("gt") and len(fed) == 5
+    assert torch.equal(fed[1], mirrored) and all(torch.equal(fed[i], ones) for i in (0, 2, 3, 4))
     res, fed = spied("eval.ssl=world")
     assert res["ssl"].startswith("world (the ground truth's source placed in the world, ") and "hops of 8 frames" in res["ssl"]
     assert not any(torch.equal(f, ones) or torch.equal(f, mirrored) for f in fed)
-    # a preliminary pass and one pass a hop (24 frames, hops of 8), for each of 2 repeats + the swap test
-    assert len(fed) == 3 * (1 + 3)
+    # a preliminary pass and one pass a hop (24 frames, hops of 8), for each of 2 repeats, the swap
+    # test and the genre swap's 2
+    assert len(fed) == 5 * (1 + 3)
     model = _model(res)
     for key in ("facing_error_deg", "facing_error_last_deg", "approach_accuracy", "swap_mirror"):
         assert key in model, key

@@ -252,7 +252,8 @@ def test_old_set_without_heard_gets_only_the_side_folder(synth, tmp_path):
         meta.pop(k)
     (old / "synthetic.json").write_text(json.dumps(meta))
     stamp = {p: p.stat().st_mtime_ns for p in [*(old / "audio").iterdir(), *(old / "motion").iterdir()]}
-    cfg = compose([f"data.synth.dir={old}", "data.synth.workers=1", "data.synth.sequences=30", "data.synth.seed=99"])
+    # the set it holds (6 sequences, seed 11): another one would be regenerated, not completed
+    cfg = compose([f"data.synth.dir={old}", "data.synth.workers=1", "data.synth.sequences=6", "data.synth.seed=11"])
     assert ensure_synthetic(cfg.data) == old
     assert {p: p.stat().st_mtime_ns for p in stamp} == stamp  # SAM files untouched
     for i in _ids(old):

@@ -125,9 +125,10 @@ def test_heard_mode_never_hands_the_model_the_ground_truth(synth, tmp_path, monk
 
     monkeypatch.setattr(ev, "_model_inputs", poisoned)
     dirty = _eval(ckpt, root, tmp_path / "b", "eval.ssl=heard")
-    assert all(c == ["genre", "mono", "source_world"] for c in calls) and len(calls) == 2 * 3  # 2 repeats + swap
+    assert all(c == ["genre", "mono", "source_world"] for c in calls)
+    assert len(calls) == 2 * 5  # two evaluations of: 2 repeats, the swap test, the genre swap's 2
     assert fed and all(fed)
-    assert len(made) == len(clean_made) == 3
+    assert len(made) == len(clean_made) == 5  # 2 repeats, the swap test, the genre swap's 2
     for a, b in zip(clean_made, made):
         assert torch.isfinite(b).all()
         assert torch.equal(a, b)
