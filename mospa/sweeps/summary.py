@@ -36,9 +36,10 @@ seed intervals and show every seed.
 
 Which value is best: lower for FID, MPJPE, foot skating, PFC, penetration, floating and
 facing error; higher for R@k, approach accuracy (agreement), the swap test's opposite-turn
-fraction and the genre swap (how much faster the same clip moves as sensitive than as dull); for Diversity and APD the one closest to the
-real-motion row when there is one (higher otherwise). Metrics of unknown direction are shown
-but not marked.
+fraction and the genre swap (how much faster the same clip moves as sensitive than as dull);
+for Diversity and APD the one closest to the real-motion row when there is one (higher
+otherwise). Metrics of unknown direction get no best in bold; a difference in them is still
+tested and marked with *.
 """
 
 from __future__ import annotations
