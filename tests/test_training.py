@@ -242,6 +242,46 @@ def test_smooth_frames_is_scipys_gaussian_filter_and_every_sample_gets_it(sam):
         check_config(compose(["diffusion.smooth_frames=-1"]))
 
 
+def test_output_lowpass_filters_the_denoisers_x0_in_training_and_in_sampling(sam):
+    """model.output_lowpass: the MOSPA denoiser's output is scipy's gaussian_filter1d (mode
+    nearest) of what the same weights give without it, so the training loss and every sampler
+    step see a smooth x0; a negative sigma and noise prediction are refused, naming the key."""
+    from scipy.ndimage import gaussian_filter1d
+
+    from mospa.config import ConfigError
+    from mospa.config.validate import check_config
+
+    base = [*TINY, f"data.root={sam}", "optim.use_ema=false"]
+    plain = MotionDiffusionModule(compose(base), audio_dim=4).eval()
+    low = MotionDiffusionModule(compose([*base, "model.output_lowpass=1.5"]), audio_dim=4).eval()
+    low.load_state_dict(plain.state_dict())
+    assert low.net.output_lowpass == 1.5 and "output_lowpass=1.5" in repr(low.net)
+    b = _batch()
+    g = torch.Generator().manual_seed(6)
+    x_t = torch.randn(b["motion"].shape, generator=g)
+    t = torch.tensor([10, 700])
+    args = (x_t, t, b["audio"], b["ssl"], b["genre"])
+    ref = gaussian_filter1d(plain.net(*args).detach().double().numpy(), 1.5, axis=1, mode="nearest", truncate=4.0)
+    out = low.net(*args).detach()
+    assert np.allclose(out.double().numpy(), ref, atol=1e-5)
+    assert not np.allclose(plain.net(*args).detach().numpy(), ref, atol=1e-3)  # the filter did something
+    acc = lambda m: (m[:, 2:] - 2 * m[:, 1:-1] + m[:, :-2]).abs().mean()  # noqa: E731
+    assert acc(out) < 0.5 * acc(plain.net(*args).detach())
+    # The loss is computed on the filtered prediction: the same batch, noise and step give
+    # another loss than the unfiltered network's.
+    torch.manual_seed(7)
+    la = plain._losses(plain.net, b, train=False)[0]
+    torch.manual_seed(7)
+    lb = low._losses(low.net, b, train=False)[0]
+    assert torch.isfinite(lb) and not torch.isclose(la, lb)
+    for bad, match in (("model.output_lowpass=-1", "model.output_lowpass"),
+                       ("model.output_lowpass=nan", "model.output_lowpass")):
+        with pytest.raises(ConfigError, match=match):
+            check_config(compose([*base, bad]))
+    with pytest.raises(ConfigError, match="diffusion.predict"):
+        check_config(compose([*base, "model.output_lowpass=1.0", "diffusion.predict=eps"]))
+    check_config(compose([*base, "model.output_lowpass=1.5"]))
+
 def test_guidance_drops_only_what_training_dropped(sam):
     # the release drops audio only (p = 0.1): the unconditional pass drops audio, not SSL or genre
     m = MotionDiffusionModule(compose([*TINY, f"data.root={sam}", "optim.use_ema=false"]), audio_dim=4)

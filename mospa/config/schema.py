@@ -252,6 +252,11 @@ class ModelConfig:
     # MOSPA only: "linear" (release) or "relative" (an MLP of frame i's SSL and the first
     # frame's); see mospa.models.mospa.SSL_EMBEDS.
     ssl_embed: str = "linear"
+    # MOSPA only: a fixed Gaussian low-pass over frames (sigma in frames; 0 = off, the release) on
+    # the denoiser's output, inside the network: trained through, so the loss sees the filtered x0
+    # and the model cannot put frame-to-frame jitter in its motion (issue 24). Needs
+    # diffusion.predict=x0. The data's limbs keep 0.90 of their speed through sigma 1.5.
+    output_lowpass: float = 0.0
     # MOSPA: where a sample's root path comes from: position (the root channel, the release) or
     # velocity (frame 0's root plus the summed root velocity channel; no frame-to-frame jumps).
     root_from: str = "position"

@@ -204,6 +204,12 @@ def check_config(cfg: DictConfig | dict) -> None:
                 f"must be 1..diffusion.steps={steps} (sampling respaces the trained steps)")
     _number(cfg, "diffusion.ddim_eta", 0.0)
     _number(cfg, "diffusion.guidance", 0.0, what="must be a finite number >= 0 (1.0 = no guidance)")
+    _number(cfg, "model.output_lowpass", 0.0,
+            what="must be a finite number >= 0 (a Gaussian sigma in frames on the denoiser's output; 0 = off)")
+    if float(cfg.model.get("output_lowpass") or 0.0) > 0 and cfg.diffusion.predict != "x0":
+        raise ConfigError(f"model.output_lowpass={cfg.model.output_lowpass} filters a predicted x0 over frames; "
+                          f"diffusion.predict={cfg.diffusion.predict!r} predicts noise, which is white: "
+                          "set diffusion.predict=x0 or model.output_lowpass=0")
     _number(cfg, "diffusion.smooth_frames", 0.0,
             what="must be a finite number >= 0 (a Gaussian sigma in frames; 0 = off)")
     _number(cfg, "diffusion.clip", 0.0, above=True, optional=True)

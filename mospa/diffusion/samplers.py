@@ -36,6 +36,7 @@ from torch import Tensor
 
 from mospa.diffusion.gaussian import GaussianDiffusion, randn_like_with
 from mospa.models.conditions import CONDITIONS, dropout_groups
+from mospa.models.lowpass import gaussian_frames
 from mospa.utils.progress import track
 
 ModelFn = Callable[..., Tensor]
@@ -319,21 +320,9 @@ def _ddim_step(
 
 
 def smooth_frames(x: Tensor, sigma: float | None, truncate: float = 4.0) -> Tensor:
-    """A Gaussian low-pass over frames: x (B, T, D) filtered along T with a kernel of standard
-    deviation ``sigma`` frames, radius int(truncate * sigma + 0.5), the ends held (each clip's
-    first and last frame repeated: scipy.ndimage.gaussian_filter1d's mode="nearest"). sigma 0
-    or None (a config from before the key): x itself. ``diffusion.smooth_frames`` applies it to every sampled motion (a recipe option
-    against high-frequency jitter, issue 24; off by default)."""
-    sigma = float(sigma or 0.0)
-    if sigma < 0:
-        raise ValueError(f"diffusion.smooth_frames must be >= 0 (a kernel width in frames), got {sigma}")
-    if sigma == 0 or x.shape[1] < 2:
-        return x
-    radius = int(truncate * sigma + 0.5)
-    k = torch.arange(-radius, radius + 1, dtype=torch.float64)
-    kernel = torch.exp(-0.5 * (k / sigma) ** 2)
-    kernel = (kernel / kernel.sum()).to(x.dtype).to(x.device)
-    d = x.shape[-1]
-    y = torch.nn.functional.pad(x.transpose(1, 2), (radius, radius), mode="replicate")
-    y = torch.nn.functional.conv1d(y, kernel.view(1, 1, -1).expand(d, 1, -1).contiguous(), groups=d)
-    return y.transpose(1, 2)
+    """``diffusion.smooth_frames`` applied to every sampled motion: the Gaussian low-pass over
+    frames of :func:`mospa.models.lowpass.gaussian_frames` (ends held, scipy's mode="nearest");
+    sigma 0 or None (a config from before the key): x itself. A recipe option against
+    high-frequency jitter (issue 24; off by default); ``model.output_lowpass`` is the same filter
+    trained through, inside the network."""
+    return gaussian_frames(x, sigma, truncate, key="diffusion.smooth_frames")

@@ -52,6 +52,7 @@ from torch import Tensor, nn
 from mospa.data.motion import MOTION_DIM
 from mospa.models.conditions import CONDITIONS, ConditionedDenoiser
 from mospa.models.embeddings import SinusoidalPositionalEncoding, TimestepEmbedding
+from mospa.models.lowpass import gaussian_frames
 from mospa.models.transformer import Encoder, EncoderLayer
 
 SSL_NORMS: tuple[str, ...] = ("per_frame", "none", "release_time")
@@ -118,10 +119,13 @@ class MOSPADenoiser(ConditionedDenoiser):
         pos_encoding: str = "sequence",
         add_to_motion: tuple[str, ...] | list[str] = (),
         ssl_embed: str = "linear",
+        output_lowpass: float = 0.0,
     ) -> None:
         """max_len: the most frames a forward accepts (None: seq_len); sizes the PE table.
         attn_dropout: dropout on the attention weights (None: `dropout`); impl: see the
-        module docstring."""
+        module docstring. output_lowpass: a fixed Gaussian low-pass over frames (sigma in
+        frames, 0 = off) on the output, part of the network (trained through): a predicted x0
+        with no frame-to-frame jitter."""
         super().__init__()
         for name, value in (
             ("audio_dim", audio_dim), ("motion_dim", motion_dim), ("seq_len", seq_len),
@@ -188,6 +192,12 @@ class MOSPADenoiser(ConditionedDenoiser):
             )
         if ssl_embed not in SSL_EMBEDS:
             raise ValueError(f"MOSPADenoiser: ssl_embed must be one of {SSL_EMBEDS}, got {ssl_embed!r}")
+        output_lowpass = float(output_lowpass)
+        if not (output_lowpass >= 0.0 and output_lowpass < float("inf")):
+            raise ValueError(
+                f"MOSPADenoiser: output_lowpass must be a finite sigma >= 0 in frames, got {output_lowpass!r}"
+            )
+        self.output_lowpass = output_lowpass
         self.ssl_embed_kind = ssl_embed
         self.pos_encoding_kind = pos_encoding
         self.add_to_motion = add_to_motion
@@ -282,8 +292,10 @@ class MOSPADenoiser(ConditionedDenoiser):
         else:
             h = self.pos_encoding.dropout(torch.cat(self._frame_positions(tokens, n), dim=1))
         if self.impl == "fused":  # the last layer computes the motion tokens only
-            return self.output(self.encoder(h, last=n))
-        return self.output(self.encoder(h)[:, -n:, :])
+            out = self.output(self.encoder(h, last=n))
+        else:
+            out = self.output(self.encoder(h)[:, -n:, :])
+        return gaussian_frames(out, self.output_lowpass, key="model.output_lowpass") if self.output_lowpass else out
 
     def _frame_positions(self, tokens: list[Tensor], n: int) -> list[Tensor]:
         """pos_encoding="frame": audio, SSL and motion tokens of frame i all get the sinusoid of
@@ -303,6 +315,7 @@ class MOSPADenoiser(ConditionedDenoiser):
             f"tokens=T*{2 + int(self.use_ssl)}+{int(self.use_genre) + 1}, "
             f"use_ssl={self.use_ssl}, use_genre={self.use_genre}, ssl_norm={self.ssl_norm!r}, "
             f"attn_dropout={self.attn_dropout}, impl={self.impl!r}"
+            + (f", output_lowpass={self.output_lowpass}" if self.output_lowpass else "")
         )
 
 
