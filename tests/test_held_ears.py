@@ -249,7 +249,7 @@ def test_config_defaults_and_heard_demo():
         ("diffusion", "cond_drop"): {"audio": 0.1, "ssl": 0.25, "genre": 0.0}, ("diffusion", "guidance"): 2.5,
         ("loss", "terms"): ["data", "geo", "foot", "traj", "rot", "accel"],
         ("loss", "weights"): {**a["loss"]["weights"], "accel": 0.0}, ("eval", "ssl"): "heard",
-        ("loss", "schedule"): [{"epoch": 23, "weights": {"accel": 2000.0}}],
+        ("loss", "schedule"): [{"epoch": 23, "weights": {"accel": 2000.0}}], ("model", "output_lowpass"): 2.5,
     }
     for (section, key), value in changed.items():
         assert b[section][key] == value and a[section][key] != value, (section, key)
@@ -258,7 +258,7 @@ def test_config_defaults_and_heard_demo():
         c.pop("choices")
     assert a == b
     text = (Path(__file__).resolve().parents[1] / "configs" / "experiment" / "heard_demo.yaml").read_text()
-    assert text.count("# heard:") == 5
+    assert text.count("# heard:") == 6
 
 
 @pytest.mark.slow

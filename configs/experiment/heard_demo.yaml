@@ -1,11 +1,11 @@
 # experiment=demo trained for heard mode (mospa.generation.heard, issue 24: the ears rendered from the
 # generated head). An experiment cannot pick another, so the demo recipe is repeated here
 # (keep the two in step); the changes, each marked "heard:", are the held ears, the one-hop
-# heard mode, the SSL dropout with guidance and the acceleration loss switched on late: the
-# best recipe of docs/heard.md's "Recipes tried" (heard mode, seed-4242 set, 3 training seeds:
-# turn-toward 0.81, 0.71 and 0.81 of the turning clips, swap mirror 0.67, 0.71, 0.71, turning
-# share 0.70, 0.60, 0.70 against the data's 0.70; APD / real about 0.3, joint acceleration about
-# the root 7-10x the data's). It does not meet issue 24's body targets yet.
+# heard mode, the SSL dropout with guidance, the acceleration loss switched on late, and the
+# denoiser's low-pass output: the best recipe of docs/heard.md's "Recipes tried" (heard mode,
+# seed-4242 set, 100 unseen test clips, 3 training seeds: turn-toward 0.76, 0.76 and 0.49 of the
+# turning clips, joint speed about the root 1.1-1.4x the data's, acceleration 1.1-1.3x, APD /
+# real 0.9-1.2). Its turn-toward is still below issue 24's 0.8.
 # Needs the built-in synthetic set (its heard/ dry mono sources; real SAM has none).
 defaults:
   - evaluator: demo
@@ -44,6 +44,11 @@ model:
   root_from: velocity
   lodge: {style_noise_dim: 64, num_primitives: 3}
   bailando: {base_layers: 2, head_layers: 2, vq_width: 64, code_dim: 64, codebook_size: 64, root_width: 32}
+  # heard: the denoiser's x0 through a fixed Gaussian low-pass over frames (sigma 2.5 frames, part
+  # of the network, trained through): no frame-to-frame jitter. Without it the limbs moved 4.8x
+  # as fast about the root as the data's and accelerated 20x (100 test clips, seed 0); with it
+  # 1.1-1.4x and 1.1-1.3x, and the turn toward the source did not suffer (docs/heard.md, session 26).
+  output_lowpass: 2.5
 diffusion:
   steps: 1000
   sample_steps: 4
