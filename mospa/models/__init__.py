@@ -1,7 +1,7 @@
 """The models wing (tier 2): the networks, plain ``nn.Module`` components: the MOSPA denoiser
 (``mospa``), the condition names, their dropout groups and the one check of the conditioning
-shapes (``conditions``), embeddings, the fused transformer, dropout, and the baselines'
-networks (``edge``, ``popdg``, ``bailando``).
+shapes (``conditions``), embeddings, the fused transformer, dropout, the Gaussian low-pass over
+frames (``lowpass``), and the baselines' networks (``edge``, ``popdg``, ``bailando``).
 
 May import data, body and utils; training, generation and evaluation import it.
 """
