@@ -251,7 +251,7 @@ def score_run(model: str, ts: int, args, extra: list[str], cfg0, dm, test: dict,
         if k == 0 and getattr(args, "kemar", False):
             rows.append(kemar_row(module, args, model, st, run_dir, phases, shared, train_seed=ts))
         if "gt" not in modes:
-            rows.remove(row)
+            drop_gt_row(rows, row)
         print(f"[{name} {st} steps] " + json.dumps({k2: v for k2, v in row.items() if k2 not in ("eval", "per_genre")},
                                                     default=str), flush=True)
     if args.ears_only:
@@ -367,6 +367,22 @@ def heard_row(module, dm, test: dict, args, model: str, st: int, run_dir: Path, 
 
 KEMAR_HANDS = ("the mono of a slab-made stand-in (speech, a phone, a blast) at a static world point, rendered "
                "through the MIT KEMAR HRTF at the generated head, SSL closed-loop; there is no ground truth")
+
+
+def drop_gt_row(rows: list[dict], row: dict) -> None:
+    """Remove the gt-mode ``row`` (``--ssl`` without gt) from ``rows``, keeping its embedding
+    metrics: ``eval`` and ``eval_ssl`` move to the row of the mode they were sampled in (else to
+    any row of the same seed and sampler steps; the table names the mode), so the table and the
+    JSON still hold the FID. With no such row the gt row stays."""
+    if "eval" not in row:
+        rows.remove(row)
+        return
+    same = [r for r in rows if r is not row and r.get("sample_steps") == row.get("sample_steps")
+            and r.get("train_seed") == row.get("train_seed")]
+    target = next((r for r in same if r.get("ssl") == row.get("eval_ssl")), same[0] if same else None)
+    if target is not None:
+        target["eval"], target["eval_ssl"] = row["eval"], row["eval_ssl"]
+        rows.remove(row)
 
 
 def kemar_row(module, args, model: str, st: int, run_dir: Path, phases: dict, shared: dict,

@@ -185,6 +185,32 @@ def test_learning_benchmark_takes_heard_and_ears_only(capsys):
     assert "ears alone" in lb.hands("heard", ears_only=True)
 
 
+def test_learning_benchmark_keeps_the_fid_when_the_gt_row_is_dropped(capsys):
+    """--ssl heard without gt: the gt row goes, but its embedding metrics (sampled in heard mode)
+    move to the heard row of the same seed and steps; sampled in gt mode they go to another row
+    of that seed, named by mode; with no row to carry them the gt row stays."""
+    lb = _learning()
+    ev = {"model": {"FID": {"mean": 3.25, "ci": 0.0}}, "Random training motion": {"FID": {"mean": 1.5, "ci": 0.2}}}
+    gt = {"model": "mospa", "ssl": "gt", "sample_steps": 4, "train_seed": 1, "eval": ev, "eval_ssl": "heard"}
+    heard = {"model": "mospa", "ssl": "heard", "sample_steps": 4, "train_seed": 1, "turn_toward": 0.5}
+    other = {"model": "mospa", "ssl": "heard", "sample_steps": 4, "train_seed": 0, "turn_toward": 0.7}
+    rows = [other, gt, heard]
+    lb.drop_gt_row(rows, gt)
+    assert rows == [other, heard] and heard["eval"] is ev and heard["eval_ssl"] == "heard" and "eval" not in other
+    plain = {"model": "mospa", "ssl": "gt", "sample_steps": 4, "train_seed": 0}
+    rows = [plain, other]
+    lb.drop_gt_row(rows, plain)  # no embedding metrics (--no-eval): only the row goes
+    assert rows == [other] and "eval" not in other
+    world = {"model": "mospa", "ssl": "world", "sample_steps": 4, "train_seed": 1}
+    gt_sampled = {**gt, "eval_ssl": "gt"}
+    rows = [gt_sampled, world]  # --ssl world: the FID (sampled in gt mode) goes to the world row, mode named
+    lb.drop_gt_row(rows, gt_sampled)
+    assert rows == [world] and world["eval"] is ev and world["eval_ssl"] == "gt"
+    alone = [gt]
+    lb.drop_gt_row(alone, gt)  # nothing to carry it: the gt row stays
+    assert alone == [gt]
+
+
 def test_learning_benchmark_groups_training_seeds(capsys):
     """Rows of three training seeds become one row: each number's mean and 95% t-interval
     equal scipy's, nested numbers (per situation, embedding rows) too, booleans the share of
