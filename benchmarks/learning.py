@@ -27,6 +27,12 @@
    speech, a phone and a blast, not recordings) at +-60 and +-120 degrees, 2 m, every genre
    (`mospa.evaluation.measured_head`): the turn-toward and turn-away rates, the mean |yaw change|,
    per sound and per |azimuth|, beside the turn share the synthetic data's own rules give;
+3d. **the data's rules, redrawn** (``--rules-draws``, default 10 a clip; 0 leaves it out): on a
+   synthetic set, no model: every test clip's reaction and motion drawn again from the synthetic
+   reaction table, the same sound, place and genre (`mospa.evaluation.rules`). The table picks a
+   reaction at random, so this row is what a model that samples the data's own rules exactly
+   would score: the ceiling of the turn-toward, swap and turning-share columns for a faithful
+   sampler (a model that sharpens toward each clip's most likely reaction can do better);
 4. **eval**: at the first sampler setting, `mospa eval`'s table with the Real motion, Random
    training motion and Mean pose rows (FID, R-precision, Diversity with 95% intervals over
    ``--repeats``; the reference rows over ``--reference-repeats`` draws, default 30: they cost
@@ -285,6 +291,10 @@ def main(argv=None) -> int:
     p.add_argument("--kemar", action="store_true",
                    help="also score each model in heard mode through the measured KEMAR head on sounds the "
                         "synthetic classes do not contain (needs pip install 'mospa[hrtf]')")
+    p.add_argument("--rules-draws", type=int, default=10,
+                   help="on a synthetic set, also the row of the data's own rules redrawn this many times per "
+                        "test clip (mospa.evaluation.rules: what a model that samples the reaction table exactly "
+                        "would score); 0 leaves it out")
     p.add_argument("--train-seeds", default="0,1,2",
                    help="comma-separated training seeds (run.seed): every row is trained once per seed and "
                         "reported as the mean with its 95%% t-interval over them (issue 24's counting: 3)")
@@ -330,6 +340,7 @@ def main(argv=None) -> int:
     except ValueError as err:
         print(f"no per-situation rows: {err}")
         args.situations = None
+    args.rules = rules_row(args, dm, test, phases) if args.rules_draws > 0 and args.situations is not None else None
     shared: dict = {}
     train_seeds = [int(x) for x in args.train_seeds.split(",") if x.strip()]
     for model in models:
@@ -340,11 +351,31 @@ def main(argv=None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     out = {"seed": args.seed, "sequences": args.sequences, "steps": args.steps, "minutes": args.minutes,
            "train_seeds": train_seeds, "test_clips": len(test["id"]), "overrides": extra, "guidance": args.guidance,
-           "hop": args.hop, "at_sampling": args.at_sampling, "phases_s": {k: round(v, 1) for k, v in phases.items()}, "rows": grouped,
+           "hop": args.hop, "at_sampling": args.at_sampling, "rules": args.rules, "phases_s": {k: round(v, 1) for k, v in phases.items()}, "rows": grouped,
            "results": results}
     (args.out / "learning.json").write_text(json.dumps(out, indent=2, default=str))
     print(f"\nJSON: {args.out / 'learning.json'}")
     return 0
+
+
+def rules_row(args, dm, test: dict, phases: dict) -> dict:
+    """The data's rules redrawn ``--rules-draws`` times per test clip (:mod:`mospa.evaluation.rules`), with the
+    ground truth's turn-toward rate and turning share beside; its per-clip draws are left out."""
+    from mospa.evaluation.behaviour import fk_joints, window_starts
+    from mospa.evaluation.metrics.reaction import TURN_DEG, source_azimuth_deg, turns_toward, yaw_change_deg
+    from mospa.evaluation.rules import RULES_HANDS, rules_reference
+
+    t = time.perf_counter()
+    gt, az = yaw_change_deg(fk_joints(test["motion"])), source_azimuth_deg(test["ssl"])
+    r = rules_reference(args.data, test["id"], window_starts(dm.datasets["test"], len(test["id"])),
+                        int(test["motion"].shape[1]), gt.numpy(), az.numpy(), draws=args.rules_draws)
+    turning = gt.abs() > TURN_DEG
+    phases["rules"] = time.perf_counter() - t
+    row = {k: v for k, v in r.items() if k not in ("yaw", "yaw_mirrored")}
+    row.update(gt_turn_toward=float(turns_toward(gt, az)[turning].double().mean()) if turning.any() else math.nan,
+               gt_turning_share=float(turning.double().mean()), hands=RULES_HANDS)
+    print("[rules] " + json.dumps(row), flush=True)
+    return row
 
 
 def heard_row(module, dm, test: dict, args, model: str, st: int, run_dir: Path, phases: dict,
@@ -514,6 +545,19 @@ def print_table(grouped: list[dict], args, phases: dict) -> None:
             cell(g.get("apd_ratio")), cell(g.get("joint_speed_ratio")), cell(g.get("joint_accel_ratio")),
             cell(g.get("max_root_speed_mps"), 1), cell(g.get("speed_ordered")), cell(g.get("latency_ordered")),
         ]) + " |")
+    rules = getattr(args, "rules", None)
+    if rules:
+        from mospa.evaluation.rules import RULES_LABEL
+
+        vals = {"model": RULES_LABEL, "input": "no model", "turn-toward": cell(rules["turn_toward"]),
+                "GT": cell(rules["gt_turn_toward"]), "swap mirror": cell(rules["swap_mirror"]),
+                "turning share": cell(rules["turning_share"]), "GT share": cell(rules["gt_turning_share"])}
+        print("| " + " | ".join(vals.get(c, "-") for c in cols) + " |")
+        print(f"\nThe data's rules, redrawn ({rules['draws']} draws a clip and as many of its mirror): what a model "
+              f"that samples the synthetic reaction table exactly would score. Doing what most draws of a clip do "
+              f"(the mode, as guidance sharpens toward) would turn toward on {cell(rules['mode_turn_toward'])} with "
+              f"turning share {cell(rules['mode_turning_share'])}. Redrawing the set's own stream reproduced the "
+              f"ground truth's turns to {rules['reproduced_deg']:.1e} degrees.")
     if any("situations" in g for g in grouped):
         print("\nPer situation (model / ground truth; turn-toward over the situation's turning clips)\n")
         print("| model | ssl | steps | situation | clips | turning share | turn-toward | mean joint speed m/s |")

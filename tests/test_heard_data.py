@@ -309,3 +309,93 @@ def test_kemar_set_differs_and_is_not_reused_for_spherical(synth, tmp_path):
     assert json.loads((root / "synthetic.json").read_text())["renderer"] == "spherical"
     i = _ids(root)[0]
     np.testing.assert_array_equal(_ears(root, i), _ears(synth, i))
+
+
+# ------------------------------------------------------------------ the rules redrawn (mospa.evaluation.rules)
+def _written_joints(motion_path):
+    """FK through the default skeleton of the written npz, (F, 25, 3) at 120 fps."""
+    z = np.load(motion_path)
+    rot = axis_angle_to_matrix(torch.from_numpy(z["poses"][:, :25].astype(np.float64)))
+    return Skeleton.default().fk_matrices(rot, torch.from_numpy(z["trans"].astype(np.float64))).numpy()
+
+
+def _plan(root):
+    meta = json.loads((root / "synthetic.json").read_text())
+    specs, _ = G.plan_dataset(meta["sequences"], meta["seed"], meta.get("test_sequences"))
+    return meta["seed"], specs
+
+
+def test_redrawing_the_sets_own_stream_gives_the_written_motion(synth):
+    seed, specs = _plan(synth)
+    for spec in specs:
+        (reaction, joints), = G.redraw_motion(spec, seed, [None])
+        np.testing.assert_allclose(joints, _written_joints(synth / "motion" / f"{spec.id}.npz"), atol=1e-4)
+        meta = {it["id"]: it for it in json.loads((synth / "synthetic.json").read_text())["items"]}
+        assert reaction == meta[spec.id]["reaction"]
+    # other streams draw other motion, and a stream is reproducible
+    spec = specs[0]
+    a, b, a2 = G.redraw_motion(spec, seed, [0, 1, 0])
+    assert np.array_equal(a[1], a2[1]) and not np.array_equal(a[1], b[1])
+
+
+def _window_yaw(joints, frames=240):
+    from mospa.evaluation.metrics.reaction import yaw_change_deg
+
+    return float(yaw_change_deg(torch.from_numpy(joints[None, : 4 * frames : 4]))[0])
+
+
+def _rules_inputs(root):
+    seed, specs = _plan(root)
+    ids = [s.id for s in specs]
+    gt = [_window_yaw(_written_joints(root / "motion" / f"{i}.npz")) for i in ids]
+    az = [float(G.SOURCE_POSITIONS[s.location][0]) for s in specs]
+    return ids, gt, az
+
+
+def test_rules_reference_is_the_share_of_draws_the_metrics_count(synth):
+    from mospa.evaluation.rules import rules_reference
+
+    ids, gt, az = _rules_inputs(synth)
+    r = rules_reference(synth, ids, [0] * len(ids), 240, gt, az, draws=3, progress=False)
+    assert r["reproduced_deg"] < 1e-3 and r["clips"] == len(ids) and r["yaw"].shape == (len(ids), 3)
+    # the same numbers counted the plain way: every pair of a draw and a mirrored draw
+    gt, az = np.array(gt), np.array(az)
+    side = np.where(az >= 0, 1, -1)
+    y, ym = r["yaw"], r["yaw_mirrored"]
+    turning = np.abs(gt) > 20
+    tt = [np.mean([abs(v) > 20 and np.sign(v) == side[i] for v in y[i]]) for i in range(len(ids))]
+    pairs = [np.mean([abs(u) > 20 and abs(v) > 20 and u * v < 0 for u in y[i] for v in ym[i]]) for i in range(len(ids))]
+    assert turning.any()
+    assert r["turn_toward"] == pytest.approx(np.mean(np.array(tt)[turning]))
+    assert r["swap_mirror"] == pytest.approx(np.mean(np.array(pairs)[turning]))
+    assert r["turning_share"] == pytest.approx(np.mean(np.abs(y) > 20))
+    assert 0.0 <= r["mode_turn_toward"] <= 1.0 and 0.0 <= r["mode_turning_share"] <= 1.0
+
+
+def test_rules_reference_follows_the_table(synth, monkeypatch):
+    """A table that always turns: lateral sources turn toward on every draw and the mirrored
+    situation the other way; one that never reacts: nothing turns."""
+    from mospa.evaluation.rules import rules_reference
+    from mospa.synth import choreography
+
+    ids, gt, az = _rules_inputs(synth)
+    monkeypatch.setattr(choreography, "choose_reaction", lambda *a, **k: "turn")
+    r = rules_reference(synth, ids, [0] * len(ids), 240, gt, az, draws=2, progress=False)
+    lateral = (np.abs(az) >= 45) & (np.abs(az) <= 135)
+    assert lateral.any()
+    side = np.sign(np.array(az))[lateral][:, None]
+    assert (np.sign(r["yaw"][lateral]) == side).all() and (np.abs(r["yaw"][lateral]) > 20).all()
+    assert (np.sign(r["yaw_mirrored"][lateral]) == -side).all()
+    monkeypatch.setattr(choreography, "choose_reaction", lambda *a, **k: "idle")
+    r = rules_reference(synth, ids, [0] * len(ids), 240, gt, az, draws=2, progress=False)
+    assert r["turn_toward"] == 0.0 and r["turning_share"] == 0.0 and r["swap_mirror"] == 0.0
+    assert r["mode_turning_share"] == 0.0
+
+
+def test_rules_reference_needs_a_synthetic_set(tmp_path, synth):
+    from mospa.evaluation.rules import rules_reference
+
+    with pytest.raises(ValueError, match="synthetic.json"):
+        rules_reference(tmp_path, ["000000"], [0], 240, [0.0], [0.0], progress=False)
+    with pytest.raises(ValueError, match="no clip ids"):
+        rules_reference(synth, ["999999"], [0], 240, [0.0], [0.0], progress=False)

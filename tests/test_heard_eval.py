@@ -185,6 +185,25 @@ def test_learning_benchmark_takes_heard_and_ears_only(capsys):
     assert "ears alone" in lb.hands("heard", ears_only=True)
 
 
+def test_learning_benchmark_prints_the_rules_row(capsys):
+    """The data's rules redrawn (mospa.evaluation.rules) are a row of the main table, in its columns."""
+    lb = _learning()
+    rules = {"draws": 10, "turn_toward": 0.83, "gt_turn_toward": 0.93, "swap_mirror": 0.76, "turning_share": 0.75,
+             "gt_turning_share": 0.72, "mode_turn_toward": 0.92, "mode_turning_share": 0.77, "reproduced_deg": 5e-5}
+    heard = {"model": "mospa", "ssl": "heard", "input": "heard", "sample_steps": 4, "train_seed": 0, "turn_toward": 0.5}
+    args = type("A", (), {"seed": 1, "sequences": 10, "minutes": None, "steps": 5, "rules": rules})()
+    lb.print_table(lb.aggregate([heard]), args, {})
+    text = capsys.readouterr().out
+    lines = text.splitlines()
+    head = next(ln for ln in lines if ln.startswith("| model |")).split(" | ")
+    row = next(ln for ln in lines if ln.startswith("| the data's rules, redrawn |")).split(" | ")
+    assert len(row) == len(head)
+    cells = dict(zip(head, row))
+    assert cells["turn-toward"] == "0.83" and cells["GT"] == "0.93" and cells["swap mirror"] == "0.76"
+    assert cells["turning share"] == "0.75" and cells["GT share"] == "0.72" and cells["agreement"] == "-"
+    assert "would turn toward on 0.92 with turning share 0.77" in text and "5.0e-05 degrees" in text
+
+
 def test_learning_benchmark_keeps_the_fid_when_the_gt_row_is_dropped(capsys):
     """--ssl heard without gt: the gt row goes, but its embedding metrics (sampled in heard mode)
     move to the heard row of the same seed and steps; sampled in gt mode they go to another row

@@ -25,6 +25,7 @@ the dry mono source as placed in the scene (``{id}_mono.wav``) and the source's 
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 import sys
@@ -32,6 +33,7 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 import soundfile as sf
@@ -158,14 +160,9 @@ def _render_ears(renderer: str, mono: np.ndarray, at_head: np.ndarray) -> np.nda
     raise ValueError(f"data.synth.renderer={renderer!r}: expected one of {', '.join(RENDERERS)}")
 
 
-def render_sequence(spec: SeqSpec, seed: int, renderer: str = "spherical") -> dict:
-    """Everything written for one sequence (audio, motion npz contents, heard/ files, info).
-
-    ``mono`` is the placed dry source (shift and loudness applied) times ``ear_gain``, the
-    factor the ears were scaled by to stay within full scale (1.0 when they did not clip), so
-    rendering ``mono`` at ``source_world`` through the head reproduces ``ears``;
-    ``source_world`` (frames, 3) is the source in the motion's world (that of ``trans``).
-    """
+def _placed_sound(spec: SeqSpec, seed: int) -> tuple[np.random.Generator, np.ndarray, dict, np.ndarray]:
+    """The sequence's random stream after its sound is placed, the placed dry mono (onset shift
+    and loudness applied), the sound's info at that placement and the source's world path."""
     rng = np.random.default_rng([seed, 2, spec.index])
     dry, info = _clip(spec.audio_id, spec.class_name, seed)
     # Per-sequence onset shift (0..1 s, more silence before the sound) and loudness (+-4 dB).
@@ -184,11 +181,49 @@ def render_sequence(spec: SeqSpec, seed: int, renderer: str = "spherical") -> di
             info[key] = [float(t) + dt for t in info[key] if float(t) + dt < SECONDS]
     frames = int(round(SECONDS * MOTION_FPS))
     info["envelope"] = sounds.envelope(mono, SAMPLE_RATE, MOTION_FPS)[:frames]
-    source = _source_trajectory(spec, info, frames)
+    return rng, mono, info, _source_trajectory(spec, info, frames)
+
+
+def _react(spec: SeqSpec, info: dict, source: np.ndarray, rng: np.random.Generator,
+           mirror: bool = False) -> tuple[str, dict]:
+    """The reaction drawn from the table for this sound and place, and its motion, from ``rng``;
+    ``mirror``: the source's world path and azimuth mirrored left/right (x -> -x)."""
     az, _el, r = SOURCE_POSITIONS[spec.location]
-    sc = sounds.SOUND_CLASSES[spec.class_name]
-    reaction = choreography.choose_reaction(sc, r, info["gain"], rng, azimuth_deg=az)
-    motion = choreography.generate_motion(rng, reaction, source, info, spec.genre)
+    if mirror:
+        source = source * np.array([-1.0, 1.0, 1.0])
+        az = -az
+    reaction = choreography.choose_reaction(sounds.SOUND_CLASSES[spec.class_name], r, info["gain"], rng,
+                                            azimuth_deg=az)
+    return reaction, choreography.generate_motion(rng, reaction, source, info, spec.genre)
+
+
+def redraw_motion(spec: SeqSpec, seed: int, draws: Sequence[int | None], *,
+                  mirror: bool = False) -> list[tuple[str, np.ndarray]]:
+    """A sequence's reaction drawn again from the reaction table, once per entry of ``draws``:
+    the same sound, place and genre, the reaction and its motion from another random stream
+    (an int >= 0: a stream of its own; ``None``: the set's own stream, which reproduces the
+    written motion). ``mirror`` redraws the mirrored situation (the source's path and azimuth
+    x -> -x). Returns (reaction, joints (frames, 25, 3) at 120 fps) per draw: what a model that
+    samples the synthetic rules exactly would generate (:mod:`mospa.evaluation.rules`)."""
+    own, _mono, info, source = _placed_sound(spec, seed)
+    out = []
+    for d in draws:
+        rng = copy.deepcopy(own) if d is None else np.random.default_rng([seed, 3, spec.index, int(mirror), int(d)])
+        reaction, motion = _react(spec, info, source, rng, mirror)
+        out.append((reaction, motion["joints"]))
+    return out
+
+
+def render_sequence(spec: SeqSpec, seed: int, renderer: str = "spherical") -> dict:
+    """Everything written for one sequence (audio, motion npz contents, heard/ files, info).
+
+    ``mono`` is the placed dry source (shift and loudness applied) times ``ear_gain``, the
+    factor the ears were scaled by to stay within full scale (1.0 when they did not clip), so
+    rendering ``mono`` at ``source_world`` through the head reproduces ``ears``;
+    ``source_world`` (frames, 3) is the source in the motion's world (that of ``trans``).
+    """
+    rng, mono, info, source = _placed_sound(spec, seed)
+    reaction, motion = _react(spec, info, source, rng)
     at_head = binaural.to_local(source, motion["head_pos"], motion["head_rot"])
     ears = _render_ears(renderer, mono, at_head)
     peak = float(np.abs(ears).max())
