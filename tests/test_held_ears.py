@@ -249,8 +249,14 @@ def test_config_defaults_and_heard_demo():
         ("diffusion", "cond_drop"): {"audio": 0.1, "ssl": 0.25, "genre": 0.0}, ("diffusion", "guidance"): 2.5,
         ("loss", "terms"): ["data", "geo", "foot", "traj", "rot", "accel"],
         ("loss", "weights"): {**a["loss"]["weights"], "accel": 0.0}, ("eval", "ssl"): "heard",
-        ("loss", "schedule"): [{"epoch": 23, "weights": {"accel": 2000.0}}], ("model", "output_lowpass"): 2.5,
+        ("loss", "schedule"): [{"epoch": 0, "fraction": 0.6667, "weights": {"accel": 2000.0}}],
+        ("model", "output_lowpass"): 2.5,
     }
+    # the last third of the run: at the demo's 33 epochs the term is on from epoch 23, as before
+    from mospa.training.module import MotionDiffusionModule
+
+    assert heard.trainer.max_epochs == 33
+    assert MotionDiffusionModule.resolved_schedule(b["loss"]["schedule"], 33)[0]["epoch"] == 23
     for (section, key), value in changed.items():
         assert b[section][key] == value and a[section][key] != value, (section, key)
         b[section][key] = a[section][key]

@@ -58,6 +58,35 @@ def test_loss_weights_follow_the_paper_schedule(sam):
     assert off.loss_weights(0)["geo"] == 0 and off.loss_weights(0)["traj"] == 1
 
 
+def test_a_schedule_entry_given_as_a_fraction_moves_with_the_budget(sam, tmp_path):
+    """loss.schedule's fraction: floor(fraction * the run's epochs) + 1, from the fit's own steps."""
+    resolve = MotionDiffusionModule.resolved_schedule
+    entry = [{"epoch": 0, "fraction": 0.6667, "weights": {"accel": 2000.0}}]
+    assert resolve(entry, 33) == [{"epoch": 23, "weights": {"accel": 2000.0}}]  # heard_demo's epoch 23 of 33
+    assert resolve(entry, 99)[0]["epoch"] == 67  # at 3x the budget, still the last third
+    assert resolve([{"epoch": 5, "fraction": 0.0, "weights": {}}], 10)[0]["epoch"] == 1
+    assert resolve([{"epoch": 5, "fraction": None, "weights": {}}], 10)[0]["epoch"] == 5
+    m = MotionDiffusionModule(compose([*TINY, "loss.schedule=[{fraction: 0.5, weights: {traj: 3.0}}]"]), audio_dim=10)
+    with pytest.raises(RuntimeError, match="inside a fit"):
+        m.loss_weights(0)
+    # a real fit of 4 epochs (4 training windows, batch 2: 2 steps an epoch) switches at epoch 3
+    run = tmp_path / "run"
+    train(tiny_cfg(sam, run, "loss.schedule=[{fraction: 0.5, weights: {traj: 3.0}}]", "trainer.max_epochs=4",
+                   "train.sample_clips=0"))
+    traj = [float(r["loss_weight/traj"]) for r in read_metrics(run) if r.get("loss_weight/traj")]
+    assert traj == [1.0, 1.0, 3.0, 3.0]
+    # the same entry capped by max_steps: 4 steps = 2 epochs, so it switches at epoch 2
+    run2 = tmp_path / "run2"
+    train(tiny_cfg(sam, run2, "loss.schedule=[{fraction: 0.5, weights: {traj: 3.0}}]", "trainer.max_epochs=100",
+                   "trainer.max_steps=4", "train.sample_clips=0"))
+    traj = [float(r["loss_weight/traj"]) for r in read_metrics(run2) if r.get("loss_weight/traj")]
+    assert traj == [1.0, 3.0]
+    from mospa.config.validate import check_config
+
+    with pytest.raises(Exception, match=r"loss.schedule.0.fraction"):
+        check_config(compose([*TINY, "loss.schedule=[{fraction: 1.5, weights: {traj: 3.0}}]"]))
+
+
 def test_train_writes_run_folder_logs_and_checkpoints(sam, tmp_path):
     run = tmp_path / "run"
     out = train(tiny_cfg(sam, run, "loss.schedule=[{epoch: 2, weights: {traj: 3.0}}]"))

@@ -59,13 +59,15 @@ diffusion:
 loss:
   root_weight: 10.0
   # heard: the FK joints' acceleration against the data's (mospa.training.losses), against the
-  # jitter guidance brings, SWITCHED ON LATE: off for the first two thirds, weight 2000 from
-  # epoch 23 of 33 (on from the start it rewards stillness: the turn of one seed in three
+  # jitter guidance brings, SWITCHED ON LATE: off for the first two thirds, weight 2000 for the
+  # last third (on from the start it rewards stillness: the turn of one seed in three
   # collapsed; switched on late, 3 of 3 seeds turn toward the source in heard mode, 0.71-0.81).
+  # Given as a fraction of the run, so it stays the last third at any budget: epoch 23 of 33
+  # here, epoch 67 of 99 at 3x the steps (an epoch number would leave it on for 70 of 99).
   terms: [data, geo, foot, traj, rot, accel]
   weights: {accel: 0.0}
   schedule:
-    - {epoch: 23, weights: {accel: 2000.0}}
+    - {fraction: 0.6667, weights: {accel: 2000.0}}
 optim:
   lr: 3.0e-3
   lr_min: 1.0e-4

@@ -296,7 +296,13 @@ class DiffusionConfig:
 
 @dataclass
 class LossScheduleEntry:
+    # In force from this epoch on (counted from 1, as the release counts).
     epoch: int = 0
+    # Or from this fraction of the run's training (0-1; given, it replaces epoch): from epoch
+    # floor(fraction * the run's epochs) + 1, the run's epochs being its optimiser steps over
+    # the steps of an epoch. So the entry moves with the budget: 2/3 of 33 epochs is epoch 23,
+    # of 99 epochs epoch 67 (mospa.training.module.MotionDiffusionModule.resolved_schedule).
+    fraction: Optional[float] = None
     weights: Dict[str, float] = field(default_factory=dict)
 
 

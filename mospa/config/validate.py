@@ -221,6 +221,8 @@ def check_config(cfg: DictConfig | dict) -> None:
     if isinstance(schedule, ListConfig):
         for i in range(len(schedule)):
             _whole(cfg, f"loss.schedule.{i}.epoch", 0)
+            _number(cfg, f"loss.schedule.{i}.fraction", 0.0, high=1.0, optional=True,
+                    what="must be a fraction of the run in [0, 1] (or null: the entry's epoch decides)")
             _values(cfg, f"loss.schedule.{i}.weights", lambda k, v: _number(cfg, k, 0.0))
     _number(cfg, "loss.foot_threshold", 0.0, above=True)
     _number(cfg, "loss.root_weight", 0.0)

@@ -201,7 +201,41 @@ class MotionDiffusionModule(L.LightningModule):
         return fn
 
     def _loss_schedule(self) -> list:
-        return OmegaConf.to_container(self.cfg.loss.schedule, resolve=True) if self.cfg.loss.schedule else []
+        entries = OmegaConf.to_container(self.cfg.loss.schedule, resolve=True) if self.cfg.loss.schedule else []
+        if not any(e.get("fraction") is not None for e in entries):
+            return entries
+        return self.resolved_schedule(entries, self.run_epochs())
+
+    @staticmethod
+    def resolved_schedule(entries: list, run_epochs: int) -> list:
+        """``loss.schedule`` with every ``fraction`` entry given its epoch for a run of
+        ``run_epochs`` epochs: floor(fraction * run_epochs) + 1, so that fraction of the run's
+        epochs has passed when it switches (2/3 of 33: epoch 23; of 99: epoch 67). A small
+        tolerance keeps a fraction written as 0.667 for 2/3 on the epoch it means."""
+        out = []
+        for e in entries:
+            e = dict(e)
+            if e.get("fraction") is not None:
+                e["epoch"] = int(math.floor(float(e["fraction"]) * int(run_epochs) + 1e-6)) + 1
+            e.pop("fraction", None)
+            out.append(e)
+        return out
+
+    def run_epochs(self) -> int:
+        """The run's epochs: its optimiser steps (Lightning's ``estimated_stepping_batches``, which
+        ``trainer.max_steps`` caps) over the steps of an epoch. Needs the trainer: a
+        ``loss.schedule`` entry given as a ``fraction`` is resolved only inside a fit."""
+        trainer = getattr(self, "_trainer", None)
+        if trainer is None:
+            raise RuntimeError("loss.schedule has an entry given as a fraction of the run: its epoch is known only "
+                               "inside a fit (the run's steps and the steps of an epoch); give that entry an epoch "
+                               "instead to use it outside one")
+        total = float(trainer.estimated_stepping_batches)
+        per_epoch = float(trainer.num_training_batches) / max(1, int(trainer.accumulate_grad_batches or 1))
+        if not (math.isfinite(total) and math.isfinite(per_epoch) and per_epoch > 0):
+            raise RuntimeError(f"loss.schedule: a fraction entry needs a run of known length; the trainer reports "
+                               f"{total} steps and {per_epoch} steps an epoch (set trainer.max_steps or max_epochs)")
+        return max(1, int(math.ceil(total / per_epoch - 1e-9)))
 
     def loss_weights(self, epoch: int | None = None) -> dict[str, float]:
         """Weights in force at ``epoch`` (default: the current one); a pure function of it.
