@@ -63,7 +63,7 @@ loss:
   # last third (on from the start it rewards stillness: the turn of one seed in three
   # collapsed; switched on late, 3 of 3 seeds turn toward the source in heard mode, 0.71-0.81).
   # Given as a fraction of the run, so it stays the last third at any budget: epoch 23 of 33
-  # here, epoch 67 of 99 at 3x the steps (an epoch number would leave it on for 70 of 99).
+  # here, epoch 67 of 99 at 3x the steps (epoch 23 would leave it on for 77 of 99).
   terms: [data, geo, foot, traj, rot, accel]
   weights: {accel: 0.0}
   schedule:

@@ -9,6 +9,9 @@
   numbers of gt, world and heard mode, model beside ground truth;
 - :mod:`mospa.evaluation.measured_head` -- heard mode through the measured KEMAR head, on
   sounds no synthetic class contains: does the model still turn toward them?
+- :mod:`mospa.evaluation.rules` -- the synthetic reaction table redrawn for every test clip:
+  what a model that samples the data's own rules exactly would score (the reaction numbers'
+  ceiling for a faithful sampler).
 
 Before the wings, ``mospa.evaluation`` was the module that is now ``protocol``; its names are
 still found here, with a DeprecationWarning (CHANGELOG.md, 0.9).
