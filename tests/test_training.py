@@ -85,6 +85,10 @@ def test_a_schedule_entry_given_as_a_fraction_moves_with_the_budget(sam, tmp_pat
 
     with pytest.raises(Exception, match=r"loss.schedule.0.fraction"):
         check_config(compose([*TINY, "loss.schedule=[{fraction: 1.5, weights: {traj: 3.0}}]"]))
+    with pytest.raises(Exception, match=r"fraction.*trainer.max_time.*stops the run"):  # a time-bound run has no known length
+        check_config(compose([*TINY, "loss.schedule=[{fraction: 0.5, weights: {traj: 3.0}}]",
+                              "trainer.max_time={minutes: 3}"]))
+    check_config(compose([*TINY, "loss.schedule=[{epoch: 2, weights: {traj: 3.0}}]", "trainer.max_time={minutes: 3}"]))
 
 
 def test_train_writes_run_folder_logs_and_checkpoints(sam, tmp_path):

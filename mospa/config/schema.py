@@ -378,6 +378,8 @@ class TrainerConfig:
     precision: Any = "32-true"
     max_epochs: Optional[int] = 6000
     max_steps: int = -1
+    # A wall-clock bound ("DD:HH:MM:SS" or {minutes: M}; benchmarks/learning.py --minutes); null: none.
+    max_time: Optional[Any] = None
     accumulate_grad_batches: int = 1
     gradient_clip_val: Optional[float] = None
     deterministic: Any = False

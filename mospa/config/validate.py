@@ -224,6 +224,12 @@ def check_config(cfg: DictConfig | dict) -> None:
             _number(cfg, f"loss.schedule.{i}.fraction", 0.0, high=1.0, optional=True,
                     what="must be a fraction of the run in [0, 1] (or null: the entry's epoch decides)")
             _values(cfg, f"loss.schedule.{i}.weights", lambda k, v: _number(cfg, k, 0.0))
+        fractions = [i for i in range(len(schedule)) if _get(cfg, f"loss.schedule.{i}.fraction") not in (None, _MISSING)]
+        if fractions and _get(cfg, "trainer.max_time") not in (None, _MISSING):
+            raise ConfigError(f"loss.schedule.{fractions[0]}.fraction is a fraction of the run's steps, but "
+                              f"trainer.max_time={_show(_get(cfg, 'trainer.max_time'))} stops the run at a time no "
+                              "step count knows in advance: give that entry an epoch, or bound the run by "
+                              "trainer.max_steps / trainer.max_epochs")
     _number(cfg, "loss.foot_threshold", 0.0, above=True)
     _number(cfg, "loss.root_weight", 0.0)
 
