@@ -360,7 +360,7 @@ def test_rules_reference_is_the_share_of_draws_the_metrics_count(synth):
     assert r["reproduced_deg"] < 1e-3 and r["clips"] == len(ids) and r["yaw"].shape == (len(ids), 3)
     # the same numbers counted the plain way: every pair of a draw and a mirrored draw
     gt, az = np.array(gt), np.array(az)
-    side = np.where(az >= 0, 1, -1)
+    side = np.sign(az)
     y, ym = r["yaw"], r["yaw_mirrored"]
     turning = np.abs(gt) > 20
     tt = [np.mean([abs(v) > 20 and np.sign(v) == side[i] for v in y[i]]) for i in range(len(ids))]
@@ -369,7 +369,12 @@ def test_rules_reference_is_the_share_of_draws_the_metrics_count(synth):
     assert r["turn_toward"] == pytest.approx(np.mean(np.array(tt)[turning]))
     assert r["swap_mirror"] == pytest.approx(np.mean(np.array(pairs)[turning]))
     assert r["turning_share"] == pytest.approx(np.mean(np.abs(y) > 20))
-    assert 0.0 <= r["mode_turn_toward"] <= 1.0 and 0.0 <= r["mode_turning_share"] <= 1.0
+    aw = [np.mean([abs(v) > 20 and np.sign(v) == -side[i] for v in y[i]]) for i in range(len(ids))]
+    st = 1.0 - (np.abs(y) > 20).mean(axis=1)
+    mode = [tt[i] > st[i] and tt[i] >= aw[i] for i in range(len(ids))]
+    assert r["mode_turn_toward"] == pytest.approx(np.mean(np.array(mode, dtype=float)[turning]))
+    modal_turn = [max((y[i] > 20).mean(), (y[i] < -20).mean()) > st[i] for i in range(len(ids))]
+    assert r["mode_turning_share"] == pytest.approx(np.mean(modal_turn))
 
 
 def test_rules_reference_follows_the_table(synth, monkeypatch):

@@ -20,7 +20,7 @@ situation as many times, and scores them with the definitions of
 - ``turning_share``: over every clip, the mean share of draws that turn by more than
   ``turn_deg``;
 - ``mode_turn_toward`` / ``mode_turning_share``: the same for a model that always does what
-  most draws of the clip do (turn toward, turn away, or stay within ``turn_deg``): what
+  most draws of the clip do (turn left, turn right, or stay within ``turn_deg``): what
   sharpening the distribution toward its mode, as guidance does, can reach;
 - ``reproduced_deg``: the largest difference between the net yaw change of the set's own
   stream, redrawn, and the ground truth's: 0 up to float error when the set is the
@@ -56,13 +56,10 @@ def _window_yaw(joints: Sequence[np.ndarray], start: int, frames: int, step: int
     return yaw_change_deg(torch.from_numpy(win.astype(np.float64))).numpy()
 
 
-def _shares(yaw: np.ndarray, side: np.ndarray, turn_deg: float) -> tuple[np.ndarray, np.ndarray]:
-    """(N, D) draws' yaw and (N,) the source's side (+1 left, -1 right) -> the share of draws
-    per clip that turn by more than ``turn_deg`` toward that side, and away from it."""
-    big = np.abs(yaw) > turn_deg
-    toward = (big & (np.sign(yaw) == side[:, None])).mean(axis=1)
-    away = (big & (np.sign(yaw) == -side[:, None])).mean(axis=1)
-    return toward, away
+def _sides(yaw: np.ndarray, turn_deg: float) -> tuple[np.ndarray, np.ndarray]:
+    """(N, D) draws' yaw -> the share of draws per clip that turn left (yaw > ``turn_deg``) and
+    right (yaw < -``turn_deg``)."""
+    return (yaw > turn_deg).mean(axis=1), (yaw < -turn_deg).mean(axis=1)
 
 
 def rules_reference(root: str | Path, ids: Sequence[str], starts: Sequence[int], frames: int,
@@ -108,15 +105,18 @@ def rules_reference(root: str | Path, ids: Sequence[str], starts: Sequence[int],
         mirrored = redraw_motion(spec, seed, range(int(draws)), mirror=True)
         yaw_m.append(_window_yaw([j for _r, j in mirrored], int(start), frames, step))
     yaw, yaw_m = np.stack(yaw), np.stack(yaw_m)
-    side = np.where(az >= 0, 1.0, -1.0)
-    toward, away = _shares(yaw, side, turn_deg)
-    toward_m, away_m = _shares(yaw_m, -side, turn_deg)  # the mirrored source is on the other side
+    # The source's side as the metrics take it (sign of the azimuth; 0 ahead: no turn is toward it).
+    side = np.sign(az)
+    left, right = _sides(yaw, turn_deg)
+    left_m, right_m = _sides(yaw_m, turn_deg)
+    toward = np.where(side > 0, left, np.where(side < 0, right, 0.0))
+    away = np.where(side > 0, right, np.where(side < 0, left, 0.0))
     turning = np.abs(gt) > turn_deg
     share = (np.abs(yaw) > turn_deg).mean(axis=1)
-    # The mode: the most common of turn toward / turn away / stay (ties: stay, then toward).
-    stay = 1.0 - toward - away
-    mode_toward = (toward > stay) & (toward >= away)
-    mode_turns = mode_toward | ((away > stay) & (away > toward))
+    # The mode: the most common of turn left / turn right / stay (ties: stay, then toward the source).
+    stay = 1.0 - left - right
+    mode_turns = np.maximum(left, right) > stay
+    mode_toward = mode_turns & (toward > 0) & (toward >= away)
 
     def over_turning(x: np.ndarray) -> float:
         return float(x[turning].mean()) if turning.any() else float("nan")
@@ -124,8 +124,8 @@ def rules_reference(root: str | Path, ids: Sequence[str], starts: Sequence[int],
     return {
         "clips": len(ids), "turning_clips": int(turning.sum()), "draws": int(draws),
         "turn_toward": over_turning(toward),
-        # opposite directions: original toward & mirrored toward (its own, mirrored, side), or both away
-        "swap_mirror": over_turning(toward * toward_m + away * away_m),
+        # opposite directions, whatever the source's side: a draw left and a mirrored draw right, or the reverse
+        "swap_mirror": over_turning(left * right_m + right * left_m),
         "turning_share": float(share.mean()),
         "mode_turn_toward": over_turning(mode_toward.astype(np.float64)),
         "mode_turning_share": float(mode_turns.mean()),
