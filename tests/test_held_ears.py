@@ -250,7 +250,7 @@ def test_config_defaults_and_heard_demo():
         ("loss", "terms"): ["data", "geo", "foot", "traj", "rot", "accel"],
         ("loss", "weights"): {**a["loss"]["weights"], "accel": 0.0}, ("eval", "ssl"): "heard",
         ("loss", "schedule"): [{"epoch": 0, "fraction": 0.6667, "weights": {"accel": 2000.0}}],
-        ("model", "output_lowpass"): 2.5,
+        ("model", "output_lowpass"): 2.5, ("loss", "root_weight"): 30.0,
     }
     # the last third of the run: at the demo's 33 epochs the term is on from epoch 23, as before
     from mospa.training.module import MotionDiffusionModule
@@ -264,7 +264,7 @@ def test_config_defaults_and_heard_demo():
         c.pop("choices")
     assert a == b
     text = (Path(__file__).resolve().parents[1] / "configs" / "experiment" / "heard_demo.yaml").read_text()
-    assert text.count("# heard:") == 6
+    assert text.count("# heard:") == 7
 
 
 @pytest.mark.slow

@@ -1,11 +1,12 @@
 # experiment=demo trained for heard mode (mospa.generation.heard, issue 24: the ears rendered from the
 # generated head). An experiment cannot pick another, so the demo recipe is repeated here
 # (keep the two in step); the changes, each marked "heard:", are the held ears, the one-hop
-# heard mode, the SSL dropout with guidance, the acceleration loss switched on late, and the
-# denoiser's low-pass output: the best recipe of docs/heard.md's "Recipes tried" (heard mode,
-# seed-4242 set, 100 unseen test clips, 3 training seeds: turn-toward 0.76, 0.76 and 0.49 of the
-# turning clips, joint speed about the root 1.1-1.4x the data's, acceleration 1.1-1.3x, APD /
-# real 0.9-1.2). Its turn-toward is still below issue 24's 0.8.
+# heard mode, the SSL dropout with guidance, the acceleration loss switched on late, the
+# denoiser's low-pass output and a heavier root term: the best recipe of docs/heard.md's
+# "Recipes tried" (heard mode, 100 unseen test clips of two data sets, 3 training seeds each:
+# turn-toward 0.85, 0.74, 0.58 and 0.66, 0.65, 0.65 of the turning clips, joint speed about the
+# root 1.1-1.3x the data's, acceleration 1.0-1.4x, APD / real 0.6-1.3). Its turn-toward is
+# still below issue 24's 0.8.
 # Needs the built-in synthetic set (its heard/ dry mono sources; real SAM has none).
 defaults:
   - evaluator: demo
@@ -57,7 +58,12 @@ diffusion:
   cond_drop: {audio: 0.1, ssl: 0.25, genre: 0.0}
   guidance: 2.5
 loss:
-  root_weight: 10.0
+  # heard: the root term (the body's own path and heading) at weight 30, not 10. On 100 unseen
+  # clips of two data sets, 3 training seeds each, heard mode turned toward the source on 0.72
+  # and 0.65 of the turning clips (0.67 and 0.58 at 10), the seed-5 set's turning share and
+  # APD / real came inside the issue's bounds, and the limbs still move like the data's
+  # (docs/heard.md, session 27). 100 was no better than 30 on the weak seed.
+  root_weight: 30.0
   # heard: the FK joints' acceleration against the data's (mospa.training.losses), against the
   # jitter guidance brings, SWITCHED ON LATE: off for the first two thirds, weight 2000 for the
   # last third (on from the start it rewards stillness: the turn of one seed in three
