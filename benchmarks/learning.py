@@ -358,7 +358,7 @@ def main(argv=None) -> int:
     return 0
 
 
-def rules_row(args, dm, test: dict, phases: dict) -> dict:
+def rules_row(args, dm, test: dict, phases: dict) -> dict | None:
     """The data's rules redrawn ``--rules-draws`` times per test clip (:mod:`mospa.evaluation.rules`), with the
     ground truth's turn-toward rate and turning share beside; its per-clip draws are left out."""
     from mospa.evaluation.behaviour import fk_joints, window_starts
@@ -367,8 +367,12 @@ def rules_row(args, dm, test: dict, phases: dict) -> dict:
 
     t = time.perf_counter()
     gt, az = yaw_change_deg(fk_joints(test["motion"])), source_azimuth_deg(test["ssl"])
-    r = rules_reference(args.data, test["id"], window_starts(dm.datasets["test"], len(test["id"])),
-                        int(test["motion"].shape[1]), gt.numpy(), az.numpy(), draws=args.rules_draws)
+    try:
+        r = rules_reference(args.data, test["id"], window_starts(dm.datasets["test"], len(test["id"])),
+                            int(test["motion"].shape[1]), gt.numpy(), az.numpy(), draws=args.rules_draws)
+    except ValueError as err:  # a set whose plan is not this generator's: no row, and why
+        print(f"no rules row: {err}")
+        return None
     turning = gt.abs() > TURN_DEG
     phases["rules"] = time.perf_counter() - t
     row = {k: v for k, v in r.items() if k not in ("yaw", "yaw_mirrored")}
