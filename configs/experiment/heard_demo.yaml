@@ -62,7 +62,8 @@ loss:
   # clips of two data sets, 3 training seeds each, heard mode turned toward the source on 0.72
   # and 0.65 of the turning clips (0.67 and 0.58 at 10), the seed-5 set's turning share and
   # APD / real came inside the issue's bounds, and the limbs still move like the data's
-  # (docs/heard.md, session 27). 100 was no better than 30 on the weak seed.
+  # (docs/heard.md, session 27). The cost: heard FID 4.84 against 3.73 (seed-4242 set, worse on
+  # every seed, within their spread). 100 was no better than 30 on the weak seed.
   root_weight: 30.0
   # heard: the FK joints' acceleration against the data's (mospa.training.losses), against the
   # jitter guidance brings, SWITCHED ON LATE: off for the first two thirds, weight 2000 for the
