@@ -39,7 +39,7 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
-from mospa.evaluation.metrics.reaction import TURN_DEG, yaw_change_deg
+from mospa.evaluation.metrics.reaction import TURN_DEG, mirrored_turn, turns_toward, yaw_change_deg
 from mospa.synth.generate import MOTION_FPS as SYNTH_FPS
 from mospa.synth.generate import plan_dataset, read_meta, redraw_motion
 from mospa.utils.progress import track
@@ -54,12 +54,6 @@ def _window_yaw(joints: Sequence[np.ndarray], start: int, frames: int, step: int
     """Net yaw change (degrees) of each 120-fps joint track over the served window."""
     win = np.stack([j[step * start: step * (start + frames): step] for j in joints])
     return yaw_change_deg(torch.from_numpy(win.astype(np.float64))).numpy()
-
-
-def _sides(yaw: np.ndarray, turn_deg: float) -> tuple[np.ndarray, np.ndarray]:
-    """(N, D) draws' yaw -> the share of draws per clip that turn left (yaw > ``turn_deg``) and
-    right (yaw < -``turn_deg``)."""
-    return (yaw > turn_deg).mean(axis=1), (yaw < -turn_deg).mean(axis=1)
 
 
 def rules_reference(root: str | Path, ids: Sequence[str], starts: Sequence[int], frames: int,
@@ -105,17 +99,18 @@ def rules_reference(root: str | Path, ids: Sequence[str], starts: Sequence[int],
         mirrored = redraw_motion(spec, seed, range(int(draws)), mirror=True)
         yaw_m.append(_window_yaw([j for _r, j in mirrored], int(start), frames, step))
     yaw, yaw_m = np.stack(yaw), np.stack(yaw_m)
-    # The source's side as the metrics take it (sign of the azimuth; 0 ahead: no turn is toward it).
-    side = np.sign(az)
-    left, right = _sides(yaw, turn_deg)
-    left_m, right_m = _sides(yaw_m, turn_deg)
-    toward = np.where(side > 0, left, np.where(side < 0, right, 0.0))
-    away = np.where(side > 0, right, np.where(side < 0, left, 0.0))
+    # Counted with the metrics' own tests: each draw against the source's side, and every pair of
+    # a draw and a mirrored draw for the swap.
+    y, ym = torch.from_numpy(yaw), torch.from_numpy(yaw_m)
+    a = torch.from_numpy(az)[:, None]
+    toward = turns_toward(y, a, turn_deg).double().mean(dim=1).numpy()
+    away = turns_toward(y, -a, turn_deg).double().mean(dim=1).numpy()
+    swap = mirrored_turn(y[:, :, None], ym[:, None, :], turn_deg).double().mean(dim=(1, 2)).numpy()
     turning = np.abs(gt) > turn_deg
     share = (np.abs(yaw) > turn_deg).mean(axis=1)
     # The mode: the most common of turn left / turn right / stay (ties: stay, then toward the source).
-    stay = 1.0 - left - right
-    mode_turns = np.maximum(left, right) > stay
+    stay = 1.0 - share
+    mode_turns = np.maximum((yaw > turn_deg).mean(axis=1), (yaw < -turn_deg).mean(axis=1)) > stay
     mode_toward = mode_turns & (toward > 0) & (toward >= away)
 
     def over_turning(x: np.ndarray) -> float:
@@ -124,8 +119,7 @@ def rules_reference(root: str | Path, ids: Sequence[str], starts: Sequence[int],
     return {
         "clips": len(ids), "turning_clips": int(turning.sum()), "draws": int(draws),
         "turn_toward": over_turning(toward),
-        # opposite directions, whatever the source's side: a draw left and a mirrored draw right, or the reverse
-        "swap_mirror": over_turning(left * right_m + right * left_m),
+        "swap_mirror": over_turning(swap),
         "turning_share": float(share.mean()),
         "mode_turn_toward": over_turning(mode_toward.astype(np.float64)),
         "mode_turning_share": float(mode_turns.mean()),
