@@ -203,7 +203,8 @@ class SpyNet(torch.nn.Module):
         self.calls: list[dict] = []
 
     def forward(self, x, t, audio, ssl, genre, drop=None):
-        self.calls.append({"genre": genre.clone(), "drop": None if drop is None else sorted(k for k, v in drop.items() if v.all())})
+        self.calls.append({"genre": genre.clone(), "t": t.clone(),
+                           "drop": None if drop is None else sorted(k for k, v in drop.items() if v.all())})
         return x * self.w
 
 
@@ -228,6 +229,32 @@ def test_selection_quantity_is_the_same_across_the_schedule_switch(sam, monkeypa
     # a term weighted 0 throughout is not in it
     off = MotionDiffusionModule(compose([*TINY, "loss.weights.foot=0.0", "loss.root_weight=0"]), audio_dim=4)
     assert off.selection_terms() == ("data", "geo", "traj", "rot")
+
+
+def test_train_grid_share_draws_that_share_of_timesteps_from_the_samplers_grid(sam):
+    """diffusion.train_grid_share=p: a share p of the training timesteps is one the sampler
+    visits at diffusion.sample_steps (0, 333, 666, 999 at 4 of 1000), the rest uniform;
+    validation's timesteps (fixed per clip) do not change."""
+    grid = {0, 333, 666, 999}
+    drawn = {}
+    for share in (0.0, 0.5, 1.0):
+        m = MotionDiffusionModule(compose([*TINY, f"data.root={sam}", "diffusion.sample_steps=4",
+                                           f"diffusion.train_grid_share={share}"]), audio_dim=4)
+        spy = m.net = SpyNet()
+        torch.manual_seed(0)
+        for _ in range(8):
+            m._losses(m.net, _batch(b=50), train=True)
+        t = torch.cat([c["t"] for c in spy.calls])
+        on = np.mean([int(x) in grid for x in t.tolist()])
+        m._losses(m.net, _batch(b=50), train=False)
+        drawn[share] = (on, spy.calls[-1]["t"])
+    assert drawn[1.0][0] == 1.0 and drawn[0.0][0] < 0.03  # uniform hits the grid 4 times in 1000
+    assert 0.4 < drawn[0.5][0] < 0.6  # 400 draws: 0.5 +- 0.025 (1 sd)
+    assert torch.equal(drawn[0.0][1], drawn[1.0][1])  # validation untouched
+    from mospa.config import ConfigError
+    from mospa.config.validate import check_config
+    with pytest.raises(ConfigError, match="diffusion.train_grid_share"):
+        check_config(compose(["diffusion.train_grid_share=1.5"]))
 
 
 def test_mask_genre_keeps_the_token_and_gives_every_clip_genre_0(sam):

@@ -292,6 +292,10 @@ class DiffusionConfig:
     # Drop all conditions of a sample together (one draw at cond_drop.audio's probability):
     # EDGE's whole-condition dropout. False: each condition independently (the release).
     cond_drop_together: bool = False
+    # The share of training samples whose timestep is one the sampler visits at sample_steps
+    # (space_timesteps(steps, sample_steps); the rest uniform over 0..steps-1): a model sampled
+    # in 4 steps is asked at 4 noise levels only. 0 = uniform (the release).
+    train_grid_share: float = 0.0
 
 
 @dataclass

@@ -203,6 +203,7 @@ def check_config(cfg: DictConfig | dict) -> None:
         _refuse("diffusion.sample_steps", sample_steps,
                 f"must be 1..diffusion.steps={steps} (sampling respaces the trained steps)")
     _number(cfg, "diffusion.ddim_eta", 0.0)
+    _prob(cfg, "diffusion.train_grid_share", note=" (the share of training timesteps on the sampler's grid; 0 = uniform)")
     _number(cfg, "diffusion.guidance", 0.0, what="must be a finite number >= 0 (1.0 = no guidance)")
     _number(cfg, "model.output_lowpass", 0.0,
             what="must be a finite number >= 0 (a Gaussian sigma in frames on the denoiser's output; 0 = off)")

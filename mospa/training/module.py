@@ -21,7 +21,7 @@ from mospa.body.skeleton import Skeleton
 from mospa.data.motion import ROOT_POS, VEL, positions_from_vector
 from mospa.diffusion import GaussianDiffusion
 from mospa.diffusion.samplers import group_dropout_masks, guidance_conditions, smooth_frames
-from mospa.diffusion.schedule import draw_t_noise
+from mospa.diffusion.schedule import draw_t_noise, space_timesteps
 from mospa.evaluation.evaluator import load_evaluator
 from mospa.evaluation.metrics import FrechetDistance, RPrecision
 from mospa.evaluation.metrics.scoring import scored_motion, scoring_of
@@ -272,9 +272,18 @@ class MotionDiffusionModule(L.LightningModule):
         return tuple(k for k in self.TERMS if k in terms and k in live)
 
     def _noise_for(self, batch, x0: Tensor, generator: torch.Generator | None, per_sample_seed: bool):
-        """Timesteps and noise: random in training; fixed per clip id in validation."""
-        return draw_t_noise(tuple(x0.shape), self.diffusion.num_steps, x0.device, x0.dtype, generator,
-                            fixed_for=batch if per_sample_seed else None)
+        """Timesteps and noise: random in training; fixed per clip id in validation. In training a
+        ``diffusion.train_grid_share`` of the timesteps is redrawn from the sampler's grid."""
+        t, noise = draw_t_noise(tuple(x0.shape), self.diffusion.num_steps, x0.device, x0.dtype, generator,
+                                fixed_for=batch if per_sample_seed else None)
+        share = float(self.cfg.diffusion.get("train_grid_share", 0.0) or 0.0)
+        if share > 0 and not per_sample_seed:
+            grid = torch.as_tensor(space_timesteps(self.diffusion.num_steps, int(self.cfg.diffusion.sample_steps)),
+                                   device=t.device)
+            on = torch.rand(t.shape, generator=generator, device=t.device) < share
+            pick = torch.randint(0, len(grid), t.shape, generator=generator, device=t.device)
+            t = torch.where(on, grid[pick], t)
+        return t, noise
 
     def _losses(self, net: nn.Module, batch, train: bool = True):
         x0 = batch["motion"]
