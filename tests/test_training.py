@@ -242,11 +242,11 @@ def test_train_grid_share_draws_that_share_of_timesteps_from_the_samplers_grid(s
                                            f"diffusion.train_grid_share={share}"]), audio_dim=4)
         spy = m.net = SpyNet()
         torch.manual_seed(0)
-        for _ in range(8):
-            m._losses(m.net, _batch(b=50), train=True)
+        for _ in range(4):
+            m._losses(m.net, _batch(b=100, t=24, genre=(1, 2) * 50), train=True)
         t = torch.cat([c["t"] for c in spy.calls])
         on = np.mean([int(x) in grid for x in t.tolist()])
-        m._losses(m.net, _batch(b=50), train=False)
+        m._losses(m.net, _batch(b=50, t=24, genre=(1, 2) * 25), train=False)
         drawn[share] = (on, spy.calls[-1]["t"])
     assert drawn[1.0][0] == 1.0 and drawn[0.0][0] < 0.03  # uniform hits the grid 4 times in 1000
     assert 0.4 < drawn[0.5][0] < 0.6  # 400 draws: 0.5 +- 0.025 (1 sd)
