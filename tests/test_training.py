@@ -251,6 +251,17 @@ def test_train_grid_share_draws_that_share_of_timesteps_from_the_samplers_grid(s
     assert drawn[1.0][0] == 1.0 and drawn[0.0][0] < 0.03  # uniform hits the grid 4 times in 1000
     assert 0.4 < drawn[0.5][0] < 0.6  # 400 draws: 0.5 +- 0.025 (1 sd)
     assert torch.equal(drawn[0.0][1], drawn[1.0][1])  # validation untouched
+    # trained on the 4-step grid only, sampling in 3 steps warns once; in 4 (or 2: 0 and 999) not
+    import warnings
+
+    only = MotionDiffusionModule(compose([*TINY, "diffusion.sample_steps=4", "diffusion.train_grid_share=1.0"]),
+                                 audio_dim=4)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        only.generate(_batch(t=24), steps=4)
+        only.generate(_batch(t=24), steps=2)
+    with pytest.warns(UserWarning, match="trained only at the timesteps of 4-step sampling; 3 steps"):
+        only.generate(_batch(t=24), steps=3)
     from mospa.config import ConfigError
     from mospa.config.validate import check_config
     with pytest.raises(ConfigError, match="diffusion.train_grid_share"):

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import copy
 import math
+import warnings
 from typing import Any, Mapping
 
 import lightning as L
@@ -387,6 +388,7 @@ class MotionDiffusionModule(L.LightningModule):
                  step_callback=None, noise: Tensor | None = None, x0_callback=None) -> Tensor:
         """Sample motion (B, T, 300) in metres for the batch's conditions."""
         d = self.cfg.diffusion
+        self._check_grid(int(steps or d.sample_steps))
         audio = cond_batch["audio"]
         shape = (audio.shape[0], audio.shape[1], 300)
         guidance = float(d.guidance if guidance is None else guidance)
@@ -407,6 +409,19 @@ class MotionDiffusionModule(L.LightningModule):
             device=audio.device,
         )
         return smooth_frames(self.from_model_space(x), d.get("smooth_frames"))
+
+    def _check_grid(self, steps: int) -> None:
+        """Warn (once) when a model trained only on the sampler's grid (diffusion.train_grid_share=1)
+        is sampled in a step count whose timesteps it never trained on."""
+        d = self.cfg.diffusion
+        if float(d.get("train_grid_share", 0.0) or 0.0) < 1.0 or getattr(self, "_grid_warned", False):
+            return
+        n, trained = self.diffusion.num_steps, int(d.sample_steps)
+        if not set(space_timesteps(n, steps).tolist()) <= set(space_timesteps(n, trained).tolist()):
+            warnings.warn(f"diffusion.train_grid_share=1: this model was trained only at the timesteps of "
+                          f"{trained}-step sampling; {steps} steps visit timesteps it never saw, so expect "
+                          f"worse motion (sample in {trained} steps)", stacklevel=3)
+            self._grid_warned = True
 
     def from_model_space(self, x: Tensor) -> Tensor:
         """The sampling space -> 300-d motion in metres (the inverse of :meth:`to_model_space`)."""
