@@ -64,6 +64,8 @@ loss:
   # APD / real came inside the issue's bounds, and the limbs still move like the data's
   # (docs/heard.md, session 27). The cost: heard FID 4.84 against 3.73 (seed-4242 set, worse on
   # every seed, within their spread). 100 was no better than 30 on the weak seed.
+  # At 3x the steps (1485) weight 30 turned less on one seed of two (0.58 against 0.85; weight
+  # 10 kept 0.76 / 0.79 there) with a far lower FID (1.48, 2.10): docs/heard.md, session 28.
   root_weight: 30.0
   # heard: the FK joints' acceleration against the data's (mospa.training.losses), against the
   # jitter guidance brings, SWITCHED ON LATE: off for the first two thirds, weight 2000 for the
