@@ -424,6 +424,17 @@ def test_add_to_motion_puts_time_and_genre_on_every_motion_token():
         _model(pos_encoding="rotary")
 
 
+def test_add_to_motion_puts_the_window_mean_audio_on_every_motion_token():
+    n = 6
+    plain, h0, h1 = _with_and_without(["audio_mean"], n)
+    audio_tok = h0[:, :n] - plain.pos_encoding.table[:n]
+    mean = audio_tok.mean(dim=1, keepdim=True).expand(2, n, -1)
+    np.testing.assert_allclose((h1 - h0)[:, 2 * n + 2:].numpy(), mean.numpy(), atol=1e-5)
+    np.testing.assert_allclose((h1 - h0)[:, : 2 * n + 2].numpy(), 0.0, atol=1e-6)
+    # a clip-level summary: every motion token gets the same vector, and it follows the audio
+    assert not torch.allclose(audio_tok[:, :1], audio_tok[:, 1:2])
+
+
 def test_relative_ssl_embed_is_an_mlp_of_each_frame_and_the_first():
     """ssl_embed=relative: SSL token i = MLP([dir_i, dir_0]) (unit directions), checked against
     the MLP applied by hand; the release's linear embed is unchanged by the option existing."""

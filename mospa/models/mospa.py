@@ -66,7 +66,9 @@ POS_ENCODINGS: tuple[str, ...] = ("sequence", "frame")
 #: both directions) is one small network away instead of an attention lookup of frame 0.
 SSL_EMBEDS: tuple[str, ...] = ("linear", "relative")
 # add_to_motion: condition tokens whose embedding is also added to every motion token.
-ADDABLE: tuple[str, ...] = ("time", "genre", "ssl", "audio")
+# "audio_mean": the window's mean audio embedding (over its frames) on every motion token, a
+# clip-level summary of what is heard (the sound's class) that no attention has to gather.
+ADDABLE: tuple[str, ...] = ("time", "genre", "ssl", "audio", "audio_mean")
 
 
 def normalize_ssl(ssl: Tensor, mode: str, eps: float = SSL_EPS) -> Tensor:
@@ -285,6 +287,8 @@ class MOSPADenoiser(ConditionedDenoiser):
             motion = motion + tokens[0]
         if "ssl" in self.add_to_motion:
             motion = motion + tokens[1]
+        if "audio_mean" in self.add_to_motion:  # the window's mean audio embedding on every one
+            motion = motion + tokens[0].mean(dim=1, keepdim=True)
         tokens.append(motion)
 
         if self.pos_encoding_kind == "sequence":
