@@ -322,6 +322,17 @@ def test_guidance_only_over_conditions_trained_to_be_dropped():
     for scale in (0.0, 2.0):
         with pytest.raises(ValueError, match=r"never trained.*diffusion\.cond_drop\.audio"):
             guidance_conditions(scale, never)
+    # diffusion.guidance_drop: a subset of the trained ones, in CONDITIONS order
+    both = {"audio": 0.1, "ssl": 0.25, "genre": 0.0}
+    assert guidance_conditions(2.5, both) == ("audio", "ssl")
+    assert guidance_conditions(2.5, both, only=["ssl"]) == ("ssl",)
+    assert guidance_conditions(2.5, both, only=["ssl", "audio"]) == ("audio", "ssl")
+    with pytest.raises(ValueError, match=r"guidance_drop=\['genre'\].*genre never was"):
+        guidance_conditions(2.5, both, only=["genre"])  # never dropped in training
+    with pytest.raises(ValueError, match=r"guidance_drop=\['pose'\].*pose never was"):
+        guidance_conditions(2.5, both, only=["pose"])
+    with pytest.raises(ValueError, match="name at least one"):
+        guidance_conditions(2.5, both, only=[])
 
 
 # ------------------------------------------------------------------ condition dropout, timesteps

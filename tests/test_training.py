@@ -372,6 +372,17 @@ def test_guidance_drops_only_what_training_dropped(sam):
     with pytest.raises(ValueError, match=r"diffusion\.cond_drop\.audio"):
         n.generate(_batch(), steps=1, guidance=2.0)
     assert n.generate(_batch(), steps=1, guidance=1.0).shape == (2, 240, 300)  # no guidance: fine
+    # diffusion.guidance_drop=[ssl]: the unconditional pass drops the SSL alone (audio heard in both)
+    ssl_only = MotionDiffusionModule(compose([*TINY, "diffusion.cond_drop={audio: 0.1, ssl: 0.25, genre: 0.0}",
+                                              "diffusion.guidance_drop=[ssl]", "optim.use_ema=false"]), audio_dim=4)
+    spy = ssl_only.net = SpyNet()
+    ssl_only.generate(_batch(), steps=2, guidance=2.0)
+    assert [c["drop"] for c in spy.calls] == [["ssl"], None] * 2
+    from mospa.config import ConfigError
+    from mospa.config.validate import check_config
+
+    with pytest.raises(ConfigError, match="diffusion.guidance_drop"):
+        check_config(compose([*TINY, "diffusion.guidance_drop=ssl"]))
     # the baselines' sampler arguments follow the same rule
     from mospa.baselines.base import BaselineModule
     from mospa.training.losses import LOSS_TERMS
@@ -385,6 +396,49 @@ def test_guidance_drops_only_what_training_dropped(sam):
     assert Tiny(compose(TINY), audio_dim=4).sample_kwargs(guidance=2.0)["guidance_keys"] == ("audio",)
     with pytest.raises(ValueError, match="never trained"):
         Tiny(never, audio_dim=4).sample_kwargs(guidance=2.0)
+
+
+def test_mirror_symmetric_denoiser_is_left_right_equivariant_in_training_and_sampling():
+    """model.mirror_symmetric: the prediction for the mirrored input and conditions is the mirror
+    of the prediction (checked against mirror_vector, ear swap and SSL x -> -x applied by hand),
+    the plain denoiser is not, and training takes its gradient through both halves."""
+    from mospa.config import ConfigError
+    from mospa.config.validate import check_config
+    from mospa.data.mirror import mirror_audio_features, mirror_ssl
+    from mospa.data.motion import mirror_vector
+
+    torch.manual_seed(0)
+    sym = MotionDiffusionModule(compose([*TINY, "model.mirror_symmetric=true", "optim.use_ema=false"]), audio_dim=4)
+    plain = MotionDiffusionModule(compose([*TINY, "optim.use_ema=false"]), audio_dim=4)
+    plain.net.load_state_dict(sym.net.state_dict())
+    for m in (sym, plain):  # a normalised space whose mean is not mirror-symmetric
+        m.motion_mean.copy_(0.3 * torch.randn(300, generator=torch.Generator().manual_seed(1)))
+        m.motion_std.copy_(0.5 + torch.rand(300, generator=torch.Generator().manual_seed(2)))
+    b = _batch(t=24)
+    x, t = torch.randn(2, 24, 300), torch.tensor([5, 900])
+    cond = {k: b[k] for k in ("audio", "ssl", "genre")}
+    mcond = {"audio": mirror_audio_features(cond["audio"]), "ssl": mirror_ssl(cond["ssl"]), "genre": cond["genre"]}
+
+    def mirrored(m, v):  # mirror in metres, by hand
+        return m.normalize(torch.as_tensor(mirror_vector(m.denormalize(v))))
+
+    with torch.no_grad():
+        for m, equivariant in ((sym, True), (plain, False)):
+            fn = m.model_fn(m.net)
+            out, out_m = fn(x, t, cond), fn(mirrored(m, x), t, mcond)
+            close = torch.allclose(out_m, mirrored(m, out), atol=1e-4)
+            assert close == equivariant, m.cfg.model.get("mirror_symmetric")
+        # drop masks reach both halves: a dropped SSL gives the prediction without it
+        fn = sym.model_fn(sym.net)
+        drop = {"ssl": torch.tensor([True, False])}
+        out = fn(x, t, cond, drop)
+        assert torch.allclose(out[0], fn(x, t, {**cond, "ssl": torch.randn(2, 24, 3)}, drop)[0], atol=1e-5)
+    # training: the loss reaches the weights through the mirrored half as well
+    total, _, _ = sym._losses(sym.net, {**b, "motion": 0.1 * torch.randn(2, 24, 300)}, train=True)
+    total.backward()
+    assert all(p.grad is not None and torch.isfinite(p.grad).all() for p in sym.net.parameters() if p.requires_grad)
+    with pytest.raises(ConfigError, match="mirror_symmetric"):
+        check_config(compose([*TINY, "model.mirror_symmetric=true", "diffusion.predict=eps"]))
 
 
 def test_paper_samples_and_validates_with_the_raw_weights(sam):

@@ -257,6 +257,11 @@ class ModelConfig:
     # and the model cannot put frame-to-frame jitter in its motion (issue 24). Needs
     # diffusion.predict=x0. The data's limbs keep 0.90 of their speed through sigma 1.5.
     output_lowpass: float = 0.0
+    # MOSPA: the denoiser made exactly left/right equivariant, in training and sampling: the mean
+    # of its prediction and the mirrored prediction for the mirrored input and conditions
+    # (mospa.training.module.MotionDiffusionModule.denoise). Twice the compute per call.
+    # Needs diffusion.predict=x0.
+    mirror_symmetric: bool = False
     # MOSPA: where a sample's root path comes from: position (the root channel, the release) or
     # velocity (frame 0's root plus the summed root velocity channel; no frame-to-frame jumps).
     root_from: str = "position"
@@ -282,6 +287,10 @@ class DiffusionConfig:
     variance: str = "fixed_small"
     # Classifier-free guidance scale at sampling; 1.0 = off.
     guidance: float = 1.0
+    # The conditions guidance's unconditional pass drops: null = every one training dropped
+    # (diffusion.cond_drop); a list (e.g. [ssl]) drops only those, so guidance amplifies what
+    # they add (with [ssl]: the source's direction, the sound heard in both passes).
+    guidance_drop: Optional[List[str]] = None
     # Clamp predicted x0 to [-clip, clip] while sampling; null = no clipping (the release).
     clip: Optional[float] = None
     # A Gaussian low-pass over the frames of every sampled motion, sigma in frames (0 = off, the

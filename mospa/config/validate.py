@@ -211,10 +211,19 @@ def check_config(cfg: DictConfig | dict) -> None:
         raise ConfigError(f"model.output_lowpass={cfg.model.output_lowpass} filters a predicted x0 over frames; "
                           f"diffusion.predict={cfg.diffusion.predict!r} predicts noise, which is white: "
                           "set diffusion.predict=x0 or model.output_lowpass=0")
+    if cfg.model.get("mirror_symmetric") and (cfg.diffusion.predict != "x0" or cfg.model.name != "mospa"):
+        raise ConfigError(f"model.mirror_symmetric=true mirrors the MOSPA denoiser's predicted x0; "
+                          f"model.name={cfg.model.name!r}, diffusion.predict={cfg.diffusion.predict!r}: "
+                          "use model=mospa with diffusion.predict=x0, or model.mirror_symmetric=false")
     _number(cfg, "diffusion.smooth_frames", 0.0,
             what="must be a finite number >= 0 (a Gaussian sigma in frames; 0 = off)")
     _number(cfg, "diffusion.clip", 0.0, above=True, optional=True)
     _values(cfg, "diffusion.cond_drop", lambda k, v: _prob(cfg, k))
+    guidance_drop = _get(cfg, "diffusion.guidance_drop")
+    if guidance_drop not in (None, _MISSING) and not (
+            isinstance(guidance_drop, ListConfig) and all(isinstance(k, str) for k in guidance_drop)):
+        _refuse("diffusion.guidance_drop", guidance_drop,
+                "must be null (drop every condition training dropped) or a list of condition names, e.g. [ssl]")
 
     # ---- loss
     _values(cfg, "loss.weights", lambda k, v: _number(cfg, k, 0.0))

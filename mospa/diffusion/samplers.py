@@ -29,7 +29,7 @@ masked entries are replaced by the known values noised to level t.
 
 from __future__ import annotations
 
-from typing import Any, Callable, Literal, Mapping
+from typing import Any, Callable, Literal, Mapping, Sequence
 
 import torch
 from torch import Tensor
@@ -94,12 +94,24 @@ def group_dropout_masks(
 
 def guidance_conditions(
     scale: float, cond_drop: Mapping[str, float], together: bool = False,
-    names: tuple[str, ...] = CONDITIONS,
+    names: tuple[str, ...] = CONDITIONS, only: Sequence[str] | None = None,
 ) -> tuple[str, ...]:
     """The conditions classifier-free guidance drops in its unconditional pass: those trained
-    to be dropped (`trained_null_conditions`). A scale other than 1 needs the unconditional
-    pass, so it is refused for a model that never saw a null condition."""
+    to be dropped (`trained_null_conditions`), or ``only`` those named (``diffusion.guidance_drop``;
+    each must be one training dropped). A scale other than 1 needs the unconditional pass, so
+    it is refused for a model that never saw a null condition."""
     keys = trained_null_conditions(cond_drop, together, names)
+    if only is not None:
+        chosen = tuple(str(k) for k in only)
+        untrained = [k for k in chosen if k not in keys]
+        if untrained or not chosen:
+            raise ValueError(
+                f"diffusion.guidance_drop={list(chosen)}: the unconditional pass can drop only conditions "
+                f"training dropped ({', '.join(keys) or 'none'}, from diffusion.cond_drop={dict(cond_drop)})"
+                + (f"; {', '.join(untrained)} never was" if untrained else "; name at least one")
+                + ". Leave diffusion.guidance_drop null to drop all of them"
+            )
+        keys = tuple(k for k in names if k in chosen)
     if float(scale) != 1.0 and not keys:
         raise ValueError(
             f"diffusion.guidance={float(scale)} needs a model trained with condition dropout, but this one "

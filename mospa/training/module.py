@@ -19,7 +19,8 @@ from omegaconf import DictConfig, OmegaConf
 from torch import Tensor, nn
 
 from mospa.body.skeleton import Skeleton
-from mospa.data.motion import ROOT_POS, VEL, positions_from_vector
+from mospa.data.mirror import mirror_audio_features, mirror_ssl
+from mospa.data.motion import ROOT_POS, VEL, mirror_vector, positions_from_vector
 from mospa.diffusion import GaussianDiffusion
 from mospa.diffusion.samplers import group_dropout_masks, guidance_conditions, smooth_frames
 from mospa.diffusion.schedule import draw_t_noise, space_timesteps
@@ -169,9 +170,12 @@ class MotionDiffusionModule(L.LightningModule):
 
     def guidance_keys(self, scale: float) -> tuple[str, ...]:
         """Conditions the unconditional pass of guidance drops: those training dropped with
-        p > 0 (diffusion.cond_drop); a scale != 1 is refused when there are none."""
+        p > 0 (diffusion.cond_drop), or diffusion.guidance_drop's subset of them; a scale != 1
+        is refused when there are none."""
         d = self.cfg.diffusion
-        return guidance_conditions(scale, d.cond_drop, bool(d.cond_drop_together), CONDITIONS)
+        only = d.get("guidance_drop")
+        return guidance_conditions(scale, d.cond_drop, bool(d.cond_drop_together), CONDITIONS,
+                                   only=None if only is None else list(only))
 
     def to_model_space(self, motion: Tensor) -> Tensor:
         """300-d motion in metres -> the space the diffusion samples in (for inpainting)."""
@@ -192,14 +196,32 @@ class MotionDiffusionModule(L.LightningModule):
             cond["genre"] = torch.zeros_like(cond["genre"])
         return cond
 
-    @staticmethod
-    def model_fn(net: nn.Module):
+    def model_fn(self, net: nn.Module):
         """Adapt a denoiser to the diffusion core's ``model_fn(x_t, t, cond, drop_mask)``."""
 
         def fn(x_t: Tensor, t: Tensor, cond: Mapping[str, Tensor], drop_mask=None) -> Tensor:
-            return net(x_t, t, cond["audio"], cond["ssl"], cond["genre"], drop=drop_mask)
+            return self.denoise(net, x_t, t, cond, drop_mask)
 
         return fn
+
+    def mirror_x(self, x: Tensor) -> Tensor:
+        """A motion in the space the diffusion runs in (normalised or not), mirrored left/right."""
+        return self.normalize(mirror_vector(self.denormalize(x)))
+
+    def denoise(self, net: nn.Module, x_t: Tensor, t: Tensor, cond: Mapping[str, Tensor], drop=None) -> Tensor:
+        """The denoiser's prediction, in training and in sampling alike. With
+        ``model.mirror_symmetric`` it is the mean of the prediction and the mirrored prediction
+        for the mirrored input (motion mirrored, ears swapped, SSL x negated; one forward of
+        both as a batch of 2B), so the model is exactly left/right equivariant: a turn learnt
+        toward one side is learnt toward the other, by construction."""
+        if not self.cfg.model.get("mirror_symmetric"):
+            return net(x_t, t, cond["audio"], cond["ssl"], cond["genre"], drop=drop)
+        b = x_t.shape[0]
+        both = net(torch.cat((x_t, self.mirror_x(x_t))), torch.cat((t, t)),
+                   torch.cat((cond["audio"], mirror_audio_features(cond["audio"]))),
+                   torch.cat((cond["ssl"], mirror_ssl(cond["ssl"]))), torch.cat((cond["genre"], cond["genre"])),
+                   drop=None if drop is None else {k: torch.cat((v, v)) for k, v in drop.items()})
+        return 0.5 * (both[:b] + self.mirror_x(both[b:]))
 
     def _loss_schedule(self) -> list:
         entries = OmegaConf.to_container(self.cfg.loss.schedule, resolve=True) if self.cfg.loss.schedule else []
@@ -295,7 +317,7 @@ class MotionDiffusionModule(L.LightningModule):
         xt = self.diffusion.q_sample(x0, t, noise)
         mask = self.drop_masks(b, x0.device) if train else None
         c = self.cond_of(batch)
-        pred = net(xt, t, c["audio"], c["ssl"], c["genre"], drop=mask)
+        pred = self.denoise(net, xt, t, c, mask)
         weights = self.loss_weights()
         # Validation also computes the terms of val/loss_unweighted that are off at this epoch.
         keep = () if train else self.selection_terms()
