@@ -401,7 +401,8 @@ def test_guidance_drops_only_what_training_dropped(sam):
 def test_mirror_symmetric_denoiser_is_left_right_equivariant_in_training_and_sampling():
     """model.mirror_symmetric: the prediction for the mirrored input and conditions is the mirror
     of the prediction (checked against mirror_vector, ear swap and SSL x -> -x applied by hand),
-    the plain denoiser is not, and training takes its gradient through both halves."""
+    the plain denoiser is not, the drop masks reach both halves, and the training loss runs
+    through the symmetric prediction."""
     from mospa.config import ConfigError
     from mospa.config.validate import check_config
     from mospa.data.mirror import mirror_audio_features, mirror_ssl
@@ -433,7 +434,10 @@ def test_mirror_symmetric_denoiser_is_left_right_equivariant_in_training_and_sam
         drop = {"ssl": torch.tensor([True, False])}
         out = fn(x, t, cond, drop)
         assert torch.allclose(out[0], fn(x, t, {**cond, "ssl": torch.randn(2, 24, 3)}, drop)[0], atol=1e-5)
-    # training: the loss reaches the weights through the mirrored half as well
+    # training: the loss is taken on the symmetric prediction (a spy sees the batch of 2B)
+    spy = SpyNet()
+    total, _, _ = sym._losses(spy, {**b, "motion": 0.1 * torch.randn(2, 24, 300)}, train=True)
+    assert len(spy.calls) == 1 and spy.calls[0]["t"].shape == (4,)
     total, _, _ = sym._losses(sym.net, {**b, "motion": 0.1 * torch.randn(2, 24, 300)}, train=True)
     total.backward()
     assert all(p.grad is not None and torch.isfinite(p.grad).all() for p in sym.net.parameters() if p.requires_grad)
