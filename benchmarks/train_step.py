@@ -18,7 +18,11 @@ them alike:
 - fused_attn0: fused with model.attn_dropout=0 (the fused attention kernel in training; a
   different function: no dropout on the attention weights);
 - fused_bf16: fused under CPU bf16 autocast (a different precision);
-- fused_compile: fused with the network under torch.compile (compile time reported apart).
+- fused_compile: fused with the network under torch.compile (compile time reported apart);
+- fused_motion_only: fused with model.condition_tokens=false (the T motion tokens alone, every
+  condition added to them; a different network with the same parameters);
+- fused_stride4: fused with model.condition_stride=4 (the audio and SSL tokens pooled over 4
+  frames).
 --profile prints torch.profiler's top operators of one step of each variant.
 
 Section lightning: the same loss through Lightning's fit against the plain loop (what
@@ -88,6 +92,10 @@ VARIANTS = {
     "fused_attn0": ("attn_dropout=0 (no attention dropout)", {"model.attn_dropout": 0.0}),
     "fused_bf16": ("bf16 autocast", {}),
     "fused_compile": ("torch.compile(net)", {}),
+    # Shorter token sequences (a different network, the same parameters): the motion tokens
+    # alone, the conditions only added to them; or the audio and SSL tokens pooled over 4 frames.
+    "fused_motion_only": ("condition_tokens=false (T tokens, not 3T + 2)", {"model.condition_tokens": False}),
+    "fused_stride4": ("condition_stride=4 (T + T/2 + 2 tokens)", {"model.condition_stride": 4}),
 }
 
 

@@ -435,6 +435,75 @@ def test_add_to_motion_puts_the_window_mean_audio_on_every_motion_token():
     assert not torch.allclose(audio_tok[:, :1], audio_tok[:, 1:2])
 
 
+def test_without_condition_tokens_the_motion_tokens_carry_every_condition():
+    """condition_tokens=False: the encoder sees the T motion tokens alone, each its motion
+    embedding plus the timestep, genre, and its own frame's audio and SSL embeddings (built by
+    hand from the same embedders), plus the sinusoid of its frame; every condition still moves
+    the output."""
+    n = 6
+    kinds = ["time", "genre", "ssl", "audio"]
+    x = _inputs(b=2, n=n)
+    full, lean = _model(add_to_motion=kinds), _model(add_to_motion=kinds, condition_tokens=False)
+    lean.load_state_dict(full.state_dict())
+    assert lean.num_tokens(n) == n and full.num_tokens(n) == 3 * n + 2
+    h = _encoder_input(lean, x)
+    assert h.shape == (2, n, SMALL["latent_dim"])
+    with torch.no_grad():
+        d = x["ssl"] / x["ssl"].norm(dim=-1, keepdim=True)
+        by_hand = (lean.motion_embed(x["x_t"]) + lean.audio_embed(x["audio"]) + lean.ssl_embed(d)
+                   + lean.genre_embed(x["genre"])[:, None] + lean.time_embed(x["t"])[:, None]
+                   + lean.pos_encoding.table[:n])
+    np.testing.assert_allclose(h.numpy(), by_hand.numpy(), atol=1e-5)
+    # the same motion tokens as the full layout's (its last n), without the 2n + 2 before them
+    np.testing.assert_allclose((h - lean.pos_encoding.table[:n]).numpy(),
+                               (_encoder_input(full, x)[:, 2 * n + 2:] - full.pos_encoding.table[2 * n + 2:3 * n + 2]).numpy(),
+                               atol=1e-5)
+    lean.eval()
+    base = lean(**x)
+    for key, change in (("audio", lambda v: v.index_fill(1, torch.tensor([3]), 5.0)),
+                        ("ssl", lambda v: -v), ("genre", lambda v: (v + 1) % 3), ("t", lambda v: (v + 500) % 1000)):
+        moved = lean(**{**x, key: change(x[key])})
+        assert (moved - base).abs().max() > 1e-4, key
+    # frame 3's audio reaches frame 3's token directly: the encoder input moves there only
+    h3 = _encoder_input(lean, {**x, "audio": x["audio"].index_fill(1, torch.tensor([3]), 5.0)})
+    frames_moved = (h3 - h).abs().amax(dim=(0, 2)) > 1e-6
+    assert frames_moved.tolist() == [False, False, False, True, False, False]
+    with pytest.raises(ValueError, match=r"condition_tokens=False.*lacks \['ssl'\]"):
+        _model(add_to_motion=["time", "genre", "audio"], condition_tokens=False)
+    with pytest.raises(ValueError, match=r"lacks \['time', 'genre'\]"):
+        _model(add_to_motion=["ssl", "audio"], condition_tokens=False)
+    # a condition the model does not use need not be added
+    assert _model(add_to_motion=["time", "audio"], condition_tokens=False, use_ssl=False, use_genre=False).num_tokens(n) == n
+
+
+def test_condition_stride_pools_the_audio_and_ssl_tokens_over_runs_of_frames():
+    """condition_stride=4 on 10 frames: 3 audio and 3 SSL tokens, each the mean of its run's
+    per-frame embeddings (frames 0-3, 4-7, 8-9, by numpy), then genre, timestep and the 10
+    motion tokens, which are those of the full layout."""
+    n, k = 10, 4
+    x = _inputs(b=2, n=n)
+    full, pooled = _model(add_to_motion=["ssl", "audio"]), _model(add_to_motion=["ssl", "audio"], condition_stride=k)
+    pooled.load_state_dict(full.state_dict())
+    assert pooled.num_tokens(n) == n + 3 * 2 + 2 and pooled.num_tokens(240) == 240 + 60 * 2 + 2
+    h, hf = _encoder_input(pooled, x), _encoder_input(full, x)
+    pe, runs = pooled.pos_encoding.table, [(0, 4), (4, 8), (8, 10)]
+    audio_tok = (hf[:, :n] - pe[:n]).numpy()
+    ssl_tok = (hf[:, n:2 * n] - pe[n:2 * n]).numpy()
+    by_numpy = np.concatenate([np.stack([tok[:, a:b].mean(axis=1) for a, b in runs], axis=1) for tok in (audio_tok, ssl_tok)], axis=1)
+    np.testing.assert_allclose((h[:, :6] - pe[:6]).numpy(), by_numpy, atol=1e-5)
+    # genre, timestep and motion tokens: the full layout's, at their new positions
+    np.testing.assert_allclose((h[:, 6:] - pe[6:n + 8]).numpy(), (hf[:, 2 * n:] - pe[2 * n:3 * n + 2]).numpy(), atol=1e-5)
+    assert pooled.eval()(**x).shape == (2, n, 300) and "condition_stride=4" in repr(pooled)
+    # pos_encoding=frame: a pooled token is the mean of its frames' (embedding + sinusoid)
+    framed = _model(pos_encoding="frame", condition_stride=k)
+    hfr = _encoder_input(framed, x)
+    with torch.no_grad():
+        per_frame = framed.audio_embed(x["audio"]) + framed.pos_encoding.table[:n] + framed.type_embed[0]
+    np.testing.assert_allclose(hfr[:, 2].numpy(), per_frame[:, 8:10].mean(dim=1).numpy(), atol=1e-5)
+    with pytest.raises(ValueError, match="condition_stride"):
+        _model(condition_stride=0)
+
+
 def test_relative_ssl_embed_is_an_mlp_of_each_frame_and_the_first():
     """ssl_embed=relative: SSL token i = MLP([dir_i, dir_0]) (unit directions), checked against
     the MLP applied by hand; the release's linear embed is unchanged by the option existing."""

@@ -353,6 +353,32 @@ def test_output_lowpass_filters_the_denoisers_x0_in_training_and_in_sampling(sam
         check_config(compose([*base, "model.output_lowpass=1.0", "diffusion.predict=eps"]))
     check_config(compose([*base, "model.output_lowpass=1.5"]))
 
+def test_condition_tokens_off_trains_a_motion_only_denoiser_from_config(sam):
+    """model.condition_tokens=false reaches the MOSPA denoiser: the same parameters as the full
+    layout (its state dict loads into it), attention over T tokens, a finite training loss whose
+    gradient reaches every condition embedder; without every condition in add_to_motion the
+    build is refused, naming the key."""
+    base = [*TINY, f"data.root={sam}", "optim.use_ema=false", "model.add_to_motion=[time,genre,ssl,audio]"]
+    full = MotionDiffusionModule(compose(base), audio_dim=4)
+    lean = MotionDiffusionModule(compose([*base, "model.condition_tokens=false"]), audio_dim=4)
+    assert full.net.condition_tokens and not lean.net.condition_tokens
+    lean.load_state_dict(full.state_dict())
+    assert "motion only" in repr(lean.net)
+    b = _batch()
+    n = b["motion"].shape[1]
+    assert lean.net.num_tokens(n) == n and full.net.num_tokens(n) > 2 * n
+    torch.manual_seed(3)
+    loss = lean._losses(lean.net, b)[0]
+    loss.backward()
+    assert torch.isfinite(loss)
+    for name in ("audio_embed", "ssl_embed", "genre_embed", "time_embed"):
+        grads = [p.grad for p in getattr(lean.net, name).parameters()]
+        assert all(g is not None for g in grads) and sum(float(g.abs().sum()) for g in grads) > 0, name
+    with pytest.raises(ValueError, match=r"add_to_motion=\['time', 'audio'\] lacks \['ssl', 'genre'\]"):
+        MotionDiffusionModule(compose([*base, "model.condition_tokens=false", "model.add_to_motion=[time,audio]"]),
+                              audio_dim=4)
+
+
 def test_guidance_drops_only_what_training_dropped(sam):
     # the release drops audio only (p = 0.1): the unconditional pass drops audio, not SSL or genre
     m = MotionDiffusionModule(compose([*TINY, f"data.root={sam}", "optim.use_ema=false"]), audio_dim=4)

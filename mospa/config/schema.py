@@ -249,6 +249,13 @@ class ModelConfig:
     # The release has only the tokens: one timestep token among 3T + 2 that every motion
     # token must learn to attend to before the network can tell a noise level from another.
     add_to_motion: List[str] = field(default_factory=list)
+    # MOSPA: false keeps only the T motion tokens (not the release's 3T + 2): the conditions then
+    # reach the network through add_to_motion alone (it must name time, audio, ssl and genre
+    # where used), and attention costs a ninth. The condition tokens are what the paper feeds.
+    condition_tokens: bool = True
+    # MOSPA: the audio and SSL tokens pooled over runs of this many frames (1 = one a frame, the
+    # release): ceil(T / k) of each, a shorter sequence; add_to_motion stays per frame.
+    condition_stride: int = 1
     # MOSPA only: "linear" (release) or "relative" (an MLP of frame i's SSL and the first
     # frame's); see mospa.models.mospa.SSL_EMBEDS.
     ssl_embed: str = "linear"

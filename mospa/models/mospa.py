@@ -7,7 +7,13 @@ Token sequence, for T frames (the release: T = 240, every part on):
     num_tokens(T) = T * (2 + use_ssl) + use_genre + 1      (3T + 2 = 722 for T = 240)
 
 use_ssl=False drops the T SSL tokens, use_genre=False drops the genre token; the order of
-what is left stays the same. A sinusoidal positional encoding runs over the whole sequence;
+what is left stays the same. condition_tokens=False (not the release) keeps only the T motion
+tokens: every condition then reaches the network through `add_to_motion` alone (which must
+name time, audio, and ssl / genre where used), and attention runs over T tokens, not 3T + 2.
+condition_stride=k > 1 (not the release) keeps the condition tokens but pools the audio and
+SSL streams over runs of k frames (the mean of each run's token embeddings, the last run
+shorter where k does not divide T): ceil(T / k) tokens each, so T + ceil(T / k) * (1 + use_ssl)
++ use_genre + 1 in all; what add_to_motion adds stays per frame. A sinusoidal positional encoding runs over the whole sequence;
 the prediction (x0 in the release) is read from the last T tokens through
 Linear(latent -> motion_dim).
 
@@ -71,6 +77,12 @@ SSL_EMBEDS: tuple[str, ...] = ("linear", "relative")
 ADDABLE: tuple[str, ...] = ("time", "genre", "ssl", "audio", "audio_mean")
 
 
+def pool_frames(x: Tensor, k: int) -> Tensor:
+    """(B, T, d) -> (B, ceil(T / k), d): the mean over each run of k frames (the last run the
+    frames left)."""
+    return torch.nn.functional.avg_pool1d(x.transpose(1, 2), k, k, ceil_mode=True).transpose(1, 2)
+
+
 def normalize_ssl(ssl: Tensor, mode: str, eps: float = SSL_EPS) -> Tensor:
     """(B, T, 3) local SSL -> the network's SSL input, for mode in `SSL_NORMS`.
 
@@ -122,17 +134,22 @@ class MOSPADenoiser(ConditionedDenoiser):
         add_to_motion: tuple[str, ...] | list[str] = (),
         ssl_embed: str = "linear",
         output_lowpass: float = 0.0,
+        condition_tokens: bool = True,
+        condition_stride: int = 1,
     ) -> None:
         """max_len: the most frames a forward accepts (None: seq_len); sizes the PE table.
         attn_dropout: dropout on the attention weights (None: `dropout`); impl: see the
         module docstring. output_lowpass: a fixed Gaussian low-pass over frames (sigma in
         frames, 0 = off) on the output, part of the network (trained through): a predicted x0
-        with no frame-to-frame jitter."""
+        with no frame-to-frame jitter. condition_tokens=False: the sequence is the motion tokens
+        alone; condition_stride: audio and SSL tokens pooled over runs of that many frames (see
+        the module docstring)."""
         super().__init__()
         for name, value in (
             ("audio_dim", audio_dim), ("motion_dim", motion_dim), ("seq_len", seq_len),
             ("latent_dim", latent_dim), ("num_layers", num_layers), ("num_heads", num_heads),
             ("ff_dim", ff_dim), ("audio_hidden", audio_hidden), ("num_genres", num_genres),
+            ("condition_stride", condition_stride),
         ):
             if isinstance(value, bool) or int(value) != value or value < 1:
                 raise ValueError(f"MOSPADenoiser: {name} must be a positive integer, got {value!r}")
@@ -192,6 +209,17 @@ class MOSPADenoiser(ConditionedDenoiser):
                 f"MOSPADenoiser: add_to_motion takes {ADDABLE} (genre only with use_genre, ssl only "
                 f"with use_ssl); got {bad}"
             )
+        if not condition_tokens:
+            needed = ("time", "audio") + (("ssl",) if use_ssl else ()) + (("genre",) if use_genre else ())
+            missing = [c for c in needed if c not in add_to_motion]
+            if missing:
+                raise ValueError(
+                    f"MOSPADenoiser: condition_tokens=False keeps only the motion tokens, so every condition "
+                    f"must be added to them: add_to_motion={list(add_to_motion)} lacks {missing} (add them, "
+                    f"or keep condition_tokens=True)"
+                )
+        self.condition_tokens = bool(condition_tokens)
+        self.condition_stride = int(condition_stride)
         if ssl_embed not in SSL_EMBEDS:
             raise ValueError(f"MOSPADenoiser: ssl_embed must be one of {SSL_EMBEDS}, got {ssl_embed!r}")
         output_lowpass = float(output_lowpass)
@@ -247,8 +275,12 @@ class MOSPADenoiser(ConditionedDenoiser):
 
     # ------------------------------------------------------------------ sizes
     def num_tokens(self, num_frames: int) -> int:
-        """Sequence length for T frames: T * (2 + use_ssl) + use_genre + 1."""
-        return num_frames * (2 + int(self.use_ssl)) + int(self.use_genre) + 1
+        """Sequence length for T frames: T * (2 + use_ssl) + use_genre + 1 (T without condition
+        tokens; ceil(T / k) audio and SSL tokens at condition_stride k)."""
+        if not self.condition_tokens:
+            return num_frames
+        pooled = -(-num_frames // self.condition_stride)
+        return num_frames + pooled * (1 + int(self.use_ssl)) + int(self.use_genre) + 1
 
     # ------------------------------------------------------------------ forward
     def denoise(self, x_t: Tensor, t: Tensor, audio: Tensor, ssl: Tensor | None, genre: Tensor | None,
@@ -289,12 +321,15 @@ class MOSPADenoiser(ConditionedDenoiser):
             motion = motion + tokens[1]
         if "audio_mean" in self.add_to_motion:  # the window's mean audio embedding on every one
             motion = motion + tokens[0].mean(dim=1, keepdim=True)
-        tokens.append(motion)
-
-        if self.pos_encoding_kind == "sequence":
-            h = self.pos_encoding(torch.cat(tokens, dim=1))
-        else:
-            h = self.pos_encoding.dropout(torch.cat(self._frame_positions(tokens, n), dim=1))
+        # without condition tokens the conditions are in the motion tokens (add_to_motion) only
+        tokens = tokens + [motion] if self.condition_tokens else [motion]
+        if self.pos_encoding_kind == "frame":
+            tokens = self._frame_positions(tokens, n)
+        if self.condition_tokens and self.condition_stride > 1:  # the audio (and SSL) streams come first
+            streams = 1 + int(self.use_ssl)
+            tokens = [pool_frames(tok, self.condition_stride) for tok in tokens[:streams]] + tokens[streams:]
+        h = torch.cat(tokens, dim=1)
+        h = self.pos_encoding(h) if self.pos_encoding_kind == "sequence" else self.pos_encoding.dropout(h)
         if self.impl == "fused":  # the last layer computes the motion tokens only
             out = self.output(self.encoder(h, last=n))
         else:
@@ -307,6 +342,7 @@ class MOSPADenoiser(ConditionedDenoiser):
         offset to learn), and every stream its learned type vector."""
         pe = self.pos_encoding.table[:n].to(tokens[0].dtype)
         kinds = ["audio"] + (["ssl"] if self.use_ssl else []) + (["genre"] if self.use_genre else []) + ["time", "motion"]
+        kinds = kinds if self.condition_tokens else ["motion"]
         order = ("audio", "ssl", "genre", "time", "motion")
         out = []
         for kind, tok in zip(kinds, tokens):
@@ -316,8 +352,10 @@ class MOSPADenoiser(ConditionedDenoiser):
 
     def extra_repr(self) -> str:
         return (
-            f"tokens=T*{2 + int(self.use_ssl)}+{int(self.use_genre) + 1}, "
-            f"use_ssl={self.use_ssl}, use_genre={self.use_genre}, ssl_norm={self.ssl_norm!r}, "
+            (f"tokens=T*{2 + int(self.use_ssl)}+{int(self.use_genre) + 1}, " if self.condition_tokens
+             else "tokens=T (motion only), ")
+            + (f"condition_stride={self.condition_stride}, " if self.condition_stride > 1 else "")
+            + f"use_ssl={self.use_ssl}, use_genre={self.use_genre}, ssl_norm={self.ssl_norm!r}, "
             f"attn_dropout={self.attn_dropout}, impl={self.impl!r}"
             + (f", output_lowpass={self.output_lowpass}" if self.output_lowpass else "")
         )

@@ -58,6 +58,8 @@ def build_network(model_cfg, audio_dim: int, seq_len: int) -> nn.Module:
             add_to_motion=tuple(model_cfg.get("add_to_motion") or ()),
             ssl_embed=model_cfg.get("ssl_embed", "linear"),
             output_lowpass=float(model_cfg.get("output_lowpass") or 0.0),
+            condition_tokens=bool(model_cfg.get("condition_tokens", True)),
+            condition_stride=int(model_cfg.get("condition_stride", 1)),
         )
     raise ValueError(f"model.name={name!r} is not a known model; known: mospa")
 
