@@ -13,9 +13,10 @@ name time, audio, and ssl / genre where used), and attention runs over T tokens,
 condition_stride=k > 1 (not the release) keeps the condition tokens but pools the audio and
 SSL streams over runs of k frames (the mean of each run's token embeddings, the last run
 shorter where k does not divide T): ceil(T / k) tokens each, so T + ceil(T / k) * (1 + use_ssl)
-+ use_genre + 1 in all; what add_to_motion adds stays per frame. A sinusoidal positional encoding runs over the whole sequence;
-the prediction (x0 in the release) is read from the last T tokens through
-Linear(latent -> motion_dim).
++ use_genre + 1 in all; what add_to_motion adds stays per frame.
+
+A sinusoidal positional encoding runs over the whole sequence; the prediction (x0 in the
+release) is read from the last T tokens through Linear(latent -> motion_dim).
 
 Embedders: audio Linear(audio_dim -> audio_hidden), ReLU, Linear(audio_hidden -> latent);
 SSL Linear(3 -> latent) per frame; motion Linear(motion_dim -> latent); genre a learned table
