@@ -75,6 +75,10 @@ fused_bf16 ran 0.3x (no bf16 matrix units on this CPU) and fused_compile 1.0x af
 first step (demo, last measured before these changes). In the same run Lightning's fit took
 1.06x the plain loop's time over 4 steps (a short run: read it as "Lightning costs little"),
 and sampling 8 s at demo size took 14.5 s at 1000 steps, 1.3 s at 100 and 0.05 s at 4.
+
+Shorter sequences (`--size demo --variants fused,fused_motion_only,fused_stride4 --sections
+impl --rounds 3 --steps 3`, one thread, idle, 46.4 GFLOP/s sgemm; session 30): 15.3, 33.9
+(2.22x) and 26.1 (1.71x) samples/s. Both learn the heard-mode turn less (docs/heard.md).
 """
 
 from __future__ import annotations
